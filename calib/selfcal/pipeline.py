@@ -7,9 +7,11 @@
    refinement; ``motions.py``), then the projective bundle adjustment of every motion H_0j and
    every track's point (``projective_bundle.py``), and from it the normalised motion (eq. 11)
    between every pair of positions (or only consecutive ones), each typed by its singular values;
-4. the plane at infinity from eq. 20 (``infinity.py``);
-5. K of the left camera from the infinite homographies of eq. 22, H_PE of eq. 15, the right
-   camera's K′, R′, t′ (``metric.py``);
+4. the plane at infinity from eq. 20 (``infinity.py``), then, optionally, the affine bundle
+   adjustment of the plane, every position's affine motion and every point
+   (``affine_bundle.py``: the maximum-likelihood plane, where eq. 20 is algebraic);
+5. K of the left camera from the infinite homographies of eq. 22 (of the affine motions when
+   refined), H_PE of eq. 15, the right camera's K′, R′, t′ (``metric.py``);
 6. optionally the bundle adjustment over every position (``bundle.py``), and the scale from a
    known baseline or a known distance between two tracks.
 
@@ -32,6 +34,7 @@ import numpy as np
 
 from ..errors import DegenerateInputError, InputError, ModelInputError
 from ..trace import NULL_TRACE, Trace
+from .affine_bundle import affine_bundle
 from .bundle import (
     RigBundleResult,
     RigObservations,
@@ -90,6 +93,8 @@ class SelfCalOptions:
     """``camera_model`` p3 | p4 | p5; ``bundle``: refine by bundle adjustment; ``baseline_m`` or
     ``known_length`` = (track a, track b, metres) to fix the scale (else |t′| = 1);
     ``projective_bundle``: refine the projective motions and points jointly before eq. 20;
+    ``affine_bundle``: refine the plane at infinity of eq. 20 with the affine motions and points
+    (maximum likelihood, ``affine_bundle.py``) before eq. 22;
     ``threshold_px`` the RANSAC inlier bound of F and of the motions; ``robust``: RANSAC and Huber
     losses (off for exact tracks); ``pairs``: ``all`` (every pair of positions) or ``consecutive``
     (the n motions of the paper) for the motions of eqs. 20 and 22; ``seed`` for RANSAC."""
@@ -102,6 +107,7 @@ class SelfCalOptions:
     robust: bool = True
     pairs: str = "all"
     projective_bundle: bool = True
+    affine_bundle: bool = True
     seed: int = 0
 
 
@@ -144,6 +150,22 @@ class SelfCalibration:
 #: Smallest over second-smallest singular value of a position's whitened reconstruction below
 #: which its points count as coplanar (a plane seen with 1 px noise: ~0.1; three faces: ~0.7).
 PLANAR_SCENE_RATIO = 0.25
+
+
+#: Observations whose bundle residual exceeds this many inlier thresholds are outliers.
+REJECT_FACTOR = 3.0
+
+
+def _drop_observations(state: RigState, obs: RigObservations, track_ids: np.ndarray,
+                       keep: np.ndarray) -> tuple[RigState, RigObservations, np.ndarray]:
+    """The rig and observations with only the rows ``keep`` (N,) bool, and without the tracks
+    that no kept row sees any more (their points and ids removed, the rest re-indexed)."""
+    seen = np.zeros(track_ids.size, dtype=bool)
+    seen[obs.track[keep]] = True
+    new_index = np.cumsum(seen) - 1
+    o = RigObservations(new_index[obs.track[keep]], obs.position[keep], obs.q_left[keep], obs.q_right[keep])
+    st = RigState(state.K_left, state.K_right, state.T_right_left, state.T_left_world, state.points[seen])
+    return st, o, track_ids[seen]
 
 
 def _flatness(M: np.ndarray, C: np.ndarray) -> float:
@@ -289,9 +311,10 @@ def self_calibrate(
         o_rows.append(rows)
     o_track_a = np.concatenate(o_track)
     o_pos_a = np.concatenate(o_pos)
+    nl_obs = np.concatenate([nl[k][r] for k, r in enumerate(o_rows)])
+    nr_obs = np.concatenate([nr[k][r] for k, r in enumerate(o_rows)])
+    Xp = X0
     if opt.projective_bundle:
-        nl_obs = np.concatenate([nl[k][r] for k, r in enumerate(o_rows)])
-        nr_obs = np.concatenate([nr[k][r] for k, r in enumerate(o_rows)])
         Xp, Hp, _ = projective_bundle(P, P2, o_track_a, o_pos_a, nl_obs, nr_obs, X0, H0j,
                                       loss="huber" if opt.robust else "linear",
                                       f_scale=opt.threshold_px / s_px, trace=trace)
@@ -316,8 +339,21 @@ def self_calibrate(
     # (eq. 20 is algebraic, so its answer depends on the frame; the raw one is scaled by α)
     rotating = [m for m in motions_n if m.type != MotionType.TRANSLATION]
     A_n, sv_inf = plane_at_infinity(motions_n, C)
-    # 5. K from the infinite homographies (eq. 22)
-    G = [infinite_homography(m.H, A_n) for m in rotating]
+    A_eq20 = A_n
+    if opt.affine_bundle:
+        aff = affine_bundle(P2, o_track_a, o_pos_a, nl_obs, nr_obs, A_n, H0j, Xp,
+                            loss="huber" if opt.robust else "linear", f_scale=opt.threshold_px / s_px, trace=trace)
+        A_n = aff.A
+        # 5. K from the infinite homographies (eq. 22): of the affine motions, or of eq. 22's formula
+        G = [aff.infinite_homography(i, j) for (i, j), m in zip(pairs, motions_n, strict=True)
+             if m.type != MotionType.TRANSLATION]
+        H_AP = np.eye(4)
+        H_AP[3, :3] = -A_n[:3]
+        for k, (v, r) in enumerate(zip(views, o_rows, strict=True)):
+            y = aff.y[np.searchsorted(track_ids, v.ids[r])] @ aff.M[k].T + aff.t[k]
+            recon[k][r] = np.column_stack([y, np.ones(len(r))]) @ H_AP.T
+    else:
+        G = [infinite_homography(m.H, A_n) for m in rotating]
     Kn, sv_conic = intrinsics_from_homographies(G, model)
     trace.stage("selfcal/plane_at_infinity", A=A_n, sv=sv_inf, motions=len(rotating),
                 nullity_ratio=float(sv_inf[3] / sv_inf[2]))
@@ -364,10 +400,23 @@ def self_calibrate(
     state = linear
     linear_rms = float(np.sqrt(np.mean(reprojection_residuals(linear, obs_all) ** 2) * 2))
     bres = None
+    rejected = 0
     if opt.bundle:
         bres = bundle_adjust_rig(linear, obs_all, model, loss="huber" if opt.robust else "linear",
                                  f_scale_px=opt.threshold_px, trace=trace)
         state = bres.state
+        if opt.robust:
+            # a track that slipped at one position (a false left-right match the epipolar test
+            # cannot see, a tracker jump) survives the Huber loss with a large residual: drop
+            # those observations and solve again, so that they neither pull nor count in the RMS
+            worst = np.abs(bres.residuals).max(axis=1)
+            bad = worst > REJECT_FACTOR * opt.threshold_px
+            if bad.any():
+                rejected = int(bad.sum())
+                state, obs_all, track_ids = _drop_observations(state, obs_all, track_ids, ~bad)
+                bres = bundle_adjust_rig(state, obs_all, model, loss="huber", f_scale_px=opt.threshold_px,
+                                         trace=trace)
+                state = bres.state
     resid = reprojection_residuals(state, obs_all)
     scaled = False
     if opt.baseline_m is not None:
@@ -405,9 +454,10 @@ def self_calibrate(
         observations=int(obs_all.track.size),
         scaled=scaled,
         bundle=bres,
-        stats={"pairs": used_pairs, "flatness": flatness, "linear_rms_px": linear_rms, "F_inliers": int(keep_all.sum()),
+        stats={"pairs": used_pairs, "rejected_observations": rejected, "flatness": flatness,
+               "linear_rms_px": linear_rms, "F_inliers": int(keep_all.sum()),
                "F_rms_px": fres.rms_px, "matches": int(keep_all.size),
-               "sv_plane_at_infinity": sv_inf, "sv_conic": sv_conic,
+               "sv_plane_at_infinity": sv_inf, "sv_conic": sv_conic, "A_eq20_normalised": A_eq20,
                # the normalised-frame quantities :func:`linear_intrinsics` starts from
                "G_normalised": G, "A_normalised": A_n, "P2_normalised": P2, "T_left": Tl, "T_right": Tr},
     )

@@ -138,3 +138,24 @@ def test_the_paper_s_plain_chain_consecutive_motions_without_projective_bundle(s
     assert np.max(_rel(full.K_left, K_true)) < 1.0
     with pytest.raises(InputError, match="pairs must be"):
         self_calibrate(views, SIZE, SIZE, SelfCalOptions(pairs="some"))
+
+
+def test_a_track_that_jumped_while_out_of_stereo_view_is_dropped_after_the_bundle(sim):
+    """A track seen at positions 0 and 2 only (a tracker follows it in the left image at 1)
+    that jumped to another feature on the way: no consecutive motion checks it, the bundle's
+    residual does; its observation is dropped and the rig solved again."""
+    views, rig, _ = sim.views_of("general", 4, 0.3, seed=21)
+    t = np.intersect1d(np.intersect1d(views[0].ids, views[1].ids), views[2].ids)[3]
+    for k in (1, 3, 4):
+        keep = views[k].ids != t
+        views[k] = StereoView(views[k].ids[keep], views[k].q_left[keep], views[k].q_right[keep])
+    i = np.flatnonzero(views[2].ids == t)[0]
+    j = (i + 20) % views[2].ids.size  # the feature it jumped to, some 100 px away
+    views[2].q_left[i], views[2].q_right[i] = views[2].q_left[j].copy(), views[2].q_right[j].copy()
+    r = self_calibrate(views, SIZE, SIZE, SelfCalOptions())
+    assert r.stats["rejected_observations"] >= 1
+    assert r.observations == sum(x.ids.size for x in views) - r.stats["rejected_observations"]
+    assert r.rms_left_px < 0.5 and r.rms_right_px < 0.5  # 0.3 px noise
+    assert np.max(_rel(r.K_right, rig.cameras["cam1"][0].K())) < 1.0
+    plain = self_calibrate(views, SIZE, SIZE, SelfCalOptions(robust=False))
+    assert plain.stats["rejected_observations"] == 0 and plain.rms_left_px > r.rms_left_px
