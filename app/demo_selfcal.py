@@ -60,11 +60,11 @@ def truth_dict(scene: Any, rig: Any, seq: Any) -> dict[str, Any]:
 
 
 def capture(out: Path, kind: str, n_motions: int, seed: int, progress: bool = False,
-            textured: bool = False) -> Path:
+            textured: bool = False, angle_deg: tuple[float, float] = (12.0, 25.0)) -> Path:
     """Render the session: frames, poses.jsonl, session.yaml (with its ``scene``), truth.yaml.
 
     ``textured``: the faces carry a random texture instead of ChArUco boards (no target; for
-    ``--features orb|sift``)."""
+    ``--features orb|sift|klt``); ``angle_deg``: the range of the motions' rotation angles."""
     from rigcal.drivers.sim import scenes as sc
     from rigcal.drivers.sim.render import RayTable
 
@@ -75,7 +75,8 @@ def capture(out: Path, kind: str, n_motions: int, seed: int, progress: bool = Fa
         raise InputError(f"{out} exists and is not empty; choose another --out or remove it")
     scene, rig = _scene_and_rig(textured, seed)
     rng = np.random.default_rng(seed)
-    seq = sc.rig_motions(scene, rig, n_motions, kind, rng, distance_m=DISTANCE_M, min_fraction=0.7)
+    seq = sc.rig_motions(scene, rig, n_motions, kind, rng, distance_m=DISTANCE_M, min_fraction=0.7,
+                         angle_deg=angle_deg)
     faces = [{"target": p.target.to_dict(), "id_offset": int(k * sc.FACE_ID_STRIDE)}
              for k, p in enumerate(scene.planes) if p.target is not None]
     meta: dict[str, Any] = {"scenario": f"selfcal-{kind}", "camera": "sim:scene-stereo",

@@ -7,8 +7,9 @@ geometry. Matches come from
   session whose ``session.yaml`` carries a ``scene`` of several faces (each its own target and id
   offset, as the ``selfcal-*`` demos write) is detected face by face; a single board is planar,
   which a projective reconstruction cannot use, and is refused;
-- or natural features (``--features orb|sift``): matched left↔right at every position and
-  chained across positions into tracks.
+- or natural features: ``--features orb|sift`` matched left↔right at every position and chained
+  across positions into tracks, or ``--features klt`` (Shi–Tomasi corners followed by Lucas–Kanade
+  left→right and from position to position, ``klt_tracks.py``).
 
 Options: ``--camera-model p3|p4|p5``, ``--known-length ID_A,ID_B,METRES`` or
 ``--known-baseline METRES`` for the scale, ``--no-bundle`` for the linear chain alone.
@@ -29,7 +30,11 @@ from rigcal.calib.models.pinhole import PinholeOpenCV
 from rigcal.calib.selfcal import SelfCalibration, SelfCalOptions, StereoView, self_calibrate
 from rigcal.calib.selfcal.bundle import INTRINSIC_NAMES
 
+from .klt_tracks import klt_tracks
 from .methods import MethodInput
+
+#: Fewest KLT tracks carried from one position to the next below which the motions are too large.
+MIN_KLT_CARRIED = 50
 
 
 def add_selfcal_arguments(p: argparse.ArgumentParser) -> None:
@@ -42,8 +47,9 @@ def add_selfcal_arguments(p: argparse.ArgumentParser) -> None:
                    help="the distance between two tracked points (corner ids) that fixes the scale")
     g.add_argument("--known-baseline", type=float, metavar="METRES",
                    help="the distance between the camera centres that fixes the scale")
-    g.add_argument("--features", choices=["corners", "orb", "sift"], default="corners",
-                   help="matches from the target's corner ids (default) or from natural features")
+    g.add_argument("--features", choices=["corners", "orb", "sift", "klt"], default="corners",
+                   help="matches from the target's corner ids (default) or from natural features "
+                   "(klt: corners tracked by Lucas-Kanade; needs positions close enough to track between)")
     g.add_argument("--no-bundle", action="store_true", help="the linear chain only (no bundle adjustment)")
 
 
@@ -120,7 +126,8 @@ def corner_tracks(inp: MethodInput) -> tuple[list[str], list[StereoView]]:
 
 def feature_tracks(inp: MethodInput, kind: str) -> tuple[list[str], list[StereoView]]:
     """Natural-feature stereo views: ``kind`` (orb | sift) keypoints matched left↔right at each
-    pose (ratio test, mutual best), then chained between consecutive poses through the left images."""
+    pose (ratio test, mutual best), then chained between consecutive poses through the left images;
+    or (klt) Lucas–Kanade tracks (:func:`klt_tracks.klt_tracks`)."""
     import cv2
 
     from .calibrate_job import find_images, read_image
@@ -130,6 +137,22 @@ def feature_tracks(inp: MethodInput, kind: str) -> tuple[list[str], list[StereoV
     views = find_images(str(inp.session))
     cams = list(views.files)
     names = sorted(set(views.files[cams[0]]) & set(views.files[cams[1]]), key=lambda s: (len(s), s))
+    if kind == "klt":
+        def grey(path: Path) -> np.ndarray:
+            img = read_image(path)
+            return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+
+        grey_views = [[grey(views.files[c][n]) for n in names] for c in cams[:2]]
+        out = [StereoView(*t) for t in klt_tracks(grey_views[0], grey_views[1])]
+        for k in range(len(out) - 1):
+            carried = np.intersect1d(out[k].ids, out[k + 1].ids).size
+            if carried < MIN_KLT_CARRIED:
+                raise DegenerateInputError(
+                    f"KLT followed only {carried} points from {names[k]} to {names[k + 1]} (at least "
+                    f"{MIN_KLT_CARRIED} are needed): Lucas-Kanade follows small image motions only; capture "
+                    "positions closer together, or use --features sift for large motions"
+                )
+        return names, out
     det = cv2.ORB_create(4000) if kind == "orb" else cv2.SIFT_create(4000)
     norm = cv2.NORM_HAMMING if kind == "orb" else cv2.NORM_L2
     matcher = cv2.BFMatcher(norm)
@@ -208,7 +231,8 @@ def to_calibration(r: SelfCalibration, names: list[str], sizes: tuple[tuple[int,
         "scaled": r.scaled,
         "views_frame": "T_rig_board of a view is the rig at that position, from the world = the rig at the first",
     }
-    return Calibration("selfcal", cameras, Residuals(rms, len(names), r.observations, 0), views,
+    return Calibration("selfcal", cameras, Residuals(rms, len(names), r.observations,
+                                                     int(r.stats.get("rejected_observations", 0))), views,
                        extra=extra)
 
 
@@ -216,7 +240,7 @@ def selfcal(inp: MethodInput) -> Calibration:
     """The ``selfcal`` method of ``rigcal calibrate``."""
     a = inp.args
     features = getattr(a, "features", "corners")
-    names, views = feature_tracks(inp, features) if features in ("orb", "sift") else corner_tracks(inp)
+    names, views = feature_tracks(inp, features) if features in ("orb", "sift", "klt") else corner_tracks(inp)
     cams = list(inp.sizes) if inp.sizes else ["cam0", "cam1"]
     if len(cams) < 2:
         from .calibrate_job import find_images, read_image

@@ -86,3 +86,25 @@ def test_natural_features_on_textured_planes(tmp_path):
             assert np.max(np.abs(K - K_true)[:2]) / K_true[0, 0] < tolerance, features
             assert cal.cameras[cam].rms_px < rms
         assert cal.residuals.points > 1000
+
+
+@pytest.mark.slow
+def test_klt_tracks_on_small_motions_and_the_refusal_of_large_ones(tmp_path):
+    """KLT follows the corners of the textured faces left→right and between positions 5–8° apart;
+    positions 12–25° apart leave too few tracks carried, and the method says so."""
+    from rigcal.drivers.sim.scenes import bench_rig
+
+    session = capture(tmp_path / "k", "general", 4, seed=3, textured=True, angle_deg=(5.0, 8.0))
+    rig = bench_rig((640, 480), distance_m=0.8, baseline_m=0.12)
+    args = argparse.Namespace(camera_model="p4", known_length=None, known_baseline=0.12, features="klt",
+                              no_bundle=False, method="selfcal")
+    inp = MethodInput(args, None, {}, {"cam0": (640, 480), "cam1": (640, 480)}, NULL_TRACE, session, "s")
+    cal = selfcal(inp)
+    for cam in ("cam0", "cam1"):
+        K, K_true = cal.cameras[cam].model.K(), rig.cameras[cam][0].K()
+        assert np.max(np.abs(K - K_true)[:2]) / K_true[0, 0] < 0.005  # 0.17 % seen
+        assert cal.cameras[cam].rms_px < 0.5  # 0.36–0.39 px seen
+    assert cal.residuals.points > 2000 and cal.residuals.outliers >= 1  # a tracker slip was dropped
+    inp.session = capture(tmp_path / "w", "general", 3, seed=3, textured=True)
+    with pytest.raises(DegenerateInputError, match="KLT followed only .* capture positions closer"):
+        selfcal(inp)
