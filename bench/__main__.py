@@ -30,7 +30,10 @@ def main(argv: list[str]) -> int:
             failed += 1
             print(f"failed: {type(e).__name__}: {e}")
             continue
-        print(markdown_table(rows), flush=True)
+        # a module returns one table (a list of rows) or several, titled ({title: rows})
+        tables = rows if isinstance(rows, dict) else {"": rows}
+        for title, table in tables.items():
+            print((f"### {title}\n\n" if title else "") + markdown_table(table) + "\n", flush=True)
     return 1 if failed else 0
 
 

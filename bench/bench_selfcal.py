@@ -1,23 +1,36 @@
 """Sensitivity study of stereo self-calibration (seed 001 §VI-A, Fig. 1, Tables I–II).
 
 The simulated rig of the paper's tables (512 x 512 images, α ≈ 1530 px, baseline 0.2 m, 1 m
-from the object) moves before the three-face ChArUco object (108 corners, used only as 2-D
-tracks, the paper's "calibrated data" case). Per cell — noise 0.1 or 0.5 px per coordinate,
-2 to 8 motions, general or planar (distinct planes) motions — TRIALS seeded trials run the linear
-chain once and solve K for the P3, P4 and P5 cameras from the same infinite homographies. The
-errors are |dα|, |dkα|, |du0|, |dv0| relative to α in % (the paper's eq. 27 and tables).
-Then, at 0.5 px with 5 general and 6 planar motions, the bundle adjustment's errors beside the
-linear ones and the paper's Tables I and II.
+from the scene) moves before one of two set-ups (:data:`SETUPS`):
+
+- ``object``: the paper's calibration object, three mutually orthogonal ChArUco faces of 8 x 8
+  squares of 30 mm, 147 corners (the paper's 150 features) used only as 2-D tracks (the paper's
+  "calibrated data" case);
+- ``natural``: three textured faces of 0.24 m with 100 random features each, as natural interest
+  points tracked over the sequence; Tables I and II come from such natural data.
+
+The study (Fig. 1), on the object: per cell — noise 0.1 or 0.5 px per coordinate, 2 to 8
+motions, general or planar (distinct planes) motions — TRIALS seeded trials run the linear chain
+once and solve K for the P3, P4 and P5 cameras from the same infinite homographies. The errors
+are |dα|, |dkα|, |du0|, |dv0| relative to α in % (the paper's eq. 27 and tables).
+
+Against Tables I and II, at 0.5 px with 5 general and 6 planar motions, on both set-ups
+(COMPARE_TRIALS trials, P4): the median errors of the paper's linear chain (eq. 20 → eq. 22 →
+linear K), of the chain with the affine bundle after eq. 20 (rigcal's default), and of the bundle
+adjustment, beside the paper's figures; and, since each of the paper's figures is one real run,
+the share of our trials at or below it (linear) and at or below half of it (bundle).
 
 Run: ``python -m bench.bench_selfcal [--trials N] [--out DIR]``: prints the tables, and writes
 ``selfcal_study.md`` and ``selfcal_study.png`` (the distributions of Fig. 1, drawn with OpenCV)
-to DIR. ``make bench`` runs :func:`run`.
+to DIR. ``make bench`` runs :func:`run`, which writes them to ``bench/out``.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -33,7 +46,10 @@ KINDS = ("general", "planar")
 MODELS = ("p3", "p4", "p5")
 PARAMS = ("alpha", "k_alpha", "u0", "v0")
 TRIALS = 50
+COMPARE_TRIALS = 100
 SIZE = (512, 512)
+#: Worker processes (the machine's two cores).
+WORKERS = 2
 
 #: Seed 001 Tables I (5 general motions) and II (6 planar motions): relative errors in %,
 #: left camera (α, kα, u0, v0) then right camera.
@@ -42,16 +58,22 @@ PAPER = {
     "planar": {"left": (1.37, 2.08, 0.32, 0.84), "right": (1.25, 1.25, 0.06, 0.46)},
 }
 
+SETUPS: dict[str, Callable[[int], sc.Scene]] = {
+    "object": lambda seed: sc.orthogonal_charuco_scene(squares=8),
+    "natural": lambda seed: sc.textured_planes_scene(np.random.default_rng(seed + 7919), 0.24, 100),
+}
+
 
 def _rel(K: np.ndarray, K_true: np.ndarray) -> np.ndarray:
     d = np.array([K[0, 0] - K_true[0, 0], K[1, 1] - K_true[1, 1], K[0, 2] - K_true[0, 2], K[1, 2] - K_true[1, 2]])
     return np.abs(d) / K_true[0, 0] * 100.0
 
 
-def simulate(kind: str, n_motions: int, noise_px: float, seed: int) -> tuple[list[StereoView], sc.StereoRig]:
-    """The stereo views of one trial (seeded)."""
+def simulate(kind: str, n_motions: int, noise_px: float, seed: int,
+             setup: str = "object") -> tuple[list[StereoView], sc.StereoRig]:
+    """The stereo views of one trial (seeded) of the set-up."""
     rng = np.random.default_rng(seed)
-    scene = sc.orthogonal_charuco_scene()
+    scene = SETUPS[setup](seed)
     rig = sc.paper_rig()
     seq = sc.rig_motions(scene, rig, n_motions, kind, rng, distance_m=1.0)
     obs = sc.observe_points(scene, rig, seq.T_world_rig, noise_px, rng)
@@ -72,60 +94,68 @@ def trial(kind: str, n_motions: int, noise_px: float, seed: int) -> dict[str, np
         return None
 
 
+def _study_trial(args: tuple[float, str, int, int]) -> dict[str, np.ndarray] | None:
+    noise, kind, n, t = args
+    return trial(kind, n, noise, seed=10_000 * n + 100 * KINDS.index(kind) + t + int(noise * 1e6))
+
+
 def study(trials: int = TRIALS) -> tuple[list[dict], dict]:
     """Rows (median and 90th percentile per parameter, failures) and the raw estimates per cell."""
     K_true = sc.paper_rig().cameras["cam0"][0].K()
     rows, raw = [], {}
-    for noise in NOISE_PX:
-        for kind in KINDS:
-            for n in MOTIONS:
-                est = {m: [] for m in MODELS}
-                failed = 0
-                for t in range(trials):
-                    res = trial(kind, n, noise, seed=10_000 * n + 100 * KINDS.index(kind) + t + int(noise * 1e6))
-                    if res is None:
-                        failed += 1
-                        continue
-                    for m in MODELS:
-                        est[m].append(res[m])
-                for m in MODELS:
-                    e = np.array(est[m]).reshape(-1, 4)
-                    raw[(noise, kind, n, m)] = e
-                    err = np.array([_rel(np.array([[x[0], 0, x[2]], [0, x[1], x[3]], [0, 0, 1]]), K_true) for x in e])
-                    row = {"noise_px": noise, "motions": kind, "n": n, "model": m, "trials": trials,
-                           "refused": failed}
-                    for k, p in enumerate(PARAMS):
-                        row[f"{p} med %"] = float(np.median(err[:, k])) if err.size else float("nan")
-                        row[f"{p} p90 %"] = float(np.percentile(err[:, k], 90)) if err.size else float("nan")
-                    rows.append(row)
+    cells = [(noise, kind, n) for noise in NOISE_PX for kind in KINDS for n in MOTIONS]
+    with ProcessPoolExecutor(WORKERS) as ex:
+        results = list(ex.map(_study_trial, [(*c, t) for c in cells for t in range(trials)], chunksize=4))
+    for k, (noise, kind, n) in enumerate(cells):
+        cell = results[k * trials:(k + 1) * trials]
+        failed = sum(r is None for r in cell)
+        for m in MODELS:
+            e = np.array([r[m] for r in cell if r is not None]).reshape(-1, 4)
+            raw[(noise, kind, n, m)] = e
+            err = np.array([_rel(np.array([[x[0], 0, x[2]], [0, x[1], x[3]], [0, 0, 1]]), K_true) for x in e])
+            row = {"noise_px": noise, "motions": kind, "n": n, "model": m, "trials": trials, "refused": failed}
+            for j, p in enumerate(PARAMS):
+                row[f"{p} med %"] = float(np.median(err[:, j])) if err.size else float("nan")
+                row[f"{p} p90 %"] = float(np.percentile(err[:, j], 90)) if err.size else float("nan")
+            rows.append(row)
     return rows, raw
 
 
-def bundle_comparison(trials: int = TRIALS) -> list[dict]:
-    """Linear and bundle-adjusted errors (median %, P4) at 0.5 px beside the paper's tables."""
+def _compare_trial(args: tuple[str, str, int, int]) -> np.ndarray | None:
+    """Errors (3, 2, 4): eq. 20 chain, affine-refined chain, bundle; left, right; α kα u0 v0."""
+    setup, kind, n, t = args
+    views, rig = simulate(kind, n, 0.5, seed=900_000 + 1000 * n + t, setup=setup)
+    truth = [rig.cameras[c][0].K() for c in ("cam0", "cam1")]
+    try:
+        eq20 = self_calibrate(views, SIZE, SIZE, SelfCalOptions(camera_model="p4", bundle=False, affine_bundle=False))
+        full = self_calibrate(views, SIZE, SIZE, SelfCalOptions(camera_model="p4"))
+    except RigcalError:
+        return None
+    return np.array([[_rel(K, Kt) for K, Kt in zip(Ks, truth, strict=True)] for Ks in (
+        (eq20.K_left, eq20.K_right), (full.linear.K_left, full.linear.K_right), (full.K_left, full.K_right))])
+
+
+def bundle_comparison(trials: int = COMPARE_TRIALS) -> list[dict]:
+    """Per set-up, case, camera and parameter: the paper's figure, our medians (eq. 20 chain,
+    affine-refined chain, bundle) and the shares of trials at or below the paper (0.5 px, P4)."""
     rows = []
-    for kind, n in (("general", 5), ("planar", 6)):
-        lin = {"left": [], "right": []}
-        ba = {"left": [], "right": []}
-        for t in range(trials):
-            views, rig = simulate(kind, n, 0.5, seed=900_000 + 1000 * n + t)
-            try:
-                r = self_calibrate(views, SIZE, SIZE, SelfCalOptions(camera_model="p4"))
-            except RigcalError:
-                continue
-            for side, cam in (("left", "cam0"), ("right", "cam1")):
-                Kt = rig.cameras[cam][0].K()
-                lin[side].append(_rel(r.linear.K_left if side == "left" else r.linear.K_right, Kt))
-                ba[side].append(_rel(r.K_left if side == "left" else r.K_right, Kt))
-        for side in ("left", "right"):
-            lm = np.median(np.array(lin[side]), axis=0)
-            bm = np.median(np.array(ba[side]), axis=0)
+    cases = [(setup, kind, n) for setup in SETUPS for kind, n in (("general", 5), ("planar", 6))]
+    with ProcessPoolExecutor(WORKERS) as ex:
+        results = list(ex.map(_compare_trial, [(*c, t) for c in cases for t in range(trials)], chunksize=2))
+    for k, (setup, kind, n) in enumerate(cases):
+        e = np.array([r for r in results[k * trials:(k + 1) * trials] if r is not None])
+        for s, side in enumerate(("left", "right")):
             paper = np.array(PAPER[kind][side])
-            for k, p in enumerate(PARAMS):
-                rows.append({"case": f"{n} {kind}", "camera": side, "param": p, "paper %": float(paper[k]),
-                             "linear %": float(lm[k]), "bundle %": float(bm[k]),
-                             "paper / bundle": float(paper[k] / max(bm[k], 1e-12)),
-                             "trials": len(lin[side])})
+            for j, p in enumerate(PARAMS):
+                lin, ba = np.median(e[:, 1, s, j]), np.median(e[:, 2, s, j])
+                rows.append({"set-up": setup, "case": f"{n} {kind}", "camera": side, "param": p,
+                             "paper %": float(paper[j]), "eq. 20 %": float(np.median(e[:, 0, s, j])),
+                             "linear %": float(lin), "bundle %": float(ba),
+                             "paper / linear": float(paper[j] / max(lin, 1e-12)),
+                             "paper / bundle": float(paper[j] / max(ba, 1e-12)),
+                             "linear <= paper": float(np.mean(e[:, 1, s, j] <= paper[j])),
+                             "bundle <= paper/2": float(np.mean(e[:, 2, s, j] <= paper[j] / 2)),
+                             "trials": int(e.shape[0])})
     return rows
 
 
@@ -170,27 +200,29 @@ def markdown(rows: list[dict]) -> str:
     return markdown_table(rows)
 
 
-def run(trials: int = TRIALS, out: Path | None = None) -> list[dict]:
-    """``make bench`` rows: the study (one row per cell and model), then the bundle comparison."""
+def run(trials: int = TRIALS, out: Path | None = Path("bench/out"),
+        compare_trials: int = COMPARE_TRIALS) -> dict[str, list[dict]]:
+    """``make bench`` tables: the study (one row per cell and model) and the comparison with the
+    paper's tables; both written with the plot to ``out`` (None: nothing written)."""
     rows, raw = study(trials)
-    cmp_rows = bundle_comparison(trials)
+    tables = {"Sensitivity study (linear chain, object)": rows,
+              "Against seed 001 Tables I-II (0.5 px, P4, both set-ups)": bundle_comparison(compare_trials)}
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         (out / "selfcal_study.md").write_text(
-            "## Sensitivity study (linear chain)\n\n" + markdown(rows)
-            + "\n\n## Against seed 001 Tables I-II (0.5 px, P4)\n\n" + markdown(cmp_rows) + "\n"
-        )
+            "".join(f"## {title}\n\n{markdown(table)}\n\n" for title, table in tables.items()))
         plot(raw, out / "selfcal_study.png")
-    return rows + cmp_rows
+    return tables
 
 
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=TRIALS)
+    ap.add_argument("--compare-trials", type=int, default=COMPARE_TRIALS)
     ap.add_argument("--out", type=Path, default=Path("bench/out"))
     a = ap.parse_args(argv)
-    rows = run(a.trials, a.out)
-    print(markdown(rows))
+    for title, table in run(a.trials, a.out, a.compare_trials).items():
+        print(f"## {title}\n\n{markdown(table)}\n")
     return 0
 
 
