@@ -43,7 +43,9 @@ class Recording:
     def stage(self, name: str, **data: Any) -> None:
         self._log_step += 1
         self.rec.set_time("solver_iteration", sequence=self._log_step)
-        text = ", ".join(f"{k}={_short(v)}" for k, v in data.items() if not isinstance(v, np.ndarray))
+        # small vectors (a plane at infinity, singular values) read best in the log line itself
+        text = ", ".join(f"{k}={_short(v)}" for k, v in data.items()
+                         if not isinstance(v, np.ndarray) or (v.ndim == 1 and v.size <= 8))
         self.rec.log("solver/log", rr.TextLog(f"{name}: {text}"))
         for key, value in data.items():
             if isinstance(value, np.ndarray) and value.ndim in (2, 3) and min(value.shape[:2]) >= 8 and (
@@ -180,6 +182,8 @@ def _displayable(a: np.ndarray) -> np.ndarray:
 def _short(v: Any) -> str:
     if isinstance(v, float):
         return f"{v:.6g}"
+    if isinstance(v, np.ndarray):
+        return "[" + " ".join(f"{x:.6g}" for x in v.astype(float)) + "]"
     if isinstance(v, dict):
         return "{" + ", ".join(f"{k}: {_short(x)}" for k, x in v.items()) + "}"
     return str(v)

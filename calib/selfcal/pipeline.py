@@ -355,8 +355,8 @@ def self_calibrate(
     else:
         G = [infinite_homography(m.H, A_n) for m in rotating]
     Kn, sv_conic = intrinsics_from_homographies(G, model)
-    trace.stage("selfcal/plane_at_infinity", A=A_n, sv=sv_inf, motions=len(rotating),
-                nullity_ratio=float(sv_inf[3] / sv_inf[2]))
+    trace.stage("selfcal/plane_at_infinity", A=A_n, A_eq20=A_eq20, sv=sv_inf, motions=len(rotating),
+                nullity_ratio=float(sv_inf[3] / sv_inf[2]), refined=bool(opt.affine_bundle))
     H_PE_n = upgrade_homography(Kn, A_n)
     z = np.concatenate([(r @ H_PE_n.T)[:, 2] / (r @ H_PE_n.T)[:, 3] for r in recon])
     if np.median(z) < 0:  # chirality: the scene is in front of the left camera

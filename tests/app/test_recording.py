@@ -34,3 +34,14 @@ def test_stage_images_scalars_and_capture_frames(tmp_path):
               "/capture/cam0/image/corners", "/stage/A", "/capture/gates", "/solver/log"):
         assert e in entities, e
     assert "/capture/cam1/image/corners" not in entities  # cam1 found nothing: no empty points logged
+
+
+def test_a_stage_s_small_vectors_are_written_in_its_log_line(tmp_path):
+    from rerun.chunk import RrdReader
+
+    path = tmp_path / "r.rrd"
+    with Recording(path) as rec:
+        rec.stage("selfcal/plane_at_infinity", A=np.array([0.1, -0.2, 0.3, 1.0]), sv=np.arange(20.0), motions=5)
+    lines = [t for ch in RrdReader(str(path)).stream() if str(ch.entity_path) == "/solver/log"
+             for row in ch.to_record_batch().column("TextLog:text").to_pylist() for t in row]
+    assert lines == ["selfcal/plane_at_infinity: A=[0.1 -0.2 0.3 1], motions=5"]  # the long sv is left out
