@@ -58,6 +58,18 @@ def _robust_weights(r: np.ndarray, loss: str, f_scale: float, group: int) -> np.
     return np.repeat(np.sqrt(w), group)
 
 
+def block_jacobian(blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]], shape: tuple[int, int]) -> sp.csr_matrix:
+    """A sparse Jacobian (M, K) from dense blocks: each ``(rows (N, r), cols (N, c), values
+    (N, r, c))`` puts ``values[n]`` at rows ``rows[n]`` and columns ``cols[n]`` (sums overlaps)."""
+    rr, cc, vv = [], [], []
+    for rows, cols, vals in blocks:
+        n, r, c = vals.shape
+        rr.append(np.broadcast_to(rows[:, :, None], (n, r, c)).reshape(-1))
+        cc.append(np.broadcast_to(cols[:, None, :], (n, r, c)).reshape(-1))
+        vv.append(vals.reshape(-1))
+    return sp.csr_matrix((np.concatenate(vv), (np.concatenate(rr), np.concatenate(cc))), shape=shape)
+
+
 def _as_csr(J: sp.spmatrix | np.ndarray) -> sp.csr_matrix:
     return J.tocsr() if sp.issparse(J) else sp.csr_matrix(np.asarray(J, dtype=float))
 

@@ -28,7 +28,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import SolverError
-from ..lsq import solve_least_squares
+from ..lsq import block_jacobian, solve_least_squares
 from ..trace import NULL_TRACE, Trace
 
 
@@ -154,22 +154,13 @@ def affine_bundle(
         Da = -np.einsum("nij,j,nk->nik", Jr, p, Z)  # right pixels against a
         cols_m = (o_m + 12 * (position - 1))[:, None] + np.arange(12)[None, :]
         cols_y = (o_y + 3 * track)[:, None] + np.arange(3)[None, :]
-        rows, cols, vals = [], [], []
+        m = moving
+        blocks = []
         for off, D in ((0, Dl), (2, Dr)):
             rr = (rows4 + off)[:, None] + np.arange(2)[None, :]  # (N, 2)
-            m = moving
-            rows.append(np.repeat(rr[m][:, :, None], 12, axis=2).reshape(-1))
-            cols.append(np.broadcast_to(cols_m[m][:, None, :], (int(m.sum()), 2, 12)).reshape(-1))
-            vals.append(D[m][:, :, :12].reshape(-1))
-            rows.append(np.repeat(rr[:, :, None], 3, axis=2).reshape(-1))
-            cols.append(np.broadcast_to(cols_y[:, None, :], (n_obs, 2, 3)).reshape(-1))
-            vals.append(D[:, :, 12:].reshape(-1))
-        rr = (rows4 + 2)[:, None] + np.arange(2)[None, :]
-        rows.append(np.repeat(rr[:, :, None], 3, axis=2).reshape(-1))
-        cols.append(np.broadcast_to(np.arange(3)[None, None, :], (n_obs, 2, 3)).reshape(-1))
-        vals.append(Da.reshape(-1))
-        J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                          shape=(4 * n_obs, x0.size))
+            blocks += [(rr[m], cols_m[m], D[m][:, :, :12]), (rr, cols_y, D[:, :, 12:])]
+        blocks.append(((rows4 + 2)[:, None] + np.arange(2)[None, :], np.broadcast_to(np.arange(3), (n_obs, 3)), Da))
+        J = block_jacobian(blocks, (4 * n_obs, x0.size))
         return r, J
 
     res = solve_least_squares(fun, x0, loss=loss, f_scale=f_scale, residual_group=2,

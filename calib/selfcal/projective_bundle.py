@@ -20,7 +20,7 @@ from collections.abc import Sequence
 import numpy as np
 import scipy.sparse as sp
 
-from ..lsq import solve_least_squares
+from ..lsq import block_jacobian, solve_least_squares
 from ..trace import NULL_TRACE, Trace
 
 
@@ -79,20 +79,14 @@ def projective_bundle(
         ql, dl_h, dl_x = _proj(P, Hn, Xn)
         qr, dr_h, dr_x = _proj(P2, Hn, Xn)
         r = np.column_stack([ql, qr]).reshape(-1) - target
-        rows, cols, vals = [], [], []
+        m = moving
+        hc = (16 * (position[m] - 1))[:, None] + np.arange(16)[None, :]
+        xc = (o_x + 4 * track)[:, None] + np.arange(4)[None, :]
+        blocks = []
         for off, dh, dx in ((0, dl_h, dl_x), (2, dr_h, dr_x)):
             rr = 4 * obs_rows[:, None] + off + np.arange(2)[None, :]
-            m = moving
-            hc = (16 * (position[m] - 1))[:, None] + np.arange(16)[None, :]
-            rows.append(np.repeat(rr[m][:, :, None], 16, axis=2).reshape(-1))
-            cols.append(np.broadcast_to(hc[:, None, :], (int(m.sum()), 2, 16)).reshape(-1))
-            vals.append(dh[m].reshape(-1))
-            xc = (o_x + 4 * track)[:, None] + np.arange(4)[None, :]
-            rows.append(np.repeat(rr[:, :, None], 4, axis=2).reshape(-1))
-            cols.append(np.broadcast_to(xc[:, None, :], (n_obs, 2, 4)).reshape(-1))
-            vals.append(dx.reshape(-1))
-        J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                          shape=(4 * n_obs, x0.size))
+            blocks += [(rr[m], hc, dh[m]), (rr, xc, dx)]
+        J = block_jacobian(blocks, (4 * n_obs, x0.size))
         return r, J
 
     res = solve_least_squares(fun, x0, loss=loss, f_scale=f_scale, residual_group=2,
