@@ -72,12 +72,11 @@ def affine_start(A: np.ndarray, H0: Sequence[np.ndarray], X: np.ndarray) -> tupl
 
 
 def _unit_det(Mt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """M = M̃/∛det M̃ (P, 3, 3), c = ∛det M̃ (P,) and M̃⁻ᵀ (P, 3, 3)."""
-    d = np.linalg.det(Mt)
-    if np.any(d <= 0):
-        raise SolverError("an affine motion lost its orientation (det M ≤ 0) during the affine bundle")
-    c = np.cbrt(d)
-    return Mt / c[:, None, None], c, np.transpose(np.linalg.inv(Mt), (0, 2, 1))
+    """M = M̃/∛det M̃ (P, 3, 3), c = ∛det M̃ (P,) and M̃⁻ᵀ (P, 3, 3). A step of the solver that
+    makes some det M̃ zero gives non-finite values, which the solver rejects."""
+    c = np.cbrt(np.linalg.det(Mt))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return Mt / c[:, None, None], c, np.transpose(np.linalg.pinv(Mt), (0, 2, 1))
 
 
 def _pixel_jacobian(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -167,5 +166,8 @@ def affine_bundle(
                               max_iterations=max_iterations, covariance=False, trace=trace,
                               trace_name="selfcal/affine_bundle")
     a, Mt, t, y = unpack(res.x)
+    if np.any(np.linalg.det(Mt) <= 0):
+        raise SolverError("an affine motion lost its orientation (det M ≤ 0) in the affine bundle; "
+                          "the projective motions are wrong (check the matches)")
     M, _, _ = _unit_det(Mt)
     return AffineReconstruction(np.concatenate([a, [1.0]]), M, t, y, res.residuals.reshape(-1, 4))
