@@ -188,18 +188,10 @@ def calibrate_central(
     while unposed:
         if trace.cancelled():
             raise Cancelled("generic calibration cancelled while posing grids")
-        nxt = _next_grid(matches, d, unposed, min_pose_overlap)
-        if nxt is None:
+        k = _pose_next_grid(matches, obs, poses, np.broadcast_to(centre, d.shape), d, unposed,
+                            min_pose_overlap, b.rms_m, rng, names, trace)
+        if k is None:
             break
-        k, m = nxt
-        g = matches.grids[k]
-        P = g.points3()[m]
-        scale = scene_size(to_global(obs.select(np.isin(obs.grid, list(poses))), poses))
-        thr = max(5.0 * b.rms_m, 1e-5 * scale)
-        pr = ransac_pose(np.broadcast_to(centre, (P.shape[0], 3)), d[g.pixel[m]], P, rng, threshold=thr)
-        poses[k] = pr.T
-        trace.stage("generic/pose", grid=names[k], T_ref_grid=pr.T, inliers=int(pr.inliers.sum()),
-                    shared=int(m.sum()))
         d = rays_now(poses, centre)
         b = bundle_adjust_generic(obs, poses, ref, n_pix, centre=centre, directions=d,
                                   max_iterations=bundle_iterations, trace=trace,
@@ -242,6 +234,26 @@ def _next_grid(
         return None
     k = unposed[j]
     return k, calibrated[matches.grids[k].pixel]
+
+
+def _pose_next_grid(
+    matches: GridMatches, obs: Observations, poses: dict[int, np.ndarray], origins: np.ndarray, d: np.ndarray,
+    unposed: list[int], min_overlap: int, rms_m: float, rng: np.random.Generator, names: list[str], trace: Trace,
+) -> int | None:
+    """§2.2 / §3.2: pose the unposed grid that shares most calibrated pixels by RANSAC from their
+    rays (``origins`` and directions ``d``, (P, 3) per pixel) and store it in ``poses``; its index,
+    or None when no grid shares ``min_overlap`` pixels. The inlier bound is 5 × the current RMS,
+    at least 1e-5 of the scene."""
+    nxt = _next_grid(matches, d, unposed, min_overlap)
+    if nxt is None:
+        return None
+    k, m = nxt
+    g = matches.grids[k]
+    scale = scene_size(to_global(obs.select(np.isin(obs.grid, list(poses))), poses))
+    pr = ransac_pose(origins[g.pixel[m]], d[g.pixel[m]], g.points3()[m], rng, threshold=max(5.0 * rms_m, 1e-5 * scale))
+    poses[k] = pr.T
+    trace.stage("generic/pose", grid=names[k], T_ref_grid=pr.T, inliers=int(pr.inliers.sum()), shared=int(m.sum()))
+    return k
 
 
 def relax_to_noncentral(
@@ -377,16 +389,9 @@ def calibrate_noncentral(
     while unposed:
         if trace.cancelled():
             raise Cancelled("generic calibration cancelled while posing grids")
-        nxt = _next_grid(matches, d, unposed, min_pose_overlap)
-        if nxt is None:
+        k = _pose_next_grid(matches, obs, poses, org, d, unposed, min_pose_overlap, bres.rms_m, rng, names, trace)
+        if k is None:
             break
-        k, m = nxt
-        g = matches.grids[k]
-        scale = scene_size(to_global(obs.select(np.isin(obs.grid, list(poses))), poses))
-        pr = ransac_pose(org[g.pixel[m]], d[g.pixel[m]], g.points3()[m], rng,
-                         threshold=max(5.0 * bres.rms_m, 1e-5 * scale))
-        poses[k] = pr.T
-        trace.stage("generic/pose", grid=names[k], T_ref_grid=pr.T, inliers=int(pr.inliers.sum()))
         org, d = lines_now(poses, toward=d)
         bres = bundle_adjust_generic(obs, poses, a, n_pix, origins=org, directions=d,
                                      max_iterations=bundle_iterations, min_points=3, trace=trace,
