@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from rigcal.calib.calibration import Calibration, CameraResult, Residuals, ViewResult
+from rigcal.calib.detect import as_gray
 from rigcal.calib.errors import DegenerateInputError, InputError
 from rigcal.calib.geometry import invert_T
 from rigcal.calib.models.pinhole import PinholeOpenCV
@@ -138,11 +139,7 @@ def feature_tracks(inp: MethodInput, kind: str) -> tuple[list[str], list[StereoV
     cams = list(views.files)
     names = sorted(set(views.files[cams[0]]) & set(views.files[cams[1]]), key=lambda s: (len(s), s))
     if kind == "klt":
-        def grey(path: Path) -> np.ndarray:
-            img = read_image(path)
-            return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
-
-        grey_views = [[grey(views.files[c][n]) for n in names] for c in cams[:2]]
+        grey_views = [[as_gray(read_image(views.files[c][n])) for n in names] for c in cams[:2]]
         out = [StereoView(*t) for t in klt_tracks(grey_views[0], grey_views[1])]
         for k in range(len(out) - 1):
             carried = np.intersect1d(out[k].ids, out[k + 1].ids).size
