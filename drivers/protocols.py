@@ -80,6 +80,60 @@ class Axis:
         return self.min <= value <= self.max
 
 
+@dataclass(frozen=True)
+class StageReference:
+    """What a stage's positions are measured from, as the controller tells it.
+
+    A session stores this after every move; a resume compares the stage's new reference with
+    the stored one (``differences``) and refuses when they disagree, since poses before and
+    after would refer to different origins and the soft limits would shift with them.
+
+    ``controller``: identity (firmware version, device id, serial number), "" when unknown.
+    ``homed``: the axes were referenced (homing switches, or a home command) since power-up.
+    ``machine_position``: axis -> position in machine coordinates, in the axis unit.
+    ``work_offset``: axis -> the controller's work-coordinate offset (machine = work + offset), in
+    the axis unit; 0 where the controller has none.
+    """
+
+    controller: str
+    homed: bool
+    machine_position: dict[str, float]
+    work_offset: dict[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"controller": self.controller, "homed": bool(self.homed),
+                "machine_position": {k: float(v) for k, v in self.machine_position.items()},
+                "work_offset": {k: float(v) for k, v in self.work_offset.items()}}
+
+    @classmethod
+    def from_dict(cls, d: Any) -> StageReference:
+        """The reference stored by ``to_dict``; ValueError when ``d`` does not have its shape."""
+        if not isinstance(d, dict):
+            raise ValueError("a stage reference must be a mapping")
+        try:
+            mp = {str(k): float(v) for k, v in dict(d.get("machine_position") or {}).items()}
+            wo = {str(k): float(v) for k, v in dict(d.get("work_offset") or {}).items()}
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"a stage reference has a non-numeric position or offset ({e})") from None
+        return cls(str(d.get("controller", "")), bool(d.get("homed", False)), mp, wo)
+
+    def differences(self, now: StageReference, tolerance: float = 1e-3) -> list[str]:
+        """What changed from this (stored) reference to ``now``, in words; empty when nothing did.
+        Positions and offsets are compared within ``tolerance`` (axis units)."""
+        out = []
+        if self.controller and now.controller and self.controller != now.controller:
+            out.append(f"controller {self.controller!r} is now {now.controller!r}")
+        if self.homed and not now.homed:
+            out.append("the stage was homed and is not any more (power cycle or reset)")
+        for label, a, b in (("machine position", self.machine_position, now.machine_position),
+                            ("work offset", self.work_offset, now.work_offset)):
+            for axis in sorted(set(a) | set(b)):
+                va, vb = a.get(axis, 0.0), b.get(axis, 0.0)
+                if not abs(va - vb) <= tolerance:
+                    out.append(f"{label} of {axis} was {va:g}, is now {vb:g}")
+        return out
+
+
 @runtime_checkable
 class Stage(Protocol):
     @property
@@ -100,6 +154,11 @@ class Stage(Protocol):
 
     def stop(self) -> None:
         """Stop motion at once (callable from any thread)."""
+        ...
+
+    def reference(self) -> StageReference:
+        """What positions are measured from now (homing state, machine position, work offset,
+        controller identity); reads the controller, moves nothing."""
         ...
 
 
