@@ -1,14 +1,21 @@
-"""YAML in and out with safe loaders only, no aliases, and exact floats.
+"""YAML (and JSON) in and out with safe loaders and budgets, and exact floats.
 
-Reading refuses anchors and aliases before anything is built (no file of ours uses them, and
-an alias bomb would otherwise expand into gigabytes when the content is walked), then uses
-``yaml.safe_load``. Writing uses the safe dumper with Python's shortest round-trip float
+Every YAML file the product reads goes through :func:`load_yaml` (or :func:`load_yaml_lines`,
+which also keeps each node's line). The composer refuses, before anything is built and so
+before any RecursionError, MemoryError or hang: anchors and aliases (no file of ours uses
+them; an alias bomb would expand into gigabytes), nesting deeper than :data:`MAX_DEPTH`,
+scalars longer than :data:`MAX_SCALAR_CHARS`, integers of more than :data:`MAX_INT_DIGITS`
+digits, mapping keys that are not scalars, NUL and other control characters, and tags other
+than the plain YAML types. Every refusal is one :class:`FileFormatError` line naming the file,
+the line and the key path. Writing uses the safe dumper with Python's shortest round-trip float
 representation (``repr``), so that every float reads back bit for bit.
 """
 
 from __future__ import annotations
 
+import json
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -18,64 +25,226 @@ from ..errors import FileFormatError
 
 #: Larger files are refused: calibration files are kilobytes, ray tables live in .npz files.
 MAX_YAML_BYTES = 64 * 1024 * 1024
+#: Deepest nesting of mappings and lists (our files nest 5 levels at most).
+MAX_DEPTH = 64
+#: Longest scalar, in characters.
+MAX_SCALAR_CHARS = 1024 * 1024
+#: Most digits of an integer (a 64-bit integer has 20; Python refuses to parse beyond 4300).
+MAX_INT_DIGITS = 100
+
+_INT_TAG = "tag:yaml.org,2002:int"
+#: Tags a file may carry explicitly (``!!str 1``); others (``!!python/...``, ``!!binary``,
+#: ``!!timestamp``, ``!!set``, local ``!foo``) are refused by name.
+_PLAIN_TAGS = {f"tag:yaml.org,2002:{t}" for t in ("str", "int", "float", "bool", "null", "seq", "map")}
+_CONTROL = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\x7f\ufffe\uffff]")
+
+
+def _key_path(path: list[Any]) -> str:
+    s = ""
+    for p in path:
+        s += f"[{p}]" if isinstance(p, int) else (f".{p}" if s else str(p))
+    if len(s) > 80:  # a path 60 levels deep says nothing more than its end
+        s = "..." + s[-77:]
+    return s or "top level"
+
+
+class _BudgetLoader(yaml.SafeLoader):
+    """The safe loader whose composer enforces the budgets of this module on every node."""
+
+    def __init__(self, text: str, source: str) -> None:
+        super().__init__(text)
+        self.source = source
+        self._path: list[Any] = []
+        self._node: Any = None  # the node being constructed, for the line of a constructor's error
+
+    def construct_object(self, node: Any, deep: bool = False) -> Any:
+        self._node = node
+        return super().construct_object(node, deep=deep)
+
+    def value_error(self, e: BaseException) -> FileFormatError:
+        """A constructor's ValueError (``2001-13-45`` read as a date, ...) as one line."""
+        line = f"line {self._node.start_mark.line + 1}: " if self._node is not None else ""
+        return FileFormatError(f"{self.source}: {line}{self._node.value if self._node is not None else ''!r} "
+                               f"cannot be read ({' '.join(str(e).split())}); quote it")
+
+    def _refuse(self, mark: Any, what: str) -> FileFormatError:
+        line = f"line {mark.line + 1}: " if mark is not None else ""
+        return FileFormatError(f"{self.source}: {line}{_key_path(self._path)}: {what}")
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
+            name = getattr(event, "anchor", None)
+            raise self._refuse(event.start_mark, f"YAML anchors and aliases (&{name} / *{name}) are not "
+                                                 "allowed in rigcal's files; write the values out")
+        tag = getattr(event, "tag", None)
+        if tag is not None and tag != "!":
+            if tag not in _PLAIN_TAGS:
+                raise self._refuse(event.start_mark, f"the YAML tag {tag} is not allowed; write a plain "
+                                                     "number, text, list or mapping")
+        if isinstance(event, yaml.MappingStartEvent | yaml.SequenceStartEvent) and len(self._path) >= MAX_DEPTH:
+            raise self._refuse(event.start_mark, f"nested more than {MAX_DEPTH} levels deep")
+        return super().compose_node(parent, index)
+
+    def compose_scalar_node(self, anchor: Any) -> Any:
+        event = self.peek_event()
+        if len(event.value) > MAX_SCALAR_CHARS:
+            raise self._refuse(event.start_mark, f"a value of {len(event.value)} characters is longer than "
+                                                 f"the {MAX_SCALAR_CHARS} allowed")
+        bad = _CONTROL.search(event.value)
+        if bad:
+            raise self._refuse(event.start_mark, f"control character U+{ord(bad.group()):04X} in a value; "
+                                                 "remove it")
+        node = super().compose_scalar_node(anchor)
+        if node.tag == _INT_TAG:
+            digits = sum(ch.isdigit() for ch in node.value)
+            if digits > MAX_INT_DIGITS:
+                raise self._refuse(node.start_mark, f"an integer of {digits} digits; at most {MAX_INT_DIGITS} "
+                                                    "are allowed")
+        return node
+
+    def compose_sequence_node(self, anchor: Any) -> Any:
+        start = self.get_event()
+        tag = start.tag
+        if tag is None or tag == "!":
+            tag = self.resolve(yaml.SequenceNode, None, start.implicit)
+        node = yaml.SequenceNode(tag, [], start.start_mark, None, flow_style=start.flow_style)
+        index = 0
+        while not self.check_event(yaml.SequenceEndEvent):
+            self._path.append(index)
+            node.value.append(self.compose_node(node, index))
+            self._path.pop()
+            index += 1
+        node.end_mark = self.get_event().end_mark
+        return node
+
+    def compose_mapping_node(self, anchor: Any) -> Any:
+        start = self.get_event()
+        tag = start.tag
+        if tag is None or tag == "!":
+            tag = self.resolve(yaml.MappingNode, None, start.implicit)
+        node = yaml.MappingNode(tag, [], start.start_mark, None, flow_style=start.flow_style)
+        while not self.check_event(yaml.MappingEndEvent):
+            event = self.peek_event()
+            if not isinstance(event, yaml.ScalarEvent | yaml.AliasEvent):
+                raise self._refuse(event.start_mark, "a key that is a list or mapping; keys must be "
+                                                     "plain names or numbers")
+            key = self.compose_node(node, None)
+            self._path.append(key.value)
+            value = self.compose_node(node, key)
+            self._path.pop()
+            node.value.append((key, value))
+        node.end_mark = self.get_event().end_mark
+        return node
+
+
+def _one_line(e: BaseException, source: str, text: str) -> FileFormatError:
+    """A YAML or construction error as one FileFormatError line (PyYAML's own messages span 4-7)."""
+    mark = getattr(e, "problem_mark", None) or getattr(e, "context_mark", None)
+    if mark is None and isinstance(e, yaml.reader.ReaderError):
+        line = text.count("\n", 0, max(0, e.position)) + 1
+        return FileFormatError(f"{source}: line {line}: character #x{e.character:04x} is not allowed in YAML")
+    where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+    problem = getattr(e, "problem", None) or str(e)
+    context = getattr(e, "context", None)
+    if context and getattr(e, "problem", None):
+        problem = f"{context}: {problem}"
+    problem = " ".join(str(problem).split())
+    return FileFormatError(f"{source}: {where}not valid YAML ({problem})")
+
+
+def _check_size(text: str, source: str) -> None:
+    if not isinstance(text, str):
+        raise FileFormatError(f"{source}: expected text, got {type(text).__name__}")
+    if len(text) > MAX_YAML_BYTES:
+        raise FileFormatError(f"{source}: {len(text)} characters is too large (at most {MAX_YAML_BYTES})")
+    nul = text.find("\x00")
+    if nul >= 0:
+        raise FileFormatError(f"{source}: line {text.count(chr(10), 0, nul) + 1}: a NUL byte; "
+                              "this is not a text file")
 
 
 def load_yaml(text: str, source: str) -> Any:
-    """Parse YAML ``text`` (from ``source``, named in errors) with ``yaml.safe_load``."""
-    if len(text) > MAX_YAML_BYTES:
-        raise FileFormatError(f"{source}: {len(text)} characters is too large for a calibration file")
+    """Parse YAML ``text`` (from ``source``, named in errors) within this module's budgets."""
+    _check_size(text, source)
+    loader = _BudgetLoader(text, source)
     try:
-        _refuse_aliases(text, source)
-        return yaml.safe_load(text)
+        return loader.get_single_data()
     except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
-        problem = getattr(e, "problem", None) or str(e)
-        raise FileFormatError(f"{source}: {where}not valid YAML ({problem})") from None
+        raise _one_line(e, source, text) from None
+    except (ValueError, TypeError, AttributeError, OverflowError) as e:
+        raise loader.value_error(e) from None
+    finally:
+        loader.dispose()
 
 
-def _refuse_aliases(text: str, source: str) -> None:
-    """Walk the parser's events (nothing is built) and refuse the first anchor or alias, naming its key path."""
-    stack: list[list] = []  # per open collection: ["map", expecting_key, key] or ["seq", index]
+def load_yaml_lines(text: str, source: str) -> tuple[Any, dict[tuple, int]]:
+    """Like :func:`load_yaml`, also returning the line (1-based) of every node by its key path
+    (a tuple of keys and list indices, ``()`` for the top). A key given twice in one mapping
+    is refused (a plan with two ``poses:`` would silently lose one)."""
+    _check_size(text, source)
+    loader = _BudgetLoader(text, source)
+    lines: dict[tuple, int] = {}
 
-    def path() -> str:
-        parts = []
-        for f in stack:
-            if f[0] == "map" and f[2] is not None:
-                parts.append(f".{f[2]}" if parts else str(f[2]))
-            elif f[0] == "seq":
-                parts.append(f"[{f[1]}]")
-        return "".join(parts) or "top level"
+    def build(n: yaml.Node, path: tuple) -> Any:
+        lines[path] = n.start_mark.line + 1
+        if isinstance(n, yaml.MappingNode):
+            loader.flatten_mapping(n)
+            out: dict[Any, Any] = {}
+            for kn, vn in n.value:
+                k = loader.construct_object(kn, deep=True)
+                if k in out:
+                    raise FileFormatError(f"{source}: line {kn.start_mark.line + 1}: key {k!r} appears twice")
+                out[k] = build(vn, (*path, k))
+            return out
+        if isinstance(n, yaml.SequenceNode):
+            return [build(v, (*path, i)) for i, v in enumerate(n.value)]
+        return loader.construct_object(n, deep=True)
 
-    def done_value() -> None:
-        if stack:
-            f = stack[-1]
-            if f[0] == "map":
-                f[1] = True
-            else:
-                f[1] += 1
+    try:
+        node = loader.get_single_node()
+        value = None if node is None else build(node, ())
+    except yaml.YAMLError as e:
+        raise _one_line(e, source, text) from None
+    except (ValueError, TypeError, AttributeError, OverflowError) as e:
+        raise loader.value_error(e) from None
+    finally:
+        loader.dispose()
+    return value, lines
 
-    for event in yaml.parse(text, Loader=yaml.SafeLoader):
-        is_key = bool(stack) and stack[-1][0] == "map" and stack[-1][1]
-        anchor = getattr(event, "anchor", None)
-        if isinstance(event, yaml.AliasEvent) or anchor is not None:
-            where = path() if not is_key else f"a key in {path()}"
-            raise FileFormatError(
-                f"{source}: line {event.start_mark.line + 1}: {where}: YAML anchors and aliases "
-                f"(&{anchor} / *{anchor}) are not allowed in calibration files; write the values out"
-            )
-        if isinstance(event, yaml.ScalarEvent):
-            if is_key:
-                stack[-1][1], stack[-1][2] = False, event.value
-            else:
-                done_value()
-        elif isinstance(event, yaml.MappingStartEvent | yaml.SequenceStartEvent):
-            if is_key:
-                stack[-1][1], stack[-1][2] = False, "?"
-            stack.append(["map", True, None] if isinstance(event, yaml.MappingStartEvent) else ["seq", 0])
-        elif isinstance(event, yaml.MappingEndEvent | yaml.SequenceEndEvent):
-            stack.pop()
-            done_value()
+
+def _refuse_int(digits: str) -> int:
+    if len(digits.lstrip("-")) > MAX_INT_DIGITS:
+        raise FileFormatError(f"an integer of {len(digits)} digits; at most {MAX_INT_DIGITS} are allowed")
+    return int(digits)
+
+
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+
+
+def load_json(text: str, source: str, *, allow_nan: bool = False) -> Any:
+    """Parse JSON ``text`` within this module's budgets (size, nesting depth, integer digits);
+    every refusal one FileFormatError line naming ``source``."""
+    _check_size(text, source)
+    depth = 0
+    for m in re.finditer(r"[\[\]{}]", _JSON_STRING.sub('""', text)):
+        depth += 1 if m.group() in "[{" else -1
+        if depth > MAX_DEPTH:
+            raise FileFormatError(f"{source}: nested more than {MAX_DEPTH} levels deep")
+
+    def no_constant(name: str) -> Any:
+        raise FileFormatError(f"{name} is not a number this file may hold")
+
+    try:
+        if allow_nan:
+            return json.loads(text, parse_int=_refuse_int)
+        return json.loads(text, parse_int=_refuse_int, parse_constant=no_constant)
+    except json.JSONDecodeError as e:
+        raise FileFormatError(f"{source}: line {e.lineno}, column {e.colno}: not valid JSON ({e.msg})") from None
+    except FileFormatError as e:
+        raise FileFormatError(f"{source}: {e}") from None
+    except (ValueError, RecursionError) as e:
+        raise FileFormatError(f"{source}: not valid JSON ({' '.join(str(e).split())})") from None
 
 
 class _Dumper(yaml.SafeDumper):

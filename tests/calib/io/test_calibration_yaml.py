@@ -235,7 +235,8 @@ def test_not_yaml_and_missing_file(tmp_path):
 def test_python_tags_are_refused(tmp_path):
     path = tmp_path / "c.yaml"
     path.write_text("schema_version: !!python/object/apply:os.system ['true']\n")
-    with pytest.raises(FileFormatError, match="not valid YAML"):
+    with pytest.raises(FileFormatError, match=r"line 1: schema_version: the YAML tag .*python/object/apply"
+                                              r":os\.system is not allowed"):
         read_calibration(path)
 
 
