@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import FileFormatError, InputError
+from .io.atomic import atomic_write_bytes
 from .targets import (
     AprilGridTarget,
     BoardShapes,
@@ -198,13 +199,18 @@ def layout(target: Target, page: str = "A4", *, dpi: float = 300.0) -> PageDrawi
 
 
 def write(drawing: PageDrawing, path: Path, *, dpi: float = 300.0) -> None:
-    """Write the page as PDF, SVG or PNG, chosen by the suffix of ``path``."""
-    suffix = path.suffix.lower()
-    writers = {".pdf": lambda: write_pdf(drawing, path), ".svg": lambda: write_svg(drawing, path),
-               ".png": lambda: write_png(drawing, path, dpi)}
-    if suffix not in writers:
+    """Write the page as PDF, SVG or PNG, chosen by the suffix of ``path``, atomically."""
+    atomic_write_bytes(path, page_bytes(drawing, path, dpi=dpi))
+
+
+def page_bytes(drawing: PageDrawing, path: Path, *, dpi: float = 300.0) -> bytes:
+    """The bytes of the page as PDF, SVG or PNG, chosen by the suffix of ``path`` (not written)."""
+    suffix = Path(path).suffix.lower()
+    makers = {".pdf": lambda: pdf_bytes(drawing), ".svg": lambda: svg_bytes(drawing),
+              ".png": lambda: png_bytes(rasterise_page(drawing, dpi), dpi)}
+    if suffix not in makers:
         raise FileFormatError(f"{path}: the board is written as .pdf, .svg or .png, not {suffix or 'no suffix'}")
-    writers[suffix]()
+    return makers[suffix]()
 
 
 def _num(v: float) -> str:
@@ -223,6 +229,11 @@ def _pdf_escape(text: str) -> str:
 
 
 def write_pdf(drawing: PageDrawing, path: Path) -> None:
+    """Write the page as a PDF (:func:`pdf_bytes`), atomically."""
+    atomic_write_bytes(path, pdf_bytes(drawing))
+
+
+def pdf_bytes(drawing: PageDrawing) -> bytes:
     """A one-page PDF 1.4: vector rectangles and discs in a millimetre user space, Helvetica text."""
     w, h = drawing.size_mm
     k = 72.0 / 25.4
@@ -265,10 +276,15 @@ def write_pdf(drawing: PageDrawing, path: Path) -> None:
     out += f"xref\n0 {len(objects) + 1}\n0000000000 65535 f \n".encode()
     out += b"".join(f"{o:010d} 00000 n \n".encode() for o in offsets)
     out += f"trailer\n<< /Size {len(objects) + 1} /Root 1 0 R >>\nstartxref\n{xref}\n%%EOF\n".encode()
-    path.write_bytes(bytes(out))
+    return bytes(out)
 
 
 def write_svg(drawing: PageDrawing, path: Path) -> None:
+    """Write the page as an SVG (:func:`svg_bytes`), atomically."""
+    atomic_write_bytes(path, svg_bytes(drawing))
+
+
+def svg_bytes(drawing: PageDrawing) -> bytes:
     """An SVG page whose user unit is the millimetre (width and height in mm, viewBox in mm)."""
     from xml.sax.saxutils import escape
 
@@ -293,7 +309,7 @@ def write_svg(drawing: PageDrawing, path: Path) -> None:
             f'font-size="{_num(t.size / 0.718)}" fill="#000000">{escape(t.text)}</text>'
         )
     lines.append("</svg>")
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return ("\n".join(lines) + "\n").encode("utf-8")
 
 
 def rasterise_page(drawing: PageDrawing, dpi: float, *, texts: bool = True) -> np.ndarray:
@@ -320,8 +336,7 @@ def rasterise_page(drawing: PageDrawing, dpi: float, *, texts: bool = True) -> n
 
 def write_png(drawing: PageDrawing, path: Path, dpi: float) -> None:
     """The page rasterised at ``dpi`` as an 8-bit grey PNG that records its DPI (pHYs)."""
-    image = rasterise_page(drawing, dpi)
-    path.write_bytes(png_bytes(image, dpi))
+    atomic_write_bytes(path, png_bytes(rasterise_page(drawing, dpi), dpi))
 
 
 def png_bytes(image: np.ndarray, dpi: float) -> bytes:

@@ -35,12 +35,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from rigcal.app.cli import emit
+    from rigcal.calib.io.atomic import check_output_file, check_output_folder
     from rigcal.calib.io.formats import default_output, read_any, select_cameras, write_any
 
     cal, source_format = read_any(args.cal, args.source_format, args.approximate,
                                   tuple(args.image_size) if args.image_size else None)
     n = len(select_cameras(cal, args.camera, args.format))
     out = args.out or str(default_output(args.cal[0], args.format, n))
+    # a path that cannot take the export is refused before anything is converted or written
+    if args.format == "ros" and n > 1:
+        check_output_folder(out)
+    else:
+        check_output_file(out)
     report = write_any(cal, args.format, out, args.camera, args.approximate)
     summary = {"ok": True, "input": list(args.cal), "from": source_format, **report.summary()}
     refits = cal.extra.get("refit") if isinstance(cal.extra.get("refit"), dict) else {}

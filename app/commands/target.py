@@ -98,28 +98,29 @@ def _dictionary(text: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
 
     import yaml
 
     from rigcal.app.cli import emit
     from rigcal.calib import board_print
     from rigcal.calib.errors import FileFormatError
+    from rigcal.calib.io.atomic import atomic_write_set, check_output_file
     from rigcal.calib.targets import AprilGridTarget
 
     target = target_from_args(args)
-    out = Path(args.out)
+    out = check_output_file(args.out)
     if out.suffix.lower() not in (".pdf", ".svg", ".png"):
         raise FileFormatError(f"--out {out}: write the board as .pdf, .svg or .png")
+    yaml_path = check_output_file(out.with_suffix(".yaml"), "--out (its target YAML)")
     drawing = board_print.layout(target, args.page, dpi=args.dpi)
     if not out.parent.is_dir():
-        raise FileFormatError(f"--out {out}: folder {out.parent} does not exist")
-    board_print.write(drawing, out, dpi=args.dpi)
-    yaml_path = out.with_suffix(".yaml")
+        raise FileFormatError(f"--out {out}: folder {out.parent} does not exist; create it first")
     spec = target.to_kalibr() if isinstance(target, AprilGridTarget) else target.to_dict()
     page = f"{drawing.size_mm[0]:g} x {drawing.size_mm[1]:g} mm"
     header = f"# {target.describe()}\n# printed as {out.name} on a {page} page\n"
-    yaml_path.write_text(header + yaml.safe_dump(spec, sort_keys=False), encoding="utf-8")
+    # the board and its YAML belong together: both are written, or neither
+    atomic_write_set({out: board_print.page_bytes(drawing, out, dpi=args.dpi),
+                      yaml_path: header + yaml.safe_dump(spec, sort_keys=False)}, "the board")
     summary = {
         "ok": True,
         "out": str(out),

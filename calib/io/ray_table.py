@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import FileFormatError
 from . import fields as F
-from .atomic import atomic_write_bytes, atomic_write_text
+from .atomic import atomic_write_set
 from .yamlsafe import dump_yaml, load_yaml, read_text
 
 SCHEMA_VERSION = 1
@@ -79,8 +79,8 @@ def write_ray_table(path: str | os.PathLike[str], header: dict[str, Any], arrays
     }
     text = dump_yaml(doc)
     load_yaml(text, str(path))  # the header must be plain data that reads back
-    atomic_write_bytes(table, data)
-    atomic_write_text(path, text)
+    # both or neither; the table is renamed first, so that a header never points to a missing table
+    atomic_write_set({table: data, path: text}, f"the ray table {path.name}")
     return table
 
 

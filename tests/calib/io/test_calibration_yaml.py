@@ -11,6 +11,7 @@ import pytest
 import yaml
 
 from rigcal.calib.errors import FileFormatError
+from rigcal.calib.io.atomic import OutputError
 from rigcal.calib.io.calibration_yaml import (
     calibration_from_dict,
     calibration_to_dict,
@@ -121,7 +122,7 @@ def test_write_is_atomic_and_leaves_no_temporary_file(tmp_path, stereo_cal, monk
         raise OSError("disk full")
 
     monkeypatch.setattr(os, "fsync", fail)
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(OutputError, match=r"calibration\.yaml: disk full"):
         write_calibration(stereo_cal, path)
     assert path.read_text() == "old content\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["calibration.yaml"]
