@@ -31,9 +31,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from rigcal.calib.errors import InputError
+from rigcal.calib.errors import FileFormatError, InputError
+from rigcal.calib.io.yamlsafe import load_yaml_lines
+from rigcal.calib.units import UNITS, UnitError, check_unit
 from rigcal.drivers.protocols import Axis
 
 PLAN_SCHEMA_VERSION = 1
@@ -164,45 +164,35 @@ def _positions(entry: dict[str, Any]) -> list[dict[str, float]]:
     return [{k: float(v) for k, v in entry.items() if k not in _POSE_OPTS}]
 
 
+def _position_count(entry: dict[str, Any]) -> int:
+    """How many positions ``entry`` expands to, computed without building them."""
+    if "sweep" in entry:
+        return math.prod(_sweep_count(*entry["sweep"][a]) for a in entry["sweep"])
+    return 1
+
+
+def _sweep_count(start: float, stop: float, step: float) -> int:
+    """The number of values of ``_sweep_values(start, stop, step)``, without building them."""
+    n = (stop - start) / step
+    if not math.isfinite(n):
+        return MAX_STEPS + 1
+    return max(int(math.floor(n + 1e-9)) + 1, 0)
+
+
 def _sweep_values(start: float, stop: float, step: float) -> list[float]:
     """start, start+step, … up to stop inclusive (within 1e-9 of a step), like a person reads it."""
-    n = int(math.floor((stop - start) / step + 1e-9)) + 1
-    return [float(round(start + i * step, 12)) for i in range(max(n, 0))]
+    n = _sweep_count(start, stop, step)
+    return [float(round(start + i * step, 12)) for i in range(n)]
 
 
 # ---- loading ------------------------------------------------------------------------------
 def _compose(text: str, source: str) -> tuple[Any, dict[tuple, int]]:
-    """Safe-load YAML and keep the line (1-based) of every node by its path of keys/indices."""
-    loader = yaml.SafeLoader(text)
+    """Safe-load YAML within the budgets of ``calib/io/yamlsafe`` (no aliases, bounded depth and
+    scalars) and keep the line (1-based) of every node by its path of keys/indices."""
     try:
-        node = loader.get_single_node()
-        lines: dict[tuple, int] = {}
-
-        def build(n: yaml.Node, path: tuple) -> Any:
-            lines[path] = n.start_mark.line + 1
-            if n.tag not in ("tag:yaml.org,2002:map", "tag:yaml.org,2002:seq"):
-                # scalars and explicitly tagged nodes go through the safe constructor, which
-                # refuses python/* tags
-                return loader.construct_object(n, deep=True)
-            if isinstance(n, yaml.MappingNode):
-                loader.flatten_mapping(n)
-                out: dict[Any, Any] = {}
-                for kn, vn in n.value:
-                    k = loader.construct_object(kn, deep=True)
-                    if k in out:
-                        raise PlanError(f"{source} line {kn.start_mark.line + 1}: key {k!r} appears twice")
-                    out[k] = build(vn, (*path, k))
-                return out
-            if isinstance(n, yaml.SequenceNode):
-                return [build(v, (*path, i)) for i, v in enumerate(n.value)]
-            return loader.construct_object(n, deep=True)
-
-        value = None if node is None else build(node, ())
-    except yaml.YAMLError as e:
-        raise PlanError(f"{source}: not valid YAML: {e}") from e
-    finally:
-        loader.dispose()
-    return value, lines
+        return load_yaml_lines(text, source)
+    except FileFormatError as e:
+        raise PlanError(str(e)) from None
 
 
 class _Checker:
@@ -253,10 +243,25 @@ def load_plan(source: str | os.PathLike[str] | dict[str, Any]) -> Plan:
         raise PlanError(f"plan file {path} not found; pass --plan with a YAML plan (see DESIGN.md)")
     try:
         text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise PlanError(f"plan file {path} cannot be read: {e}") from e
+    except UnicodeDecodeError as e:
+        raise PlanError(f"plan file {path}: byte {e.start} is not UTF-8; a plan is YAML text") from None
+    except OSError as e:
+        raise PlanError(f"plan file {path} cannot be read ({e.strerror or e})") from None
     data, lines = _compose(text, str(path))
-    return _validate(data, str(path), lines)
+    plan = _validate(data, str(path), lines)
+    plan.target = _beside(plan.target, path.parent)
+    return plan
+
+
+def _beside(target: str | dict[str, Any] | None, folder: Path) -> str | dict[str, Any] | None:
+    """A relative target file name as the path beside the plan that names it (a plan is read
+    from wherever it lives, not from the working folder); other targets as they are."""
+    if not isinstance(target, str) or not target.lower().endswith((".yaml", ".yml")):
+        return target
+    if Path(target).is_absolute():
+        return target
+    near = folder / target
+    return str(near) if near.is_file() else target
 
 
 def parse_plan_text(text: str, source: str = "<plan>") -> Plan:
@@ -319,7 +324,11 @@ def _validate(data: Any, source: str, lines: dict[tuple, int]) -> Plan:
                     raise c.fail(p, "must be a mapping {unit, min, max}")
                 unit = spec.get("unit")
                 if not isinstance(unit, str):
-                    raise c.fail((*p, "unit"), "missing unit (deg, mm, m, rad)")
+                    raise c.fail((*p, "unit"), f"missing unit ({', '.join(UNITS)})")
+                try:
+                    check_unit(unit)
+                except UnitError as e:
+                    raise c.fail((*p, "unit"), str(e)) from None
                 lo = c.number(spec, "min", p)
                 hi = c.number(spec, "max", p)
                 if lo > hi:
@@ -370,7 +379,8 @@ def _validate(data: Any, source: str, lines: dict[tuple, int]) -> Plan:
         if "sweep" in e:
             others = set(e) - _POSE_OPTS - {"sweep"}
             if others:
-                raise c.fail((*p, sorted(others)[0]), "a sweep entry takes only sweep, shots, settle_s, exposures")
+                first = min(others, key=str)
+                raise c.fail((*p, first), "a sweep entry takes only sweep, shots, settle_s, exposures")
             sw = e["sweep"]
             if not isinstance(sw, dict) or not sw:
                 raise c.fail((*p, "sweep"), "must map axes to [start, stop, step]")
@@ -386,9 +396,14 @@ def _validate(data: Any, source: str, lines: dict[tuple, int]) -> Plan:
                 if da == 0 or (a1 - a0) * da < 0:
                     raise c.fail(q, f"step {da:g} never gets from {a0:g} to {a1:g}; "
                                     "give a non-zero step with the sign of stop - start")
-                vals = _sweep_values(a0, a1, da)
-                for v in vals:
-                    _check_limit(c, q, i, a, v, axes)
+                count = _sweep_count(a0, a1, da)
+                if count > MAX_STEPS:
+                    raise c.fail(q, f"the sweep from {a0:g} to {a1:g} in steps of {da:g} makes {count} poses, "
+                                    f"more than the {MAX_STEPS} allowed; check the step")
+                # the values run monotonically from the first to the last: checking both checks all
+                last = float(round(a0 + (count - 1) * da, 12))
+                _check_limit(c, q, i, a, a0, axes)
+                _check_limit(c, q, i, a, last, axes)
                 entry["sweep"][str(a)] = [a0, a1, da]
         else:
             axes_given = {k: v for k, v in e.items() if k not in _POSE_OPTS}
@@ -399,7 +414,7 @@ def _validate(data: Any, source: str, lines: dict[tuple, int]) -> Plan:
                     raise c.fail(q, f"axis target must be a number, found {v!r}")
                 _check_limit(c, q, i, a, float(v), axes)
                 entry[str(a)] = float(v)
-        n_pos = len(_positions(entry)) if ("sweep" in entry or set(entry) - _POSE_OPTS) else 1
+        n_pos = _position_count(entry)
         n_steps += n_pos * len(entry.get("exposures", exposures) or [None]) * int(entry.get("shots", shots))
         if n_steps * repeats > MAX_STEPS:
             raise c.fail(p, f"the plan expands to more than {MAX_STEPS} captures; check the sweep steps")
@@ -416,7 +431,8 @@ def _exposures(c: _Checker, d: dict, path: tuple) -> list[float] | None:
         return None
     v = d["exposures"]
     if (not isinstance(v, list) or not v
-            or any(isinstance(x, bool) or not isinstance(x, int | float) or not x > 0 for x in v)):
+            or any(isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x) or not x > 0
+                   for x in v)):
         raise c.fail((*path, "exposures"), f"must be a non-empty list of positive exposure times (s), found {v!r}")
     return [float(x) for x in v]
 

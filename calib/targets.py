@@ -603,7 +603,7 @@ _CLASSES: dict[str, type[Target]] = {
 
 
 def load_target(spec: str | Path | dict[str, Any]) -> Target:
-    """A target from a YAML file (read with ``yaml.safe_load``), a short form such as
+    """A target from a YAML file (read within the budgets of ``calib/io/yamlsafe``), a short form such as
     ``chessboard:10x7:0.030`` (see the module text), or a mapping in the YAML shape."""
     if isinstance(spec, dict):
         return Target.from_dict(spec)
@@ -619,16 +619,18 @@ def _looks_like_file(spec: str) -> bool:
 
 
 def _load_file(path: Path) -> Target:
-    import yaml
-
     from .errors import FileFormatError
+    from .io.yamlsafe import load_yaml
 
     if not path.is_file():
         raise FileFormatError(f"target file {path} does not exist")
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
-        raise FileFormatError(f"target file {path} is not readable YAML: {e}") from e
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise FileFormatError(f"target file {path}: byte {e.start} is not UTF-8; a target file is YAML text") from None
+    except OSError as e:
+        raise FileFormatError(f"target file {path} cannot be read ({e.strerror or e})") from None
+    data = load_yaml(text, f"target file {path}")
     if not isinstance(data, dict):
         raise TargetSpecError(f"{path}: a target file holds a mapping with a 'type' key")
     return Target.from_dict(data, source=str(path))

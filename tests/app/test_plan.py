@@ -101,16 +101,21 @@ def test_top_level_errors_name_the_field(tmp_path):
 def test_unsafe_yaml_and_missing_file_are_refused(tmp_path):
     f = tmp_path / "evil.yaml"
     f.write_text("schema_version: 1\nposes: !!python/object/apply:os.system ['true']\n")
-    with pytest.raises(PlanError, match="not valid YAML"):
+    with pytest.raises(PlanError, match=r"evil\.yaml: line 2: poses: the YAML tag .*os\.system is not allowed"):
         load_plan(f)
     with pytest.raises(PlanError, match="not found"):
         load_plan(tmp_path / "nope.yaml")
 
 
 def test_runaway_sweep_is_refused():
-    with pytest.raises(PlanError, match="more than 100000 captures"):
+    with pytest.raises(PlanError, match="makes 360001 poses, more than the 100000 allowed"):
         load_plan({"schema_version": 1, "stage": {"device": "s", "axes": {"A": {"unit": "deg", "min": 0, "max": 360}}},
                    "poses": [{"sweep": {"A": [0, 360, 0.001]}}]})
+    # a grid of two sweeps of 1000 each is refused on the product, before any pose is built
+    with pytest.raises(PlanError, match="more than 100000 captures"):
+        load_plan({"schema_version": 1, "stage": {"device": "s", "axes": {
+            "A": {"unit": "deg", "min": 0, "max": 360}, "B": {"unit": "deg", "min": 0, "max": 360}}},
+            "poses": [{"sweep": {"A": [0, 99.9, 0.1], "B": [0, 99.9, 0.1]}}]})
 
 
 def test_sweep_values_property():
@@ -144,3 +149,74 @@ def test_axis_controller_mapping_is_kept_for_the_driver_and_typos_are_refused():
     with pytest.raises(PlanError, match=r"field stage.axes.A.leter: unknown field 'leter'"):
         load_plan({"schema_version": 1, "poses": [{"A": 1}],
                    "stage": {"device": "g", "axes": {"A": {"unit": "deg", "min": 0, "max": 1, "leter": "Y"}}}})
+
+
+# ---- hostile plans: refused at once, in one line, naming the line ---------------------------
+_HEAD = "schema_version: 1\nstage: {device: sim:turntable, axes: {A: {unit: deg, min: -360, max: 360}}}\n"
+
+
+def _refusal(text: str, tmp_path=None) -> str:
+    import time
+
+    t0 = time.perf_counter()
+    with pytest.raises(PlanError) as e:
+        parse_plan_text(text, "p.yaml")
+    assert time.perf_counter() - t0 < 2.0, "a refusal must not wait for the input to expand"
+    msg = str(e.value)
+    assert "\n" not in msg, msg
+    return msg
+
+
+def test_a_sweep_of_billions_of_poses_is_refused_before_any_list_is_built():
+    # today: the value list is built first (MemoryError after 78 s, 1.47 GB)
+    msg = _refusal(_HEAD + "poses:\n  - sweep: {A: [0, 350, 0.0000001]}\n")
+    assert "p.yaml line 4, field poses[0].sweep.A" in msg
+    assert "makes 3500000001 poses, more than the 100000 allowed" in msg
+
+
+def test_a_billion_laughs_plan_is_refused_at_its_first_anchor():
+    bomb = ("a: &a [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]\nb: &b [*a, *a, *a, *a, *a, *a, *a, *a, *a, *a]\n"
+            "c: &c [*b, *b, *b, *b, *b, *b, *b, *b, *b, *b]\nd: &d [*c, *c, *c, *c, *c, *c, *c, *c, *c, *c]\n"
+            "e: [*d, *d, *d, *d, *d, *d, *d, *d, *d, *d]\n")
+    msg = _refusal(_HEAD + "poses: [{A: 0}]\nname:\n" + "".join("  " + ln + "\n" for ln in bomb.splitlines()))
+    assert "p.yaml: line 5: name.a: YAML anchors and aliases (&a / *a) are not allowed" in msg
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        (_HEAD + "poses:\n  - {[1, 2]: 3}\n", "p.yaml: line 4: poses[0]: a key that is a list or mapping"),
+        (_HEAD + "poses:\n  - " + "[" * 5000 + "]" * 5000 + "\n", "nested more than 64 levels deep"),
+        (_HEAD + "poses:\n  - {A: " + "7" * 5000 + "}\n", "p.yaml: line 4: poses[0].A: an integer of 5000 digits"),
+        (_HEAD + "poses:\n  - {A: 1}\x00\n", "p.yaml: line 4: a NUL byte"),
+        (_HEAD + "poses: [{A: 1}]\nposes: [{A: 2}]\n", "p.yaml: line 4: key 'poses' appears twice"),
+        (_HEAD + "poses: [{A: 1, exposures: [.inf]}]\n", "must be a non-empty list of positive exposure times"),
+        (_HEAD + "poses: [{A: 1}]\nsettle_s: [1]\n", "p.yaml line 4, field settle_s: must be a number, found [1]"),
+        (_HEAD + "poses: [{A: 1\n", "p.yaml: line 4, column"),
+        (_HEAD + "poses: [{sweep: {A: [0, 1, 1]}, 3: 4, b: 5}]\n",
+         "p.yaml line 3, field poses[0][3]: a sweep entry takes only"),
+        ("schema_version: 1\nstage: {device: sim:turntable, axes: {A: {unit: furlong, min: 0, max: 1}}}\n"
+         "poses: [{A: 1}]\n", "field stage.axes.A.unit: unit 'furlong' is not known; use deg or rad"),
+    ],
+)
+def test_malformed_plans_give_one_line_naming_the_line(text, expected):
+    msg = _refusal(text)
+    assert expected in msg, msg
+
+
+def test_a_plan_that_is_not_utf8_is_refused_in_one_line(tmp_path):
+    f = tmp_path / "latin1.yaml"
+    f.write_bytes(_HEAD.encode() + b"name: caf\xe9\nposes: [{A: 1}]\n")
+    with pytest.raises(PlanError) as e:
+        load_plan(f)
+    assert str(e.value) == f"plan file {f}: byte 103 is not UTF-8; a plan is YAML text"
+
+
+def test_a_relative_target_file_is_found_beside_the_plan(tmp_path, monkeypatch):
+    (tmp_path / "plans").mkdir()
+    (tmp_path / "plans" / "board.yaml").write_text("type: chessboard\nsquares: [9, 6]\nsquare: 0.03\n")
+    (tmp_path / "plans" / "p.yaml").write_text(_HEAD + "target: board.yaml\nposes: [{A: 1}]\n")
+    monkeypatch.chdir(tmp_path)  # the working folder holds no board.yaml
+    plan = load_plan("plans/p.yaml")
+    assert plan.target == "plans/board.yaml"
+    assert plan.raw["target"] == "board.yaml"  # session.yaml keeps what the plan said
