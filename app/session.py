@@ -20,6 +20,7 @@ next append removes the torn tail, so a resumed capture starts at the first miss
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import time
@@ -31,6 +32,7 @@ import numpy as np
 import yaml
 
 from rigcal.calib.errors import FileFormatError, InputError
+from rigcal.calib.io.atomic import output_error
 from rigcal.calib.io.yamlsafe import plain_data
 
 SCHEMA_VERSION = 1
@@ -116,19 +118,36 @@ def fsync_dir(path: Path) -> None:
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that a reader sees the old file or the whole new one, never a part."""
+    """Write ``data`` to ``path`` so that a reader sees the old file or the whole new one, never a part.
+
+    On any failure (disk full, read-only file system, Ctrl-C) the temporary file is removed; an
+    ``OSError`` becomes an :class:`~rigcal.calib.io.atomic.OutputError` naming ``path``.
+    """
     path = Path(path)
     tmp = path.with_name(f"{_TMP_PREFIX}{os.getpid()}-{path.name}")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     try:
-        view = memoryview(data)
-        while view:
-            n = os.write(fd, view)
-            view = view[n:]
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-    os.replace(tmp, path)
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    except OSError as e:
+        raise output_error(e, path) from None
+    try:
+        try:
+            view = memoryview(data)
+            while view:
+                n = os.write(fd, view)
+                view = view[n:]
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except BaseException as e:
+        # a 0-byte or partial temporary frame must not stay behind on a full disk
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        if isinstance(e, OSError):
+            raise output_error(e, path) from None
+        raise
     fsync_dir(path.parent)
 
 
@@ -167,15 +186,22 @@ class Session:
             raise SessionError(f"{path} is not empty; a new session needs an empty or new folder")
         from rigcal.app import __version__
 
-        path.mkdir(parents=True, exist_ok=True)
         full = {"schema_version": SCHEMA_VERSION, "software": f"rigcal {__version__}",
                 "created": time.time()}
         full.update(plain_data(meta))
         full["schema_version"] = SCHEMA_VERSION
         s = cls(path, full)
-        s._write_meta()  # first, so that an interrupted create leaves nothing or a session that opens
-        (path / FRAMES_DIR).mkdir(exist_ok=True)
-        (path / RESULTS_DIR).mkdir(exist_ok=True)
+        created = [p for p in (path, *path.parents) if not p.exists()]
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+            s._write_meta()  # first, so that an interrupted create leaves nothing or a session that opens
+            (path / FRAMES_DIR).mkdir(exist_ok=True)
+            (path / RESULTS_DIR).mkdir(exist_ok=True)
+        except BaseException as e:
+            _undo_create(path, created)
+            if isinstance(e, OSError):
+                raise output_error(e, path, "no session was created") from None
+            raise
         return s
 
     @classmethod
@@ -257,8 +283,11 @@ class Session:
         """Store one frame atomically; returns its path."""
         p = self.frame_path(camera, index)
         if not p.parent.is_dir():
-            p.parent.mkdir(parents=True, exist_ok=True)
-            fsync_dir(p.parent.parent)  # the new camera folder must survive a power cut too
+            try:
+                p.parent.mkdir(parents=True, exist_ok=True)
+                fsync_dir(p.parent.parent)  # the new camera folder must survive a power cut too
+            except OSError as e:
+                raise output_error(e, p.parent, _KEPT) from None
         atomic_write_png(p, image)
         return p
 
@@ -278,13 +307,27 @@ class Session:
         line = json.dumps(record.to_json(self.path), sort_keys=True, default=_json_default) + "\n"
         f = self.path / POSES_FILE
         new = not f.exists()
-        fd = os.open(f, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        data = line.encode("utf-8")
         try:
-            data = line.encode("utf-8")
-            n = os.write(fd, data)
-            if n != len(data):  # a short write on a regular file means the disk is full
-                raise SessionError(f"{f}: short write ({n} of {len(data)} bytes); is the disk full?")
-            os.fsync(fd)
+            fd = os.open(f, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        except OSError as e:
+            raise output_error(e, f, _KEPT) from None
+        try:
+            start = os.fstat(fd).st_size
+            try:
+                n = os.write(fd, data)
+                if n != len(data):  # a short write on a regular file means the disk is full
+                    raise OSError(errno.ENOSPC, f"short write ({n} of {len(data)} bytes)")
+                os.fsync(fd)
+            except BaseException:
+                # no torn line: the file ends at the last whole record, as before this append
+                try:
+                    os.ftruncate(fd, start)
+                except OSError:
+                    pass  # the torn tail is cut by the next append (_repair_tail) instead
+                raise
+        except OSError as e:
+            raise output_error(e, f, _KEPT) from None
         finally:
             os.close(fd)
         if new:
@@ -344,6 +387,32 @@ class Session:
             p.unlink(missing_ok=True)
             n += 1
         return n
+
+
+#: what a failed write during capture leaves: the whole poses before it
+_KEPT = "the poses stored before are kept; resume with rigcal capture --resume once fixed"
+
+
+def _undo_create(path: Path, created: list[Path]) -> None:
+    """Remove what :meth:`Session.create` made in a folder it created itself (nothing else)."""
+    if not created:
+        return
+    for name in (SESSION_FILE, FRAMES_DIR, RESULTS_DIR):
+        p = path / name
+        try:
+            p.rmdir() if p.is_dir() else p.unlink(missing_ok=True)
+        except OSError:
+            pass
+    for p in path.glob(f"{_TMP_PREFIX}*"):
+        try:
+            p.unlink()
+        except OSError:
+            pass
+    for folder in created:  # innermost first; stops at the first that is not empty
+        try:
+            folder.rmdir()
+        except OSError:
+            break
 
 
 class SessionLock:
