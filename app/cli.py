@@ -1,6 +1,7 @@
 """The ``rigcal`` command line: parse first, import heavy modules only for the command run.
 
-Exit status: 0 the job succeeded; 1 it ran but failed; 2 bad input.
+Exit status: 0 the job succeeded; 1 it ran but failed (or the machine did: disk full, read-only
+folder); 2 bad input. A failure is one line on stderr, never a traceback (:mod:`.failures`).
 """
 
 from __future__ import annotations
@@ -50,24 +51,34 @@ def _json_default(o: Any) -> Any:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command; every failure ends as one line on stderr and an exit status (see
+    :mod:`rigcal.app.failures`), and as ``{"ok": false, ...}`` on stdout under ``--json``."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if not args.command:
         parser.print_help()
         return 2
-    from rigcal.calib.errors import RigcalError
+    from rigcal.app.failures import describe, let_through
 
-    mod = importlib.import_module(args._module)
     try:
+        mod = importlib.import_module(args._module)
         return int(mod.run(args) or 0)
-    except RigcalError as e:
-        if getattr(args, "json", False):
-            print(json.dumps({"ok": False, "error": str(e), "error_type": type(e).__name__}))
-        print(f"rigcal {args.command}: error: {e}", file=sys.stderr)
-        return e.exit_status
     except KeyboardInterrupt:
         print(f"rigcal {args.command}: interrupted; what was stored is kept", file=sys.stderr)
         return 1
+    except Exception as e:
+        failure = describe(e)
+        if failure.bug and let_through():
+            raise
+        if getattr(args, "json", False):
+            print(json.dumps({"ok": False, "error": failure.message, "error_type": failure.error_type,
+                              "exit_status": failure.exit_status}))
+        print(f"rigcal {args.command}: error: {failure.message}", file=sys.stderr)
+        if failure.bug and failure.report is None:
+            import traceback
+
+            traceback.print_exception(type(e), e, e.__traceback__, file=sys.stderr)
+        return failure.exit_status
 
 
 if __name__ == "__main__":

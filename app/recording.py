@@ -23,9 +23,14 @@ import rerun as rr
 
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.geometry import transform_points
+from rigcal.calib.io.atomic import OutputError, output_error
 
 APPLICATION_ID = "rigcal"
 RESIDUAL_ARROW_SCALE = 20.0  # residual arrows drawn 20x longer than they are, to be seen
+
+
+class RecordingError(OutputError):
+    """The recording file cannot be created or written (exit 1; 2 for a path that is no file)."""
 
 
 class Recording:
@@ -33,11 +38,26 @@ class Recording:
 
     def __init__(self, path: Path | str) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._create_file()
         self.rec = rr.RecordingStream(APPLICATION_ID)
-        self.rec.save(str(self.path))
+        try:
+            self.rec.save(str(self.path))
+        except RuntimeError as e:  # rerun's "Failed to create file: ..."
+            raise RecordingError(f"{self.path}: rerun cannot write the recording ({e}) — "
+                                 "write it to another folder or disk", 1) from None
         self._cancel = False
         self._log_step = 0
+
+    def _create_file(self) -> None:
+        """Make the folder and the file here, so that a path rerun cannot write is refused with
+        the reason (a read-only or full disk, a file where a folder should be) before any work."""
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            with open(self.path, "ab"):
+                pass  # rerun truncates it when it starts writing
+        except OSError as e:
+            err = output_error(e, self.path, "no recording was started")
+            raise RecordingError(f"recording {err}", err.exit_status, err.errno) from None
 
     # --- Trace protocol -------------------------------------------------------------
     def stage(self, name: str, **data: Any) -> None:
