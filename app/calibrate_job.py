@@ -15,13 +15,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from rigcal.calib.calibrate import CalibrationOptions, calibrate_rig
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.detect import Detection, detect
 from rigcal.calib.errors import DetectionError, FileFormatError
+from rigcal.calib.io.images import read_image as read_budgeted_image
 from rigcal.calib.targets import Target
 from rigcal.calib.trace import NULL_TRACE, Trace
 
@@ -95,10 +95,9 @@ def find_images(input_path: str, left: str | None = None, right: str | None = No
 
 
 def read_image(path: Path) -> np.ndarray:
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise FileFormatError(f"cannot read image {path} (missing, or not an image)")
-    return image
+    """The image at ``path`` as stored, through the product's one budgeted reader
+    (``calib/io/images``): ImageReadError for a missing, truncated or oversized image."""
+    return read_budgeted_image(path)
 
 
 def detect_views(

@@ -19,8 +19,9 @@ import threading
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
+
+from rigcal.calib.io.images import ImageReadError, read_image
 
 from .errors import CameraError, DeviceNotFoundError, DeviceSpecError
 from .protocols import CameraInfo, Frame, FrameSet, StreamInfo
@@ -123,10 +124,10 @@ class ReplayCamera:
 
     def _read(self, stream: str, name: str) -> np.ndarray:
         path = self._streams[stream][name]
-        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise CameraError(self.name, f"frame {path} cannot be read as an image (corrupt or truncated PNG)")
-        return img
+        try:
+            return read_image(path)
+        except ImageReadError as e:
+            raise CameraError(self.name, f"frame {e}") from None
 
 
 def _pixel_format(img: np.ndarray) -> str:
