@@ -1,0 +1,182 @@
+"""The double sphere camera: two unit spheres ξ apart, then a pinhole shifted by α.
+
+V. Usenko, N. Demmel and D. Cremers, "The Double Sphere Camera Model", 3DV 2018 (Kalibr's
+``ds``, Basalt's ``ds``). With p = (x, y, z) a point in the camera frame:
+
+    u = fx x / (α d2 + (1 − α)(ξ d1 + z)) + cx,   v likewise with fy, y, cy          eq. (40)
+    d1 = √(x² + y² + z²),   d2 = √(x² + y² + (ξ d1 + z)²)                       eqs. (41, 42)
+
+defined on the valid set eqs. (43–45):
+
+    z > −w2 d1,   w2 = (w1 + ξ) / √(2 w1 ξ + ξ² + 1),
+    w1 = α / (1 − α) if α ≤ 0.5 else (1 − α) / α.
+
+The closed-form back-projection, eqs. (46–51): with m = ((u − cx)/fx, (v − cy)/fy), r² = |m|²,
+
+    m_z = (1 − α² r²) / (α √(1 − (2α − 1) r²) + 1 − α)                             eq. (50)
+    p = (m_z ξ + √(m_z² + (1 − ξ²) r²)) / (m_z² + r²) · (m_x, m_y, m_z) − (0, 0, ξ)   eq. (46)
+
+defined for r² ≤ 1/(2α − 1) when α > 0.5, eq. (51). Parameters: α ∈ [0, 1] and ξ ∈ [−1, 1] as
+in the paper, less ξ = −1, where w2 = −1 and no point is valid. Rays past 90° (z < 0) are
+inside the valid set whenever w2 > 0.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..errors import ModelInputError
+from .base import CameraModel, as_points, register_model
+
+_NAMES = ("fx", "fy", "cx", "cy", "xi", "alpha")
+
+
+def valid_bound(xi: float, alpha: float) -> float:
+    """w2 of eqs. (44, 45): a point is valid when z > −w2 |p|."""
+    w1 = alpha / (1.0 - alpha) if alpha <= 0.5 else (1.0 - alpha) / alpha
+    return float((w1 + xi) / np.sqrt(2.0 * w1 * xi + xi * xi + 1.0))
+
+
+@register_model
+class DoubleSphere(CameraModel):
+    """Double sphere camera of eqs. (40–51): ``fx fy cx cy`` (pixels), ``xi``, ``alpha``.
+
+    :meth:`project` returns NaN outside the valid set of eq. (43); :meth:`unproject` returns
+    NaN directions outside the image of it (eq. 51 and the valid set).
+    """
+
+    name = "double-sphere"
+
+    def __init__(self, image_size: tuple[int, int], params: np.ndarray) -> None:
+        super().__init__(image_size, params)
+        fx, fy, _, _, xi, alpha = self._params
+        if not (fx > 0 and fy > 0):
+            raise ModelInputError(f"double-sphere focal lengths must be positive pixels, got fx={fx}, fy={fy}")
+        if not (0.0 <= alpha <= 1.0):
+            raise ModelInputError(f"double-sphere alpha must lie in [0, 1], got {alpha}")
+        if not (-1.0 < xi <= 1.0):
+            raise ModelInputError(f"double-sphere xi must lie in (-1, 1], got {xi}")
+        #: w2 of eq. (44): valid points have z > -w2 |p|.
+        self.w2: float = valid_bound(float(xi), float(alpha))
+        #: Largest angle from the optical axis (radians) inside the valid set.
+        self.theta_max: float = float(np.arccos(np.clip(-self.w2, -1.0, 1.0)))
+
+    # --- parameters -------------------------------------------------------------------
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        return _NAMES
+
+    @property
+    def distortion_names(self) -> tuple[str, ...]:
+        return _NAMES[4:]
+
+    def _replace(self, params: np.ndarray) -> DoubleSphere:
+        return DoubleSphere(self.image_size, params)
+
+    @classmethod
+    def from_values(
+        cls, image_size: tuple[int, int], values: dict[str, float], **options: Any
+    ) -> DoubleSphere:
+        """Build from ``fx fy cx cy xi alpha`` by name."""
+        if options:
+            raise ModelInputError(f"double-sphere takes no options, got {sorted(options)}")
+        missing = [n for n in _NAMES if n not in values]
+        unknown = sorted(set(values) - set(_NAMES))
+        if missing or unknown:
+            raise ModelInputError(
+                f"double-sphere needs exactly {' '.join(_NAMES)}; missing {missing}, unknown {unknown}"
+            )
+        return cls(image_size, np.array([float(values[n]) for n in _NAMES]))
+
+    @classmethod
+    def example(cls) -> DoubleSphere:
+        """A 1024x1024 fisheye (ξ = −0.18, α = 0.59) whose image corners see about 100° off axis."""
+        return cls((1024, 1024), np.array([351.8, 350.9, 510.7, 513.4, -0.18, 0.59]))
+
+    def K(self) -> np.ndarray:
+        fx, fy, cx, cy = self._params[:4]
+        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+    # --- geometry ---------------------------------------------------------------------
+    def _terms(self, p: np.ndarray) -> tuple[np.ndarray, ...]:
+        """d1, w = ξ d1 + z, d2, the denominator of eq. (40), and the valid mask of eq. (43)."""
+        xi, alpha = self._params[4:]
+        r2 = p[:, 0] ** 2 + p[:, 1] ** 2
+        d1 = np.sqrt(r2 + p[:, 2] ** 2)
+        w = xi * d1 + p[:, 2]
+        d2 = np.sqrt(r2 + w * w)
+        den = alpha * d2 + (1.0 - alpha) * w
+        valid = (d1 > 0) & (p[:, 2] > -self.w2 * d1) & (den > 0)
+        return d1, w, d2, den, valid
+
+    def project(self, p_cam: np.ndarray) -> np.ndarray:
+        """Eq. (40): points (N, 3), metres -> pixels (N, 2); NaN outside the valid set."""
+        p = as_points(p_cam, 3, "p_cam")
+        _, _, _, den, valid = self._terms(p)
+        fx, fy, cx, cy = self._params[:4]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            m = p[:, :2] / np.where(valid, den, np.nan)[:, None]
+        return np.stack([fx * m[:, 0] + cx, fy * m[:, 1] + cy], axis=1)
+
+    def project_jacobians(self, p_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pixels (N, 2), dq/dp_cam (N, 2, 3), dq/dparams (N, 2, 6); NaN rows outside the valid set.
+
+        With D the denominator of eq. (40) and m = (x, y)/D: dm/dθ = (∂(x, y)/∂θ − m ∂D/∂θ)/D, where
+        ∇d1 = p/d1, ∇w = ξ ∇d1 + e_z, ∇d2 = ((x, y, 0) + w ∇w)/d2, ∇D = α ∇d2 + (1 − α) ∇w,
+        ∂D/∂ξ = (α w/d2 + 1 − α) d1 and ∂D/∂α = d2 − w.
+        """
+        p = as_points(p_cam, 3, "p_cam")
+        n = p.shape[0]
+        d1, w, d2, den, valid = self._terms(p)
+        fx, fy, cx, cy, xi, alpha = self._params
+        f = np.array([fx, fy])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            den = np.where(valid, den, np.nan)
+            m = p[:, :2] / den[:, None]  # as in project(), to the last bit
+            iden = 1.0 / den
+            g_d1 = p / d1[:, None]
+            g_w = xi * g_d1
+            g_w[:, 2] += 1.0
+            xy0 = np.concatenate([p[:, :2], np.zeros((n, 1))], axis=1)
+            g_d2 = (xy0 + w[:, None] * g_w) / d2[:, None]
+            g_D = alpha * g_d2 + (1.0 - alpha) * g_w
+            dm_dp = (np.eye(3)[None, :2, :] - m[:, :, None] * g_D[:, None, :]) * iden[:, None, None]
+            dD_dxi = (alpha * w / d2 + 1.0 - alpha) * d1
+            dD_dalpha = d2 - w
+        q = m * f + np.array([cx, cy])
+        dq_dp = f[None, :, None] * dm_dp
+        dq_dk = np.zeros((n, 2, 6))
+        dq_dk[:, 0, 0] = m[:, 0]
+        dq_dk[:, 1, 1] = m[:, 1]
+        dq_dk[:, 0, 2] = 1.0
+        dq_dk[:, 1, 3] = 1.0
+        fm_D = -f[None, :] * m * iden[:, None]  # dq/dD
+        dq_dk[:, :, 4] = fm_D * dD_dxi[:, None]
+        dq_dk[:, :, 5] = fm_D * dD_dalpha[:, None]
+        dq_dp[~valid] = np.nan
+        dq_dk[~valid] = np.nan
+        return q, dq_dp, dq_dk
+
+    def unproject(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Eqs. (46–51): pixels (N, 2) -> zero origins (N, 3), unit directions (N, 3); z < 0 past 90°.
+
+        Directions are NaN for pixels outside Θ of eq. (51) or whose ray leaves the valid set.
+        """
+        q = as_points(q, 2, "q")
+        fx, fy, cx, cy, xi, alpha = self._params
+        mx = (q[:, 0] - cx) / fx
+        my = (q[:, 1] - cy) / fy
+        r2 = mx * mx + my * my
+        with np.errstate(invalid="ignore", divide="ignore"):
+            s = 1.0 - (2.0 * alpha - 1.0) * r2
+            inside = s >= 0 if alpha > 0.5 else np.ones(r2.shape, dtype=bool)
+            mz = (1.0 - alpha * alpha * r2) / (alpha * np.sqrt(np.where(inside, s, np.nan)) + 1.0 - alpha)
+            mz2 = mz * mz
+            k = (mz * xi + np.sqrt(mz2 + (1.0 - xi * xi) * r2)) / (mz2 + r2)
+            d = np.stack([k * mx, k * my, k * mz - xi], axis=1)
+            d /= np.linalg.norm(d, axis=1, keepdims=True)
+            ok = inside & np.all(np.isfinite(d), axis=1) & (d[:, 2] > -self.w2)
+        d[~ok] = np.nan
+        return np.zeros((q.shape[0], 3)), d
