@@ -127,7 +127,7 @@ class ReplayCamera:
         try:
             return read_image(path)
         except ImageReadError as e:
-            raise CameraError(self.name, f"frame {e}") from None
+            raise CameraError(self.name, f"frame {path} cannot be read ({e})") from None
 
 
 def _pixel_format(img: np.ndarray) -> str:
