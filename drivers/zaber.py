@@ -7,10 +7,22 @@ drop stale replies after a retry; ``FL`` is the highest-priority warning flag (`
 ``F…`` are faults (the driver stops and raises), ``W…`` warnings (``WR``/``WH``: no reference
 position, the axis must be homed), ``N…`` notices (``NI``: a move was interrupted).
 
-Positions on the wire are integer microsteps; each plan axis has ``per_microstep`` (its unit per
-microstep: 0.047625e-3 mm for an X-LSM linear stage, 0.000234375 deg for an X-RSW rotary one).
-A move is complete when ``get pos`` replies IDLE at the target. Any timeout or protocol error
-sends ``stop`` to the devices involved, then raises.
+Units: positions on the wire are integer microsteps. Each plan axis has a ``unit`` from
+``rigcal.calib.units`` (``deg``/``rad`` rotary, ``mm``/``m``/``um`` linear) and ``per_microstep``
+(> 0) in the axis kind's *native* unit: millimetres per microstep for a linear axis (0.047625e-3
+for an X-LSM), degrees per microstep for a rotary one (0.000234375 for an X-RSW), whatever the
+plan's unit. The driver converts: ``position()`` and the soft limits are in the plan's unit.
+
+Soft limits: the plan's, those of the device spec (``zaber:PORT?min=0&max=10``, in the axis
+unit) and the device's own ``limit.min``/``limit.max`` (read on ``open()``) are intersected;
+``axes`` gives the effective limits after ``open()``, ``limit_sources()`` where each came from.
+
+A move is complete when ``get pos`` replies IDLE at the target; idle anywhere else is a fault.
+Any timeout or protocol error sends ``stop`` to the devices involved, then raises.
+
+Recovery: notices such as ``NI`` (left by our own ``stop``) are cleared on ``open()`` and before
+every move; a stall (``FS``) or another motion fault is cleared too, but the axis must then be
+homed before it moves again (``rigcal capture --resume SESSION --home``). Other faults refuse.
 """
 
 from __future__ import annotations
@@ -19,11 +31,20 @@ import math
 import re
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
-from .errors import DeviceDisconnectedError, DeviceError, DeviceTimeoutError, StageError
-from .protocols import Axis
+from rigcal.calib.units import axis_kind, check_unit, factor, native_unit
+
+from .errors import (
+    DeviceDisconnectedError,
+    DeviceError,
+    DeviceSpecError,
+    DeviceTimeoutError,
+    SoftLimitError,
+    StageError,
+)
+from .protocols import Axis, StageReference
 from .serial_link import split_query
 from .serial_stage import SerialStage
 
@@ -40,6 +61,13 @@ ZABER_FLAGS: dict[str, str] = {
     "NI": "movement interrupted", "ND": "stream discontinuity", "NU": "setting update pending",
     "NJ": "joystick calibrating", "NR": "value rounded", "NT": "value truncated",
 }  # fmt: skip
+
+#: faults a move leaves latched: cleared on open or before homing, but the axis must be homed
+#: again before it moves (its position is no longer trusted), and warnings that say the same
+REHOME_FLAGS: frozenset[str] = frozenset({"FS", "FT", "FE", "FP", "FB", "WS", "WL", "WM"})
+
+#: what the operator types to re-reference the axes of an interrupted capture
+RESUME_HOME = "rigcal capture --resume SESSION --home"
 
 #: rejection reasons in the data field of an RJ reply
 ZABER_REJECTIONS: dict[str, str] = {
@@ -74,24 +102,36 @@ class ZaberRejectedError(ZaberError):
         self.command, self.reason = command, reason
 
 
+def _fault_advice(flag: str) -> str:
+    """What the operator does about fault ``flag``, as commands, not driver methods."""
+    if flag in REHOME_FLAGS:
+        return (f"free the axis (obstruction, load, speed or acceleration too high), then run {RESUME_HOME}: "
+                "homing re-references the axis")
+    return f"clear the cause (the flag goes with it, or power-cycle the device), then run {RESUME_HOME}"
+
+
 class ZaberFaultError(ZaberError):
     """A fault flag (F…) is active on an axis; motion was stopped."""
 
     def __init__(self, device: str, where: str, flag: str) -> None:
         super().__init__(
-            device,
-            f"fault {flag} ({ZABER_FLAGS.get(flag, 'unknown flag')}) on {where}; motion stopped. Clear the "
-            "cause, then 'warnings clear' (ZaberStage.clear_warnings()) and home the axis",
+            device, f"fault {flag} ({ZABER_FLAGS.get(flag, 'unknown flag')}) on {where}; motion stopped. "
+            + _fault_advice(flag),
         )
         self.flag = flag
 
 
 class ZaberNotHomedError(ZaberError):
-    """The axis has no reference position (WR/WH); ``home()`` it before moving."""
+    """The axis has no trusted reference position (WR/WH at power-up, or after a stall); it must
+    be homed before it moves."""
 
 
 class ZaberInterruptedError(ZaberError):
     """A move ended early (NI): stopped by a command or another client, not by this driver."""
+
+
+class ZaberPositionError(ZaberError):
+    """A move ended idle at a position other than the commanded one (and was not interrupted)."""
 
 
 class ZaberStoppedError(ZaberError):
@@ -140,8 +180,10 @@ def parse_reply(line: str) -> ZaberReply | None:
 
 @dataclass(frozen=True)
 class ZaberAxis:
-    """A plan axis on a Zaber device: ``address`` 1–99, ``axis`` 1–9, ``per_microstep`` (> 0) in
-    ``unit`` per microstep; soft limits ``min``/``max`` in ``unit``."""
+    """A plan axis on a Zaber device: ``address`` 1–99, ``axis`` 1–9; ``unit`` from
+    ``rigcal.calib.units`` (UnitError otherwise); soft limits ``min``/``max`` in ``unit``;
+    ``per_microstep`` (> 0) in the *native* unit of the axis kind: mm per microstep for a linear
+    axis, deg per microstep for a rotary one, whatever ``unit`` is."""
 
     name: str
     address: int
@@ -151,14 +193,31 @@ class ZaberAxis:
     max: float
     per_microstep: float
 
+    def __post_init__(self) -> None:
+        check_unit(self.unit)
+
     def as_axis(self) -> Axis:
         return Axis(self.name, self.unit, self.min, self.max)
 
+    @property
+    def unit_per_microstep(self) -> float:
+        """One microstep in ``unit`` (``per_microstep`` converted from the native unit)."""
+        return self.per_microstep / factor(self.unit, native_unit(self.unit))
+
+    def value(self, steps: int) -> float:
+        """``steps`` microsteps in ``unit``."""
+        return steps * self.unit_per_microstep
+
     def steps(self, value: float) -> int:
-        """Microsteps for ``value``, rounded but never past the soft limits."""
-        lo = math.ceil(self.min / self.per_microstep - 1e-9)
-        hi = math.floor(self.max / self.per_microstep + 1e-9)
-        return int(min(max(round(value / self.per_microstep), lo), hi))
+        """Microsteps for ``value`` (in ``unit``), rounded but never past the soft limits."""
+        per = self.unit_per_microstep
+        lo = math.ceil(self.min / per - 1e-9)
+        hi = math.floor(self.max / per + 1e-9)
+        return int(min(max(round(value / per), lo), hi))
+
+
+#: native units per microstep when an axis does not say (X-RSW rotary, X-LSM linear)
+DEFAULT_PER_MICROSTEP = {"rotary": 0.000234375, "linear": 0.047625e-3}
 
 
 def _axis_map(axes: Mapping[str, Any] | None) -> dict[str, ZaberAxis]:
@@ -171,22 +230,50 @@ def _axis_map(axes: Mapping[str, Any] | None) -> dict[str, ZaberAxis]:
             ax = spec
         else:
             d = dict(spec if isinstance(spec, Mapping) else vars(spec))
-            per = float(d.get("per_microstep", 0.000234375 if d.get("unit") == "deg" else 0.047625e-3))
-            ax = ZaberAxis(name, int(d.get("address", 1)), int(d.get("axis", 1)), str(d.get("unit", "mm")),
-                           float(d.get("min", -math.inf)), float(d.get("max", math.inf)), per)
+            unit = check_unit(str(d.get("unit", "mm")))
+            try:
+                per = float(d.get("per_microstep", DEFAULT_PER_MICROSTEP[axis_kind(unit)]))
+                ax = ZaberAxis(str(name), int(d.get("address", 1)), int(d.get("axis", 1)), unit,
+                               float(d.get("min", -math.inf)), float(d.get("max", math.inf)), per)
+            except (TypeError, ValueError, OverflowError) as e:
+                raise DeviceSpecError(f"zaber axis {name!r}: address, axis, min, max and per_microstep must be "
+                                      f"numbers ({e})") from None
         if not (1 <= ax.address <= 99 and 1 <= ax.axis <= 9):
-            raise StageError("zaber", f"axis {name!r}: address must be 1–99 and axis 1–9, got {ax}")
-        if not (ax.per_microstep > 0 and math.isfinite(ax.min) and math.isfinite(ax.max) and ax.min <= ax.max):
-            raise StageError("zaber", f"axis {name!r}: need per_microstep > 0 and finite min <= max, got {ax}")
-        out[name] = ax
+            raise DeviceSpecError(f"zaber axis {name!r}: address must be 1–99 and axis 1–9, got {ax}")
+        if not (ax.per_microstep > 0 and math.isfinite(ax.per_microstep) and math.isfinite(ax.min)
+                and math.isfinite(ax.max) and ax.min <= ax.max):
+            raise DeviceSpecError(
+                f"zaber axis {name!r}: need 0 < per_microstep < inf and finite min <= max, got {ax}")
+        out[str(name)] = ax
     return out
+
+
+def _describe(lo: float, hi: float, unit: str) -> str:
+    return f"[{lo:g}, {hi:g}] {unit}"
+
+
+def _intersect(device: str, ax: ZaberAxis, lo: float, hi: float, source: str) -> ZaberAxis:
+    """``ax`` with its limits narrowed to [lo, hi]; SoftLimitError when nothing is left."""
+    new_lo, new_hi = max(ax.min, lo), min(ax.max, hi)
+    if not new_lo <= new_hi:
+        raise SoftLimitError(
+            device, f"axis {ax.name}: the limits {_describe(ax.min, ax.max, ax.unit)} and the {source} limits "
+            f"{_describe(lo, hi, ax.unit)} do not overlap; correct the plan's stage axes or the device spec",
+        )
+    return replace(ax, min=new_lo, max=new_hi)
 
 
 class ZaberStage(SerialStage):
     """Zaber devices on one port as a ``Stage``. ``where``: port path, ``socket://`` URL or USB
     serial number. ``timeout_s`` per reply, ``retries`` re-sends before giving up (every command
     the driver sends is idempotent: absolute moves and reads), ``require_home``: refuse to move
-    an axis without a reference position."""
+    an axis without a reference position.
+
+    ``axes``: the axes with their limits, which came from ``limits_from`` (``"plan"``, ``"spec"``,
+    ``"default"``); ``spec_limits``: axis -> (min, max) in the axis unit from the device spec,
+    intersected with them; ``device_limits``: also read the devices' ``limit.min``/``limit.max``
+    on ``open()`` and intersect them.
+    """
 
     _stopped_error = ZaberStoppedError
 
@@ -196,6 +283,9 @@ class ZaberStage(SerialStage):
         *,
         device: str | None = None,
         axes: Mapping[str, Any] | None = None,
+        limits_from: str = "plan",
+        spec_limits: Mapping[str, tuple[float, float]] | None = None,
+        device_limits: bool = True,
         baudrate: int = 115200,
         timeout_s: float = 0.5,
         retries: int = 2,
@@ -208,62 +298,121 @@ class ZaberStage(SerialStage):
         require_home: bool = True,
         checksums: bool = False,
     ) -> None:
+        device = device or f"zaber:{where}"
         self._map = _axis_map(axes)
+        self._sources: dict[str, list[str]] = {
+            n: [f"{limits_from} {_describe(a.min, a.max, a.unit)}"] for n, a in self._map.items()}
+        for name, (lo, hi) in (spec_limits or {}).items():
+            if name not in self._map:
+                raise DeviceSpecError(f"{device}: limits for axis {name!r}, but the axes are {', '.join(self._map)}")
+            self._map[name] = _intersect(device, self._map[name], float(lo), float(hi), "device spec")
+            self._sources[name].append(f"spec {_describe(float(lo), float(hi), self._map[name].unit)}")
+        self._configured = dict(self._map)  # before the devices' own limits are known
+        self._configured_sources = {n: list(v) for n, v in self._sources.items()}
         super().__init__(
-            where, device or f"zaber:{where}", {n: a.as_axis() for n, a in self._map.items()},
+            where, device, {n: a.as_axis() for n, a in self._map.items()},
             baudrate=baudrate, timeout_s=timeout_s, poll_interval_s=poll_interval_s,
             move_timeout_s=move_timeout_s, home_timeout_s=home_timeout_s, open_retries=open_retries,
             retry_interval_s=retry_interval_s, reconnect_timeout_s=reconnect_timeout_s,
         )
+        self.device_limits = device_limits
         self.retries = retries
         self.require_home = require_home
         self.checksums = checksums
         self.flags: dict[str, set[str]] = {n: set() for n in self._map}  # flags seen per axis
+        self.cleared: dict[str, list[str]] = {n: [] for n in self._map}  # flags this driver cleared
         self.stale_replies = 0
         self._mid = 0
+        self._must_home: dict[str, str] = {}  # axis -> the flag that made its position untrusted
 
     # -- extras ----------------------------------------------------------------------------------
+    def limit_sources(self) -> dict[str, list[str]]:
+        """Axis -> where its limits came from, one ``"source [min, max] unit"`` per source
+        (``plan``/``spec``/``default``, ``spec``, ``device limit.min/limit.max``); ``axes`` holds
+        their intersection."""
+        return {n: list(v) for n, v in self._sources.items()}
+
     def warnings(self, name: str) -> list[str]:
         """The flags active on axis ``name`` (``warnings`` command)."""
         with self._operation():
-            r = self._request(self._map[name], "warnings")
-            return r.data.split()[1:]
+            return self._warnings(self._map[name])
 
     def clear_warnings(self, name: str) -> list[str]:
         """``warnings clear`` on axis ``name``; returns the flags that were active."""
         with self._operation():
-            r = self._request(self._map[name], "warnings clear")
+            flags = self._warnings(self._map[name], clear=True)
             self.flags[name].clear()
-            return r.data.split()[1:]
+            return flags
+
+    def reference(self) -> StageReference:
+        """Device id, serial number and firmware of every device in use (``get deviceid``,
+        ``get system.serial``, ``get version``); homed when no axis has ``WR``/``WH`` (nor an
+        untrusted position after a stall); the position in the axis units; no work offset."""
+        with self._operation():
+            self._ready()
+            ids = []
+            for address in sorted({a.address for a in self._map.values()}):
+                words = [f"{label} {self._device_setting(address, setting)}"
+                         for label, setting in (("id", "deviceid"), ("serial", "system.serial"),
+                                                ("firmware", "version"))]
+                ids.append(f"zaber device {address} " + " ".join(words))
+            homed = True
+            for n, ax in self._map.items():
+                flags = self._warnings(ax)
+                self.flags[n] |= set(flags)
+                if "WR" in flags or "WH" in flags or n in self._must_home:
+                    homed = False
+            return StageReference("; ".join(ids), homed, self._read_position(), {n: 0.0 for n in self._map})
 
     # -- SerialStage protocol --------------------------------------------------------------------
     def _connect(self) -> None:
-        """Drop what the devices sent before; raise ZaberFaultError when an axis has a fault flag."""
+        """Drop what the devices sent before; clear the notices a stop left behind (NI); note the
+        axes a stall left untrusted (FS stays latched until they are homed, also across processes);
+        raise ZaberFaultError for any other fault; read the devices' own limits."""
         self.link.drain(quiet_s=0.02, max_s=0.2)
         for n, ax in self._map.items():
-            flags = self._request(ax, "warnings").data.split()[1:]
-            self.flags[n] |= set(flags)
+            flags = self._warnings(ax)
+            self.flags[n] = set(flags)
+            where = f"device {ax.address} axis {ax.axis} ({n})"
             for f in flags:
-                if f.startswith("F"):
-                    raise ZaberFaultError(self.device, f"device {ax.address} axis {ax.axis} ({n})", f)
+                if f.startswith("F") and f not in REHOME_FLAGS:
+                    raise ZaberFaultError(self.device, where, f)
+            self._clear_left_over(n, flags, rehome=False)
+        self._read_device_limits()
 
     def _home(self) -> None:
+        for n, ax in self._map.items():
+            flags = self._warnings(ax)
+            for f in flags:
+                if f.startswith("F") and f not in REHOME_FLAGS:
+                    raise ZaberFaultError(self.device, f"device {ax.address} axis {ax.axis} ({n})", f)
+            self._clear_left_over(n, flags, rehome=True)
         for ax in self._map.values():
             self._request(ax, "home")
         self._wait(list(self._map), None, self.home_timeout_s, "home")
         for n in self._map:
             self.flags[n] -= {"WR", "WH"}
+            self._must_home.pop(n, None)
 
     def _move(self, targets: Mapping[str, float]) -> None:
         goal = {n: self._map[n].steps(float(v)) for n, v in targets.items()}
         for n in goal:
-            self._check_flags(n, self._request(self._map[n], ""), moving=False)
+            if n in self._must_home and (self.require_home or self._must_home[n].startswith("F")):
+                flag = self._must_home[n]
+                raise ZaberNotHomedError(
+                    self.device, f"axis {n} reported {flag} ({ZABER_FLAGS.get(flag, 'unknown flag')}): its position "
+                    f"is no longer trusted; run {RESUME_HOME} (homing re-references the axis)",
+                )
+            r = self._request(self._map[n], "")
+            self._check_flags(n, r, moving=False)
+            if r.flag.startswith("N"):  # left by an earlier stop or interruption, already reported
+                self._clear_left_over(n, self._warnings(self._map[n]), rehome=False)
         for n, steps in goal.items():
             self._request(self._map[n], f"move abs {steps}")
-        self._wait(list(goal), goal, self.move_timeout_s, f"move to {targets}")
+        self._wait(list(goal), goal, self.move_timeout_s, f"move to {dict(targets)}")
 
     def _read_position(self) -> dict[str, float]:
-        return {n: self._pos_steps(ax)[0] * ax.per_microstep for n, ax in self._map.items()}
+        return {n: ax.value(self._pos_steps(ax)[0]) for n, ax in self._map.items()}
 
     def _send_stop(self) -> None:
         """``stop`` to every device in use; the replies are left to the thread owning the port."""
@@ -289,8 +438,13 @@ class ZaberStage(SerialStage):
 
     def _request(self, ax: ZaberAxis, command: str) -> ZaberReply:
         """Send ``command`` to ``ax``, re-sending on silence; RJ raises ZaberRejectedError."""
+        return self._ask(ax.address, ax.axis, command)
+
+    def _ask(self, address: int, axis: int, command: str) -> ZaberReply:
+        """Send ``command`` to device ``address`` axis ``axis`` (0: the device), re-sending on
+        silence; RJ raises ZaberRejectedError."""
         for _attempt in range(self.retries + 1):
-            mid = self._send(ax.address, ax.axis, command)
+            mid = self._send(address, axis, command)
             deadline = time.monotonic() + self.timeout_s
             while True:
                 line = self.link.readline(max(0.0, deadline - time.monotonic()))
@@ -309,17 +463,61 @@ class ZaberStage(SerialStage):
                         self.device, f"unexpected {line!r} waiting for the reply to {command!r}; is the "
                         "baud rate right and is this a Zaber device in ASCII mode?"
                     )
-                if r.mid != mid or r.address != ax.address:
+                if r.mid != mid or r.address != address:
                     self.stale_replies += 1
                     continue
                 if not r.ok:
-                    raise ZaberRejectedError(self.device, f"/{ax.address} {ax.axis} {command}", r.data)
+                    raise ZaberRejectedError(self.device, f"/{address} {axis} {command}", r.data)
                 return r
         self._halt()
         raise ZaberTimeoutError(
-            self.device, f"no reply to {command!r} from device {ax.address} axis {ax.axis} after "
+            self.device, f"no reply to {command!r} from device {address} axis {axis} after "
             f"{self.retries + 1} attempt(s) of {self.timeout_s:g} s; stop sent",
         )
+
+    def _warnings(self, ax: ZaberAxis, clear: bool = False) -> list[str]:
+        """The flags active on ``ax`` (``warnings``, or ``warnings clear`` which also clears them)."""
+        return self._request(ax, "warnings clear" if clear else "warnings").data.split()[1:]
+
+    def _clear_left_over(self, name: str, flags: list[str], rehome: bool) -> None:
+        """``warnings clear`` when ``flags`` holds notices (NI after a stop), so that the next
+        move's flags are its own. A latched motion fault (FS after a stall) leaves the axis to be
+        homed before it moves; it is cleared only when ``rehome`` (just before homing), so that it
+        is still there for the next process until then. WR/WH stay until the axis is homed."""
+        latched = [f for f in flags if f in REHOME_FLAGS]
+        for f in latched:
+            self._must_home.setdefault(name, f)
+        if latched and not rehome:
+            return  # clearing the notices would clear the stall with them
+        if not latched and not any(f.startswith("N") for f in flags):
+            return
+        self._warnings(self._map[name], clear=True)
+        self.cleared[name] += [f for f in flags if f not in ("WR", "WH")]
+        self.flags[name] &= {"WR", "WH"}
+
+    def _device_setting(self, address: int, setting: str) -> str:
+        """``get SETTING`` of a whole device; "?" when the device does not know the setting."""
+        try:
+            return self._ask(address, 0, f"get {setting}").data.strip() or "?"
+        except ZaberRejectedError:
+            return "?"
+
+    def _read_device_limits(self) -> None:
+        """Intersect the configured limits with each axis' ``limit.min``/``limit.max`` (microsteps)."""
+        self._map = dict(self._configured)
+        self._sources = {n: list(v) for n, v in self._configured_sources.items()}
+        if self.device_limits:
+            for n, ax in self._configured.items():
+                try:
+                    lo, hi = (int(self._request(ax, f"get {s}").data.split()[0]) for s in ("limit.min", "limit.max"))
+                except ZaberRejectedError:
+                    continue  # a device without these settings: the configured limits stand
+                except (ValueError, IndexError) as e:
+                    raise ZaberProtocolError(self.device, f"axis {n}: limit.min/limit.max are not numbers ({e})") from e
+                vlo, vhi = ax.value(lo), ax.value(hi)
+                self._map[n] = _intersect(self.device, ax, vlo, vhi, "device's limit.min/limit.max")
+                self._sources[n].append(f"device limit.min/limit.max {_describe(vlo, vhi, ax.unit)}")
+        self._axes = {n: a.as_axis() for n, a in self._map.items()}
 
     def _pos_steps(self, ax: ZaberAxis) -> tuple[int, ZaberReply]:
         with self._timed_poll():
@@ -338,11 +536,13 @@ class ZaberStage(SerialStage):
         where = f"device {ax.address} axis {ax.axis} ({name})"
         if r.flag.startswith("F"):
             self._halt()
+            if r.flag in REHOME_FLAGS:
+                self._must_home.setdefault(name, r.flag)
             raise ZaberFaultError(self.device, where, r.flag)
         if not moving and self.require_home and r.flag in ("WR", "WH"):
             raise ZaberNotHomedError(
-                self.device, f"{where} has no reference position ({r.flag}: {ZABER_FLAGS[r.flag]}); home() it "
-                "before moving, or open with require_home=False",
+                self.device, f"{where} has no reference position ({r.flag}: {ZABER_FLAGS[r.flag]}); home it "
+                f"first: rigcal capture … --home (or {RESUME_HOME})",
             )
 
     def _wait(self, names: list[str], goal: dict[str, int] | None, timeout_s: float, what: str) -> None:
@@ -350,17 +550,26 @@ class ZaberStage(SerialStage):
 
         def done() -> bool:
             for n in list(pending):
-                steps, r = self._pos_steps(self._map[n])
+                ax = self._map[n]
+                steps, r = self._pos_steps(ax)
                 self._check_flags(n, r, moving=True)
                 if r.busy:
+                    continue
+                if goal is not None and steps == goal[n]:
+                    pending.remove(n)  # the reported position is the commanded one
                     continue
                 if r.flag == "NI":
                     self.clear_warnings(n)
                     raise ZaberInterruptedError(
-                        self.device, f"{what} was interrupted (NI) on axis {n} at {steps} microsteps"
+                        self.device, f"{what} was interrupted (NI) on axis {n} at {steps} microsteps "
+                        f"({ax.value(steps):g} {ax.unit}); run the capture again with --resume"
                     )
-                if goal is not None and steps != goal[n]:
-                    raise ZaberError(self.device, f"{what}: axis {n} idle at {steps} microsteps, not {goal[n]}")
+                if goal is not None:
+                    raise ZaberPositionError(
+                        self.device, f"{what}: axis {n} stopped at {steps} microsteps ({ax.value(steps):g} "
+                        f"{ax.unit}), not the commanded {goal[n]} ({ax.value(goal[n]):g} {ax.unit}); check for "
+                        f"an obstruction or a limit sensor, then run {RESUME_HOME}",
+                    )
                 pending.remove(n)
             return not pending
 
@@ -378,26 +587,75 @@ _SPEC_OPTIONS: dict[str, type] = {
     "axis": str, "address": int, "axis_number": int, "unit": str, "min": float, "max": float,
     "per_microstep": float, "baudrate": int, "timeout_s": float, "retries": int, "poll_interval_s": float,
     "move_timeout_s": float, "home_timeout_s": float, "open_retries": int, "retry_interval_s": float,
-    "reconnect_timeout_s": float, "require_home": bool, "checksums": bool,
+    "reconnect_timeout_s": float, "require_home": bool, "checksums": bool, "device_limits": bool,
 }
 _AXIS_KEYS = ("axis", "address", "axis_number", "unit", "min", "max", "per_microstep")
+
+
+def _merge_spec_axis(spec: str, axes: Mapping[str, Any], given: dict[str, Any]) -> tuple[dict[str, Any], dict]:
+    """The plan's ``axes`` with what the spec says of one of them (``given``: its axis keys).
+
+    Returns (axes, spec_limits). ``min``/``max`` become limits intersected with the plan's; the
+    other keys fill in what the plan leaves out and must agree with what it says."""
+    name = given.pop("axis", None)
+    if not given:
+        return dict(axes), {}
+    if name is None:
+        if len(axes) != 1:
+            raise DeviceSpecError(f"{spec!r}: the plan has axes {', '.join(axes)}; say which one the spec's "
+                                  "options are for with axis=NAME")
+        name = next(iter(axes))
+    if name not in axes:
+        raise DeviceSpecError(f"{spec!r}: axis={name} is not one of the plan's axes {', '.join(axes)}")
+    out = dict(axes)
+    a = out[name]
+    d = {k: v for k, v in vars(a).items() if k != "name"} if isinstance(a, ZaberAxis) else dict(a)
+    if "axis_number" in given:
+        given["axis"] = given.pop("axis_number")
+    limits = {k: float(given.pop(k)) for k in ("min", "max") if k in given}
+    for k, v in given.items():
+        if k in d and d[k] is not None and str(d[k]) != str(v) and not _same_number(d[k], v):
+            raise DeviceSpecError(f"{spec!r}: {k}={v} disagrees with the plan's axis {name} ({k}: {d[k]}); "
+                                  "give it in one place")
+        d[k] = v
+    out[name] = d
+    spec_limits = {name: (limits.get("min", -math.inf), limits.get("max", math.inf))} if limits else {}
+    return out, spec_limits
+
+
+def _same_number(a: Any, b: Any) -> bool:
+    try:
+        return float(a) == float(b)
+    except (TypeError, ValueError):
+        return False
 
 
 def open_zaber_stage(where: str, **options: Any) -> ZaberStage:
     """Factory for ``zaber:WHERE[?key=value&…]`` specs (see ``drivers/specs.py``).
 
-    One axis can be described in the spec: ``zaber:/dev/ttyUSB1?axis=X&unit=mm&min=0&max=25&per_microstep=0.000047625``;
+    One axis can be described in the spec: ``zaber:/dev/ttyUSB1?axis=X&unit=mm&min=0&max=25&per_microstep=0.000047625``
+    (``per_microstep`` in mm for a linear axis, deg for a rotary one; ``min``/``max`` in ``unit``);
     the default is a rotary stage ``A`` in degrees on device 1 axis 1 (X-RSW: 0.000234375 deg per
-    microstep, soft limits ±360), so that a turntable plan runs unchanged; ``axes=`` for several."""
+    microstep, soft limits ±360), so that a turntable plan runs unchanged; ``axes=`` (a plan's
+    axes) for several. With ``axes=``, the spec's ``min``/``max`` narrow the named axis (``axis=``,
+    or the only one) and its other keys fill in what the plan leaves out."""
     spec = f"zaber:{where}"
     port, opts = split_query(spec, where, _SPEC_OPTIONS)
     opts.update(options)
     axis = {k: opts.pop(k) for k in _AXIS_KEYS if k in opts}
-    if "axes" not in opts:
-        name = str(axis.pop("axis", "A"))
-        base = ({"unit": "deg", "min": -360.0, "max": 360.0, "per_microstep": 0.000234375} if name == "A"
-                else {"unit": "mm", "min": 0.0, "max": 25.0, "per_microstep": 0.047625e-3})
-        if "axis_number" in axis:
-            axis["axis"] = axis.pop("axis_number")
-        opts["axes"] = {name: {**base, "address": 1, **axis}}
-    return ZaberStage(port, device=spec, **opts)
+    if opts.get("axes"):
+        opts["axes"], spec_limits = _merge_spec_axis(spec, opts["axes"], axis)
+        return ZaberStage(port, device=spec, spec_limits=spec_limits, **opts)
+    opts.pop("axes", None)
+    name = str(axis.pop("axis", "A"))
+    kind = axis_kind(check_unit(str(axis.get("unit", "deg" if name == "A" else "mm"))))
+    base = ({"unit": "deg", "min": -360.0, "max": 360.0} if kind == "rotary"
+            else {"unit": "mm", "min": 0.0, "max": 25.0})
+    if "unit" in axis and axis["unit"] != base["unit"] and not ("min" in axis and "max" in axis):
+        u = str(axis["unit"])  # the default range, in the unit asked for
+        base = {"unit": u, "min": base["min"] * factor(base["unit"], u), "max": base["max"] * factor(base["unit"], u)}
+    if "axis_number" in axis:
+        axis["axis"] = axis.pop("axis_number")
+    source = "spec" if "min" in axis or "max" in axis else "default"
+    opts["axes"] = {name: {**base, "per_microstep": DEFAULT_PER_MICROSTEP[kind], "address": 1, **axis}}
+    return ZaberStage(port, device=spec, limits_from=source, **opts)

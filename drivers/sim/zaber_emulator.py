@@ -4,10 +4,13 @@ Messages (Zaber ASCII protocol manual): commands ``/d a [id] command [data][:cc]
 ``@dd a [id] OK|RJ IDLE|BUSY FL data[:cc]`` where FL is the highest-priority warning flag (``--``
 for none), and ``cc`` the optional LRC checksum. Modelled commands: empty (status), ``get pos``,
 ``move abs N``, ``move rel N``, ``home``, ``stop``, ``estop``, ``warnings``, ``warnings clear``,
-``get``/``set`` of ``maxspeed``, ``accel``, ``limit.min``, ``limit.max``. Rejections: BADCOMMAND,
-BADDATA, BADAXIS. Warning flags: ``WR`` (no reference position: set at power-up until homed), ``NI``
-(a move was interrupted by stop or by another move), ``FZ`` (peripheral inactive) and any other
-flag injected with ``set_flag``.
+``get``/``set`` of ``maxspeed``, ``accel``, ``limit.min``, ``limit.max``; ``get`` of the device
+settings ``deviceid``, ``system.serial`` and ``version`` (axis 0 only). Rejections: BADCOMMAND,
+BADDATA, BADAXIS, DEVICEONLY. Warning flags: ``WR`` (no reference position: set at power-up until
+homed), ``NI`` (a move was interrupted by stop or by another move), ``FS`` (a stall, ``stall``: the
+axis stops where it is and refuses to move until ``warnings clear``), ``FZ`` (peripheral inactive)
+and any other flag injected with ``set_flag``. ``shortfall`` on an axis makes its moves end that
+many microsteps short of the target with no flag (a slipping drive).
 
 Positions are in microsteps; speeds as in the devices' ``maxspeed`` (microsteps/s × 1.6384) and
 ``accel`` (microsteps/s² × 1.6384 / 10). Timing is emulated with ``speedup``.
@@ -48,6 +51,7 @@ class ZaberAxisState:
     seg: _Segment | None = None
     target: float = 0.0
     homing: bool = False
+    shortfall: int = 0  # microsteps every move ends short of its target (0: exact)
 
 
 class ZaberEmulator:
@@ -62,6 +66,9 @@ class ZaberEmulator:
         limit_min: int = 0,
         homed: bool = False,
         home_s: float = 1.0,
+        device_id: int = 30222,
+        serials: tuple[int, ...] | None = None,
+        version: str = "7.38",
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.lock = threading.RLock()
@@ -75,6 +82,10 @@ class ZaberEmulator:
         self.commands: list[str] = []  # every command line received
         self.checksum_errors = 0
         self._axes_per_device = axes_per_device
+        #: device settings that survive a power cycle: number -> (deviceid, system.serial, version)
+        self.identity: dict[int, tuple[int, int, str]] = {
+            d: (device_id, (serials or tuple(range(51001, 51001 + len(axes_per_device))))[d - 1], version)
+            for d in range(1, len(axes_per_device) + 1)}
         self._power_on()
 
     def _power_on(self) -> None:
@@ -95,8 +106,16 @@ class ZaberEmulator:
     def on_open(self) -> None:
         """Zaber controllers do not reset when the port opens."""
 
-    def power_cycle(self) -> None:
-        self._power_on()
+    def power_cycle(self, homed: bool = False) -> None:
+        """Power off and on: every position becomes 0 and, unless ``homed`` (a device with an
+        absolute encoder), ``WR`` is raised; settings (speeds, limits, identity) are kept, as the
+        devices keep them in non-volatile memory."""
+        with self.lock:
+            for st in self.axes.values():
+                st.pos, st.target, st.seg, st.homing = 0.0, 0.0, None, False
+                st.flags = set() if homed else {"WR"}
+            self._rx = bytearray()
+            self._out = bytearray()
 
     def take_output(self) -> bytes:
         out, self._out = bytes(self._out), bytearray()
@@ -122,6 +141,17 @@ class ZaberEmulator:
         with self.lock:
             self.axes[(device, axis)].flags.add(flag)
 
+    def stall(self, device: int, axis: int) -> None:
+        """The axis stalls: it stops where it is (a whole microstep) and raises ``FS``, which holds
+        until ``warnings clear``; moves are refused meanwhile."""
+        with self.lock:
+            st = self.axes[(device, axis)]
+            self._advance(st, self.now())
+            if st.seg is not None:
+                st.pos = float(round(st.seg.pos(self.now())[0]))
+                st.target, st.seg, st.homing = st.pos, None, False
+            st.flags.add("FS")
+
     # -- internals -------------------------------------------------------------------------------
     def _advance(self, st: ZaberAxisState, t: float) -> None:
         if st.seg is None:
@@ -142,6 +172,8 @@ class ZaberEmulator:
         if st.seg is not None:
             st.flags.add("NI")  # a new move interrupts the current one
         v0 = 0.0
+        if st.shortfall and abs(target - st.pos) > st.shortfall:
+            target -= st.shortfall if target > st.pos else -st.shortfall
         d = abs(target - st.pos)
         st.target = target
         if d < 0.5:
@@ -151,6 +183,9 @@ class ZaberEmulator:
         u = np.array([1.0 if target > st.pos else -1.0])
         st.seg = _Segment(np.array([st.pos]), u, d, v0, st.maxspeed / _SPEED_UNIT,
                           st.accel * 10 / _SPEED_UNIT, t)
+
+    def _device_of(self, sts: list[ZaberAxisState]) -> int:
+        return next(d for (d, _), st in self.axes.items() if st is sts[0])
 
     def _flag(self, sts: list[ZaberAxisState]) -> str:
         active = set().union(*(s.flags for s in sts)) if sts else set()
@@ -248,6 +283,12 @@ class ZaberEmulator:
             return True, "0"
         if re.fullmatch(r"move (abs|rel).*", cmd):
             return False, "BADDATA"
+        m = re.fullmatch(r"get (deviceid|system\.serial|version)", cmd)
+        if m:
+            if axis != 0:
+                return False, "DEVICEONLY"
+            device_id, serial, version = self.identity[self._device_of(sts)]
+            return True, {"deviceid": str(device_id), "system.serial": str(serial), "version": version}[m.group(1)]
         m = re.fullmatch(r"(get|set) (pos|maxspeed|accel|limit\.min|limit\.max)(?: (-?\d+))?", cmd)
         if m:
             attr = {"pos": "pos", "maxspeed": "maxspeed", "accel": "accel", "limit.min": "limit_min",

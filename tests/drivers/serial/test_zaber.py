@@ -2,20 +2,24 @@
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
 import pytest
 
+from rigcal.calib.units import UnitError
 from rigcal.drivers.errors import DeviceDisconnectedError, SoftLimitError
 from rigcal.drivers.protocols import Stage
 from rigcal.drivers.sim.pty_server import TcpServer
 from rigcal.drivers.sim.zaber_emulator import ZaberEmulator
 from rigcal.drivers.specs import open_stage
 from rigcal.drivers.zaber import (
+    ZaberAxis,
     ZaberFaultError,
     ZaberInterruptedError,
     ZaberNotHomedError,
+    ZaberPositionError,
     ZaberProtocolError,
     ZaberRejectedError,
     ZaberStage,
@@ -111,9 +115,9 @@ def test_soft_limits_before_anything_is_written(stage):
 
 
 def test_rejection_names_the_reason(chain, zaber_emu, zaber_opts):
-    zaber_emu.axes[(1, 1)].limit_max = 100_000  # the device's own range is shorter than the plan's
     st = ZaberStage(chain.path, axes=AXES, **zaber_opts)
     st.open()
+    zaber_emu.axes[(1, 1)].limit_max = 100_000  # the device's range shrinks after open() read it
     try:
         with pytest.raises(ZaberRejectedError) as e:
             st.move_to(X=10.0)
@@ -243,3 +247,180 @@ def test_socket_url(zaber_emu, zaber_opts):
             assert st.position()["X"] == pytest.approx(round(0.5 / UM) * UM)
         finally:
             st.close()
+
+
+# -- units: converted, not labelled ----------------------------------------------------------------
+DEG = 0.000234375  # deg per microstep of an X-RSW rotary stage
+
+
+def test_plan_units_are_converted_to_microsteps(serve, zaber_opts):
+    emu = ZaberEmulator((2,), speedup=SPEEDUP, homed=True)
+    srv = serve(emu)
+    axes = {"X": {"address": 1, "axis": 1, "unit": "m", "min": 0.0, "max": 0.040, "per_microstep": UM},
+            "R": {"address": 1, "axis": 2, "unit": "rad", "min": 0.0, "max": 3.0, "per_microstep": DEG}}
+    st = ZaberStage(srv.path, axes=axes, **zaber_opts)
+    st.open()
+    try:
+        st.move_to(X=0.010, R=math.pi / 6)
+        assert emu.axes[(1, 1)].pos == round(10.0 / UM) == 209974  # 10 mm, not 10 µm
+        assert emu.axes[(1, 2)].pos == 128000  # 30 deg
+        assert st.axes["X"].unit == "m" and st.axes["X"].max == 0.040
+        pos = st.position()
+        assert pos["X"] == pytest.approx(0.010, abs=UM / 2 * 1e-3)
+        assert pos["R"] == pytest.approx(math.pi / 6, abs=1e-12)
+        with pytest.raises(SoftLimitError, match="0.05 m"):
+            st.move_to(X=0.050)  # 50 mm: beyond 40 mm, although 50 < 40 000 µm-steps of the plan's unit
+    finally:
+        st.close()
+
+
+def test_a_unit_outside_the_closed_set_is_refused():
+    with pytest.raises(UnitError, match="furlong"):
+        ZaberStage("/dev/null", axes={"X": {"unit": "furlong", "min": 0, "max": 1}})
+    with pytest.raises(UnitError, match="furlong"):
+        open_stage("zaber:/dev/ttyUSB1?axis=X&unit=furlong")
+    with pytest.raises(UnitError):
+        ZaberAxis("X", 1, 1, "inch", 0.0, 1.0, UM)
+
+
+# -- limits: plan, spec and device intersected -----------------------------------------------------
+def test_the_devices_own_limits_are_read_on_open_and_intersected(chain, zaber_emu, zaber_opts):
+    zaber_emu.axes[(1, 1)].limit_min = 20_000
+    zaber_emu.axes[(1, 1)].limit_max = 500_000
+    st = open_stage(f"zaber:{chain.path}?max=30", axes=AXES, **zaber_opts)
+    assert (st.axes["X"].min, st.axes["X"].max) == (0.0, 30.0)  # plan ∩ spec before open
+    st.open()
+    try:
+        assert st.axes["X"].min == pytest.approx(20_000 * UM) and st.axes["X"].max == pytest.approx(500_000 * UM)
+        assert st.limit_sources() == {"X": ["plan [0, 40] mm", "spec [-inf, 30] mm",
+                                            "device limit.min/limit.max [0.9525, 23.8125] mm"]}
+        n = len(st.link.log.written)
+        with pytest.raises(SoftLimitError, match=r"beyond the soft limits \[0.9525, 23.8125\]"):
+            st.move_to(X=25.0)
+        with pytest.raises(SoftLimitError):
+            st.move_to(X=0.5)
+        assert len(st.link.log.written) == n  # refused before anything was sent
+        st.move_to(X=23.8125)
+        assert zaber_emu.axes[(1, 1)].pos == 500_000
+    finally:
+        st.close()
+
+
+def test_device_limits_that_miss_the_plan_refuse_to_open(chain, zaber_emu, zaber_opts):
+    zaber_emu.axes[(1, 1)].limit_min = 900_000  # 42.86 mm: above the plan's whole range
+    zaber_emu.axes[(1, 1)].limit_max = 1_000_000
+    st = ZaberStage(chain.path, axes=AXES, **zaber_opts)
+    with pytest.raises(SoftLimitError, match=r"\[0, 40\] mm and the device's limit.min/limit.max limits "
+                                             r"\[42.8625, 47.625\] mm do not overlap"):
+        st.open()
+    st.close()
+
+
+def test_a_move_that_ends_off_target_is_a_fault(stage, zaber_emu):
+    zaber_emu.axes[(1, 1)].shortfall = 3  # the drive slips three microsteps on every move
+    with pytest.raises(ZaberPositionError, match=r"stopped at 209971 microsteps .* not the commanded 209974"):
+        stage.move_to(X=10.0)
+
+
+# -- recovery: our own NI, a stall ------------------------------------------------------------------
+def test_a_resume_after_our_own_stop_is_not_refused_for_ni(chain, stage, zaber_emu, zaber_opts):
+    threading.Timer(0.1, stage.stop).start()
+    with pytest.raises(ZaberStoppedError):
+        stage.move_to(X=35.0)
+    time.sleep(0.02)
+    assert "NI" in zaber_emu.axes[(1, 1)].flags  # the device flags the move we stopped
+    stage.move_to(X=2.0)  # the same process carries on
+    assert zaber_emu.axes[(1, 1)].pos == round(2.0 / UM)
+
+    threading.Timer(0.1, stage.stop).start()
+    with pytest.raises(ZaberStoppedError):
+        stage.move_to(X=35.0)
+    stage.close()
+    resumed = ZaberStage(chain.path, axes=AXES, **zaber_opts)  # the next process: rigcal capture --resume
+    resumed.open()
+    try:
+        assert resumed.cleared["X"] == ["NI"] and "NI" not in zaber_emu.axes[(1, 1)].flags
+        resumed.home()
+        resumed.move_to(X=4.0)
+        assert zaber_emu.axes[(1, 1)].pos == round(4.0 / UM)
+    finally:
+        resumed.close()
+
+
+def test_a_stall_is_recovered_by_resume_with_home(chain, stage, zaber_emu, zaber_opts):
+    threading.Timer(0.1, zaber_emu.stall, args=(1, 1)).start()
+    with pytest.raises(ZaberFaultError) as e:
+        stage.move_to(X=35.0)
+    msg = str(e.value)
+    assert "FS (stalled and stopped)" in msg and "rigcal capture --resume SESSION --home" in msg
+    assert "ZaberStage" not in msg and "()" not in msg
+    stalled_at = zaber_emu.axes[(1, 1)].pos
+    assert 0 < stalled_at < round(35.0 / UM)
+    stage.close()
+
+    for _ in range(2):  # a resume without --home refuses, every time: the stall stays latched
+        resumed = ZaberStage(chain.path, axes=AXES, **zaber_opts)
+        resumed.open()
+        n = len(zaber_emu.commands)
+        with pytest.raises(ZaberNotHomedError, match=r"FS .*rigcal capture --resume SESSION --home"):
+            resumed.move_to(X=1.0)
+        assert not any("move" in c for c in zaber_emu.commands[n:])
+        assert resumed.reference().homed is False
+        resumed.close()
+    assert "FS" in zaber_emu.axes[(1, 1)].flags
+
+    resumed = ZaberStage(chain.path, axes=AXES, **zaber_opts)  # rigcal capture --resume SESSION --home
+    resumed.open()
+    try:
+        resumed.home()
+        assert zaber_emu.axes[(1, 1)].flags == set() and zaber_emu.axes[(1, 1)].pos == 0
+        assert resumed.reference().homed is True
+        resumed.move_to(X=6.0)
+        assert zaber_emu.axes[(1, 1)].pos == round(6.0 / UM)
+    finally:
+        resumed.close()
+
+
+def test_other_faults_name_the_command_not_a_method(chain, zaber_emu, zaber_opts):
+    zaber_emu.set_flag(1, 1, "FD")
+    st = ZaberStage(chain.path, axes=AXES, **zaber_opts)
+    with pytest.raises(ZaberFaultError, match=r"FD \(driver disabled\).*rigcal capture --resume SESSION --home") as e:
+        st.open()
+    assert "clear_warnings" not in str(e.value)
+    st.close()
+
+
+# -- reference ----------------------------------------------------------------------------------------
+def test_reference_names_the_device_and_its_homing(chain, stage, zaber_emu):
+    stage.move_to(X=5.0)
+    ref = stage.reference()
+    assert ref.controller == "zaber device 1 id 30222 serial 51001 firmware 7.38"
+    assert ref.homed is True and ref.work_offset == {"X": 0.0}
+    assert ref.machine_position == {"X": pytest.approx(round(5.0 / UM) * UM, abs=1e-12)}
+    zaber_emu.power_cycle()  # the device forgets its position and its homing
+    now = stage.reference()
+    assert now.homed is False and now.machine_position == {"X": 0.0}
+    assert ref.differences(now) == ["the stage was homed and is not any more (power cycle or reset)",
+                                    "machine position of X was 5.00001, is now 0"]
+    zaber_emu.identity[1] = (30222, 51002, "7.38")  # another device of the same kind on the port
+    assert "controller 'zaber device 1 id 30222 serial 51001" in ref.differences(stage.reference())[0]
+
+
+def test_reference_of_a_chain_of_devices(serve, zaber_opts):
+    emu = ZaberEmulator((1, 2), speedup=SPEEDUP, homed=False, serials=(70001, 70002))
+    srv = serve(emu)
+    axes = {"X": {"address": 1, "axis": 1, "unit": "mm", "min": 0, "max": 40, "per_microstep": UM},
+            "A": {"address": 2, "axis": 2, "unit": "deg", "min": 0, "max": 90, "per_microstep": DEG}}
+    st = ZaberStage(srv.path, axes=axes, **zaber_opts)
+    st.open()
+    try:
+        assert isinstance(st, Stage)
+        ref = st.reference()
+        assert ref.controller == ("zaber device 1 id 30222 serial 70001 firmware 7.38; "
+                                  "zaber device 2 id 30222 serial 70002 firmware 7.38")
+        assert ref.homed is False  # WR on both devices since power-up
+        assert not any(c.endswith(("move abs", "home")) for c in emu.commands)
+        st.home()
+        assert st.reference().homed is True
+    finally:
+        st.close()
