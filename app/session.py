@@ -32,8 +32,8 @@ import numpy as np
 import yaml
 
 from rigcal.calib.errors import FileFormatError, InputError
-from rigcal.calib.io.atomic import output_error
-from rigcal.calib.io.yamlsafe import plain_data
+from rigcal.calib.io.atomic import OutputError, output_error
+from rigcal.calib.io.yamlsafe import load_json, load_yaml, plain_data
 
 SCHEMA_VERSION = 1
 SESSION_FILE = "session.yaml"
@@ -93,19 +93,86 @@ class PoseRecord:
         return d
 
     @classmethod
-    def from_json(cls, d: dict[str, Any], root: Path) -> PoseRecord:
+    def from_json(cls, d: Any, root: Path) -> PoseRecord:
+        """The record of one parsed ``poses.jsonl`` line; SessionError naming the key when a field
+        has the wrong type or a frame path leads outside the session folder ``root``."""
+        if not isinstance(d, dict):
+            raise SessionError(f"expected a JSON object, found {_kind(d)}")
         known = {"index", "commanded", "reported", "frames", "skew_s", "gates", "time", "ok"}
+        if "index" not in d:
+            raise SessionError("missing key 'index'")
+        index = d["index"]
+        if isinstance(index, bool) or not isinstance(index, int) or index < 0:
+            raise SessionError(f"index must be a whole number >= 0, found {_kind(index)}")
+        gates = d.get("gates", {})
+        if not isinstance(gates, dict):
+            raise SessionError(f"gates must be an object, found {_kind(gates)}")
+        ok = d.get("ok", True)
+        if not isinstance(ok, bool):
+            raise SessionError(f"ok must be true or false, found {_kind(ok)}")
+        frames = _mapping(d, "frames", str)
         return cls(
-            index=int(d["index"]),
-            commanded={k: float(v) for k, v in d.get("commanded", {}).items()},
-            reported={k: float(v) for k, v in d.get("reported", {}).items()},
-            frames={c: root / p for c, p in d.get("frames", {}).items()},
-            skew_s=float(d.get("skew_s", 0.0)),
-            gates=d.get("gates", {}),
-            time=float(d.get("time", 0.0)),
-            ok=bool(d.get("ok", True)),
+            index=index,
+            commanded={k: float(v) for k, v in _mapping(d, "commanded", float).items()},
+            reported={k: float(v) for k, v in _mapping(d, "reported", float).items()},
+            frames={c: confined_frame(root, c, p) for c, p in frames.items()},
+            skew_s=_number(d, "skew_s"),
+            gates=gates,
+            time=_number(d, "time"),
+            ok=ok,
             extra={k: v for k, v in d.items() if k not in known},
         )
+
+
+def _kind(v: Any) -> str:
+    """A value as a message shows it: its type, and the value when it is short."""
+    text = repr(v)
+    return f"{type(v).__name__} {text}" if len(text) <= 40 else type(v).__name__
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _number(d: dict[str, Any], key: str) -> float:
+    v = d.get(key, 0.0)
+    if not _is_number(v):
+        raise SessionError(f"{key} must be a number, found {_kind(v)}")
+    try:
+        return float(v)
+    except OverflowError:
+        raise SessionError(f"{key} is too large a number") from None
+
+
+def _mapping(d: dict[str, Any], key: str, kind: type) -> dict[str, Any]:
+    """``d[key]`` (default empty) checked to be an object of name -> number (``float``) or text (``str``)."""
+    v = d.get(key, {})
+    if not isinstance(v, dict):
+        raise SessionError(f"{key} must be an object, found {_kind(v)}")
+    for k, x in v.items():
+        if (kind is float and not _is_number(x)) or (kind is str and not isinstance(x, str)):
+            want = "a number" if kind is float else "a file path"
+            raise SessionError(f"{key}.{k} must be {want}, found {_kind(x)}")
+        if kind is float and abs(x) > 1e300:
+            raise SessionError(f"{key}.{k} is too large a number")
+    return v
+
+
+def confined_frame(root: Path, camera: str, rel: str) -> Path:
+    """``root / rel`` for a frame path stored in ``poses.jsonl``, refused (SessionError) when it is
+    absolute or leads outside the session folder ``root``, through ``..`` or a symbolic link."""
+    p = Path(rel)
+    if not rel or "\x00" in rel or p.is_absolute():
+        raise SessionError(f"frames.{camera}: {rel!r} is not a path inside the session folder")
+    full = root / p
+    try:
+        inside = full.resolve().is_relative_to(root.resolve())
+    except (OSError, RuntimeError, ValueError):  # a symlink loop, a path too long
+        inside = False
+    if not inside:
+        raise SessionError(f"frames.{camera}: {rel!r} leads outside the session folder; "
+                           "a session reads only its own frames")
+    return full
 
 
 def fsync_dir(path: Path) -> None:
@@ -212,9 +279,15 @@ class Session:
         if not f.is_file():
             raise SessionError(f"{path} is not a session: {SESSION_FILE} is missing")
         try:
-            meta = yaml.safe_load(f.read_text(encoding="utf-8"))
-        except yaml.YAMLError as e:
-            raise SessionError(f"{f}: not valid YAML ({e})") from e
+            text = f.read_bytes().decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise SessionError(f"{f}: byte {e.start} is not UTF-8; session.yaml is YAML text") from None
+        except OSError as e:
+            raise SessionError(f"{f} cannot be read ({e.strerror or e})") from None
+        try:
+            meta = load_yaml(text, str(f))
+        except FileFormatError as e:
+            raise SessionError(str(e)) from None
         if not isinstance(meta, dict):
             raise SessionError(f"{f}: expected a mapping at the top, found {type(meta).__name__}")
         ver = meta.get("schema_version")
@@ -222,6 +295,7 @@ class Session:
             raise SessionError(
                 f"{f}: schema_version {ver!r} is not supported (this rigcal reads {SCHEMA_VERSION})"
             )
+        _check_meta(meta, f)
         return cls(path, meta)
 
     # ---- metadata ------------------------------------------------------------------------
@@ -233,6 +307,18 @@ class Session:
         """Set top-level fields of ``session.yaml`` and rewrite it atomically."""
         self.meta.update(plain_data(fields))
         self._write_meta()
+
+    def frame_problem(self, record: PoseRecord) -> str | None:
+        """Why ``record``'s frames cannot be used (one missing, 0 bytes, truncated, not an image),
+        or None when every one is whole; the header and the end of each file are read, nothing decoded."""
+        from rigcal.calib.io.images import ImageReadError, check_image
+
+        for cam, p in record.frames.items():
+            try:
+                check_image(p)
+            except ImageReadError as e:
+                return f"pose {record.index}, {cam}: {e}"
+        return None
 
     @property
     def camera_names(self) -> list[str]:
@@ -288,7 +374,10 @@ class Session:
                 fsync_dir(p.parent.parent)  # the new camera folder must survive a power cut too
             except OSError as e:
                 raise output_error(e, p.parent, _KEPT) from None
-        atomic_write_png(p, image)
+        try:
+            atomic_write_png(p, image)
+        except OutputError as e:
+            raise OutputError(f"{e}; {_KEPT}", e.exit_status, e.errno) from None
         return p
 
     def write_result(self, name: str, data: dict[str, Any]) -> Path:
@@ -362,18 +451,25 @@ class Session:
             if not raw.strip():
                 continue
             try:
-                d = json.loads(raw)
+                text = raw.decode("utf-8")
+            except UnicodeDecodeError as e:
+                raise SessionError(f"{f} line {no}: byte {e.start} is not UTF-8") from None
+            try:
+                d = load_json(text, "", allow_nan=True)
                 out.append(PoseRecord.from_json(d, self.path))
-            except (ValueError, KeyError, TypeError) as e:
-                raise SessionError(f"{f} line {no}: not a pose record ({e})") from e
+            except FileFormatError as e:
+                raise SessionError(f"{f} line {no}: not a pose record ({str(e).lstrip(': ')})") from None
         del torn  # a line without its newline was being written when the process died: not a pose
         return out
 
     def completed_indices(self) -> set[int]:
-        return {r.index for r in self.records()}
+        """Step indices with a record whose frames are all whole (see :meth:`frame_problem`): a
+        pose whose frame is missing, empty or truncated counts as not captured."""
+        return {r.index for r in self.records() if self.frame_problem(r) is None}
 
     def first_missing(self, total: int) -> int | None:
-        """The first step index in ``range(total)`` without a record, or None when all are there."""
+        """The first step index in ``range(total)`` without a record with whole frames, or None
+        when all are there."""
         done = self.completed_indices()
         for i in range(total):
             if i not in done:
@@ -441,6 +537,29 @@ class SessionLock:
         if self._fd is not None:
             os.close(self._fd)  # closing the descriptor releases the lock
             self._fd = None
+
+
+#: top-level fields of session.yaml that readers use, and the types they must have
+_META_TYPES: dict[str, tuple[type, ...]] = {
+    "plan": (dict,), "target": (str, dict), "cameras": (dict, list), "devices": (dict,), "scene": (dict,),
+    "created": (int, float), "software": (str,),
+}
+
+
+def _check_meta(meta: dict[Any, Any], f: Path) -> None:
+    """Refuse session.yaml fields of the wrong type (SessionError naming the key)."""
+    for key, types in _META_TYPES.items():
+        v = meta.get(key)
+        if v is not None and (not isinstance(v, types) or isinstance(v, bool)):
+            want = " or ".join({"dict": "a mapping", "list": "a list", "str": "text", "int": "a number",
+                                "float": "a number"}[t.__name__] for t in types)
+            raise SessionError(f"{f}: {key} must be {want}, found {_kind(v)}")
+    cams = meta.get("cameras")
+    if isinstance(cams, list):
+        for i, c in enumerate(cams):
+            if not isinstance(c, str) and not (isinstance(c, dict) and isinstance(c.get("name"), str)):
+                raise SessionError(f"{f}: cameras[{i}] must be a camera name or a mapping with a name, "
+                                   f"found {_kind(c)}")
 
 
 def _json_default(o: Any) -> Any:

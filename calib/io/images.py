@@ -25,6 +25,8 @@ MAX_PIXELS = 100_000_000
 #: Largest image file read, in bytes.
 MAX_IMAGE_BYTES = 1024 * 1024 * 1024
 
+#: how much of a file's start :func:`check_image` reads: headers, EXIF and a JPEG thumbnail fit
+_HEAD_BYTES = 256 * 1024
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _PNG_END = b"IEND\xaeB`\x82"
 #: JPEG start-of-frame markers (C0-CF except DHT C4, JPG C8 and DAC CC): height and width follow
@@ -156,10 +158,24 @@ def check_image(path: str | os.PathLike[str], *, max_pixels: int = MAX_PIXELS) -
     """The header of the image file ``path`` after checking, without decoding, that the file is
     there, not empty, whole (PNG IEND, JPEG EOI) and within ``max_pixels``; ImageReadError otherwise."""
     p = Path(path)
-    data = _read_bytes(p)
-    header = header_of(data, p)
+    try:
+        with open(p, "rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            head = fh.read(_HEAD_BYTES)
+            if size > _HEAD_BYTES:
+                fh.seek(size - 64)
+                tail = fh.read()
+            else:
+                tail = head
+    except FileNotFoundError:
+        raise ImageReadError(f"image {p} does not exist") from None
+    except IsADirectoryError:
+        raise ImageReadError(f"image {p} is a folder, not an image file") from None
+    except OSError as e:
+        raise ImageReadError(f"image {p} cannot be read ({e.strerror or e})") from None
+    header = header_of(head, p)
     _check_budget(header, p, max_pixels)
-    _check_whole(data, header, p)
+    _check_whole(tail, header, p)
     return header
 
 

@@ -124,3 +124,120 @@ def test_a_session_takes_one_capture_at_a_time_and_a_killed_holder_frees_it(tmp_
     p.wait(10)
     with s.lock():
         pass
+
+
+# ---- hostile and damaged sessions -------------------------------------------------------------
+def _session_with(tmp_path, n: int = 3) -> Session:
+    rng = np.random.default_rng(5)
+    s = Session.create(tmp_path / "s", meta={"cameras": ["cam0", "cam1"]})
+    for i in range(n):
+        s.append_record(_record(s, i, rng)[0])
+    return Session.open(tmp_path / "s")
+
+
+def _rewrite_line(s: Session, no: int, **changes) -> None:
+    f = s.path / "poses.jsonl"
+    lines = f.read_text().splitlines()
+    d = json.loads(lines[no])
+    d.update(changes)
+    lines[no] = json.dumps(d)
+    f.write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize(
+    "frame", ["/etc/passwd", "../../x.png", "frames/../../outside.png", "", "frames/cam0/\u0000.png"]
+)
+def test_frame_paths_leading_outside_the_session_are_refused(tmp_path, frame):
+    # today: root / "/etc/passwd" is /etc/passwd, and calibrate read it
+    s = _session_with(tmp_path)
+    _rewrite_line(s, 1, frames={"cam0": frame})
+    with pytest.raises(SessionError) as e:
+        s.records()
+    assert str(e.value).startswith(f"{s.path / 'poses.jsonl'} line 2: not a pose record (frames.cam0: {frame!r}")
+    assert "\n" not in str(e.value)
+
+
+def test_a_symlink_leading_out_of_the_session_is_refused(tmp_path):
+    s = _session_with(tmp_path)
+    (tmp_path / "secret.png").write_bytes(b"x")
+    (s.path / "frames" / "cam0" / "link.png").symlink_to(tmp_path / "secret.png")
+    _rewrite_line(s, 0, frames={"cam0": "frames/cam0/link.png"})
+    with pytest.raises(SessionError, match="line 1: .*frames.cam0: 'frames/cam0/link.png' leads outside"):
+        s.records()
+
+
+@pytest.mark.parametrize(
+    ("change", "expected"),
+    [
+        ({"index": "3"}, "index must be a whole number >= 0, found str '3'"),
+        ({"index": True}, "index must be a whole number >= 0, found bool True"),
+        ({"commanded": [1, 2]}, "commanded must be an object, found list [1, 2]"),
+        ({"reported": {"A": "ten"}}, "reported.A must be a number, found str 'ten'"),
+        ({"frames": {"cam0": 7}}, "frames.cam0 must be a file path, found int 7"),
+        ({"skew_s": {"a": 1}}, "skew_s must be a number, found dict {'a': 1}"),
+        ({"gates": "ok"}, "gates must be an object, found str 'ok'"),
+        ({"ok": "yes"}, "ok must be true or false, found str 'yes'"),
+    ],
+)
+def test_wrong_types_in_poses_jsonl_name_the_line_and_key(tmp_path, change, expected):
+    s = _session_with(tmp_path)
+    _rewrite_line(s, 2, **change)
+    with pytest.raises(SessionError) as e:
+        s.records()
+    assert str(e.value) == f"{s.path / 'poses.jsonl'} line 3: not a pose record ({expected})"
+
+
+def test_a_line_that_is_not_an_object_or_is_deeply_nested_names_its_line(tmp_path):
+    s = _session_with(tmp_path, 1)
+    f = s.path / "poses.jsonl"
+    f.write_text(f.read_text() + "[1, 2]\n")
+    with pytest.raises(SessionError, match=r"line 2: not a pose record \(expected a JSON object, found list"):
+        s.records()
+    f.write_text("[" * 5000 + "]" * 5000 + "\n")
+    with pytest.raises(SessionError, match=r"line 1: not a pose record \(nested more than 64 levels deep\)"):
+        s.records()
+    f.write_text('{"index": ' + "9" * 5000 + "}\n")
+    with pytest.raises(SessionError, match=r"line 1: not a pose record \(an integer of 5000 digits"):
+        s.records()
+
+
+@pytest.mark.parametrize("damage", ["missing", "empty", "truncated"])
+def test_a_pose_whose_frame_is_damaged_counts_as_missing(tmp_path, damage):
+    # today: resume reports "done" when a listed frame is missing, truncated or 0 bytes
+    s = _session_with(tmp_path, 4)
+    frame = s.frame_path("cam1", 2)
+    if damage == "missing":
+        frame.unlink()
+    elif damage == "empty":
+        frame.write_bytes(b"")
+    else:
+        frame.write_bytes(frame.read_bytes()[:-30])
+    assert s.completed_indices() == {0, 1, 3}
+    assert s.first_missing(4) == 2
+    rec = s.records()[2]
+    problem = s.frame_problem(rec)
+    assert problem is not None and problem.startswith(f"pose 2, cam1: image {frame}")
+    assert s.frame_problem(s.records()[1]) is None
+
+
+def test_session_yaml_that_is_hostile_or_of_wrong_types_is_refused_in_one_line(tmp_path):
+    s = _session_with(tmp_path, 1)
+    f = s.path / "session.yaml"
+    cases = {
+        b"schema_version: 1\ncreated: caf\xe9\n": f"{f}: byte 30 is not UTF-8; session.yaml is YAML text",
+        b"schema_version: 1\nplan:\n  a: &a [1, 1, 1, 1, 1, 1, 1, 1]\n  b: [*a, *a, *a, *a]\n":
+            f"{f}: line 3: plan.a: YAML anchors and aliases (&a / *a) are not allowed",
+        b"schema_version: 1\nplan: " + b"[" * 5000 + b"]" * 5000 + b"\n": "nested more than 64 levels deep",
+        b"schema_version: 1\ncameras: cam0\n": f"{f}: cameras must be a mapping or a list, found str 'cam0'",
+        b"schema_version: 1\ncameras: [cam0, [1]]\n": f"{f}: cameras[1] must be a camera name or a mapping",
+        b"schema_version: 1\nplan: [1, 2]\n": f"{f}: plan must be a mapping, found list [1, 2]",
+        b"schema_version: 1\ntarget: 5\n": f"{f}: target must be text or a mapping, found int 5",
+        b"schema_version: 1\n? [1]\n: 2\n": f"{f}: line 2: top level: a key that is a list or mapping",
+        b"schema_version: 1\nx: \"\x00\"\n": f"{f}: line 2: a NUL byte",
+    }
+    for content, expected in cases.items():
+        f.write_bytes(content)
+        with pytest.raises(SessionError) as e:
+            Session.open(s.path)
+        assert str(e.value).startswith(expected), (content, str(e.value))
+        assert "\n" not in str(e.value)
