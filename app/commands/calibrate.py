@@ -46,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
     from rigcal.app.cli import emit
     from rigcal.app.methods import POINT_FILE_METHODS, SELF_MATCHING_METHODS, MethodInput, run_method
     from rigcal.calib.errors import InputError
+    from rigcal.calib.io.atomic import check_output_file, output_error
     from rigcal.calib.io.calibration_yaml import write_calibration
     from rigcal.calib.targets import Target, load_target
     from rigcal.calib.trace import NULL_TRACE
@@ -77,6 +78,10 @@ def run(args: argparse.Namespace) -> int:
         session / "results" / "calibration.yaml" if session is not None else Path("calibration.yaml")
     )
     rec_path = args.recording or (str(session / "results" / "calibration.rrd") if session is not None else None)
+    # a path that cannot take the result is refused before the calibration runs, not after
+    check_output_file(out)
+    if rec_path:
+        check_output_file(rec_path, "--recording")
     recording = None
     if rec_path:
         from rigcal.app.recording import Recording
@@ -94,7 +99,10 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if recording is not None:
             recording.close()
-    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise output_error(e, out.parent, "the calibration was not written") from None
     write_calibration(cal, out)
     result = summary(cal)
     result.update(ok=True, calibration=str(out), recording=rec_path)
