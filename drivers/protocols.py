@@ -163,14 +163,23 @@ class Stage(Protocol):
 
 
 def check_soft_limits(device: str, axes: dict[str, Axis], targets: dict[str, float]) -> None:
-    """Raise SoftLimitError (sending nothing) when a target is unknown or beyond its axis' limits."""
+    """Raise SoftLimitError (sending nothing) when a target is unknown, not a number (a string,
+    None, an integer too large for a float) or beyond its axis' limits."""
     from .errors import SoftLimitError
 
     for name, value in targets.items():
         if name not in axes:
             raise SoftLimitError(device, f"no axis {name!r}; axes are {', '.join(axes)}")
         ax = axes[name]
-        if not (np.isfinite(value) and ax.allows(float(value))):
+        try:
+            value = float(value)
+        except (TypeError, ValueError, OverflowError):
+            try:
+                shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
+            except ValueError:  # an integer with more digits than Python will print
+                shown = f"a {type(value).__name__} too large to print"
+            raise SoftLimitError(device, f"move {name}={shown} is not a number of {ax.unit}") from None
+        if not (np.isfinite(value) and ax.allows(value)):
             raise SoftLimitError(
                 device,
                 f"move {name}={value:g} {ax.unit} is beyond the soft limits [{ax.min:g}, {ax.max:g}]",

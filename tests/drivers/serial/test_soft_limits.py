@@ -9,8 +9,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from rigcal.calib.units import UNITS, axis_kind, convert, native_unit
 from rigcal.drivers.errors import SoftLimitError
 from rigcal.drivers.grbl import GrblStage, format_within
+from rigcal.drivers.protocols import Axis, check_soft_limits
 from rigcal.drivers.sim.grbl_emulator import GrblEmulator
 from rigcal.drivers.sim.pty_server import PtyServer
 from rigcal.drivers.sim.zaber_emulator import ZaberEmulator
@@ -44,6 +46,31 @@ def test_microsteps_stay_within_limits(v):
     n = ax.steps(v)
     assert 0.0 <= n * ax.per_microstep <= 7.5
     assert abs(n * ax.per_microstep - v) <= ax.per_microstep
+
+
+NATIVE_PER_MICROSTEP = {"rotary": 0.000234375, "linear": 0.047625e-3}
+
+
+@given(unit=st.sampled_from(sorted(UNITS)), lo=st.floats(-50, 50), span=st.floats(0.01, 100),
+       v=st.floats(-1e3, 1e3, allow_nan=False))
+def test_microsteps_in_any_unit_land_on_the_converted_value_within_the_limits(unit, lo, span, v):
+    per = NATIVE_PER_MICROSTEP[axis_kind(unit)]  # per_microstep is in mm or deg whatever the plan's unit
+    lo_u, hi_u = convert(lo, native_unit(unit), unit), convert(lo + span, native_unit(unit), unit)
+    ax = ZaberAxis("X", 1, 1, unit, lo_u, hi_u, per)
+    n = ax.steps(v)
+    reached = convert(n * per, native_unit(unit), unit)  # where the device goes, in the plan's unit
+    tol = 1e-9 * max(1.0, abs(hi_u), abs(lo_u))
+    assert lo_u - tol <= reached <= hi_u + tol
+    assert abs(reached - min(max(v, lo_u), hi_u)) <= convert(per, native_unit(unit), unit) + tol
+
+
+@pytest.mark.parametrize("target,shown", [("ten", "'ten'"), (None, "None"), (10**5000, "too large"),
+                                          ([1], "[1]"), (1e400, "inf")],
+                         ids=["string", "none", "5001-digit-int", "list", "inf"])
+def test_a_target_that_is_not_a_number_is_a_soft_limit_error(target, shown):
+    axes = {"A": Axis("A", "deg", -90, 120)}
+    with pytest.raises(SoftLimitError, match=re.escape(shown)):
+        check_soft_limits("stage", axes, {"A": target})
 
 
 @pytest.fixture(scope="module")
