@@ -11,6 +11,10 @@ position is kept apart (:meth:`SimStage.true_position`) and differs when a syste
 ``step_error`` is injected: every move then travels that much further in its direction of
 motion than commanded, relative to the previous position, so the error accumulates like lost
 or gained steps. Homing returns both to the home position (the switch is exact).
+
+A power cycle (:meth:`SimStage.power_cycle`) forgets the position, as a stepper controller
+does: the reported position becomes 0 where the stage stands and it is no longer homed, so the
+origin moves by the position it had; :meth:`SimStage.reference` tells (homed, position).
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from ..errors import DeviceSpecError, StageError
-from ..protocols import Axis, check_soft_limits
+from ..protocols import Axis, StageReference, check_soft_limits
 
 #: Wall-clock interval at which a running move updates its position and checks for stop().
 _TICK_S = 0.005
@@ -121,6 +125,9 @@ class SimStage:
     seconds per simulated second; ``clock``: the simulated clock (a new one if omitted).
     """
 
+    #: the controller identity ``reference()`` reports
+    controller = "sim-stage"
+
     def __init__(
         self,
         name: str,
@@ -200,6 +207,25 @@ class SimStage:
     def stop(self) -> None:
         """Stop at once; callable from any thread. A running move raises MotionStopped."""
         self._stop.set()
+
+    def reference(self) -> StageReference:
+        """The controller (``controller``), homed since the last power cycle, the reported
+        position as the machine position; no work offset."""
+        return StageReference(self.controller, self._homed, self.position(), {a: 0.0 for a in self._axes})
+
+    @property
+    def homed(self) -> bool:
+        """``home()`` ran since the stage was made or power-cycled."""
+        return self._homed
+
+    def power_cycle(self) -> None:
+        """Lose power: a running move stops, the reported position becomes 0 on every axis where
+        the stage stands (the TRUE position does not change) and the stage is no longer homed."""
+        self._stop.set()
+        with self._move_lock:  # the stopped move, if any, has returned
+            with self._lock:
+                self._pos = {a: 0.0 for a in self._axes}
+            self._homed = False
 
     def set_dynamics(self, axis: str, *, speed: float | None = None, accel: float | None = None) -> None:
         """Change an axis' cruise speed and/or acceleration (axis unit per s, per s^2)."""
@@ -305,6 +331,8 @@ class SimTurntable(SimStage):
     ``step_error_deg``: systematic over-travel per move (degrees) in the direction of motion.
     """
 
+    controller = "sim-turntable"
+
     def __init__(
         self,
         name: str = "sim:turntable",
@@ -330,6 +358,8 @@ class SimTurntable(SimStage):
 
 class SimLinearStage(SimStage):
     """A three-axis linear stage: ``X Y Z`` in millimetres, soft limits per axis, home at 0."""
+
+    controller = "sim-linear"
 
     def __init__(
         self,

@@ -179,3 +179,52 @@ def test_linear_stage_moves_axes_together():
     assert clock.now() == pytest.approx(trapezoid_duration(100, 20, 100))
     with pytest.raises(SoftLimitError):
         st.move_to(Z=150)
+
+
+def test_reference_tells_homing_and_position():
+    tt = opened(SimTurntable(limits_deg=(-90, 120), time_scale=0.0))
+    ref = tt.reference()
+    assert (ref.controller, ref.homed, ref.machine_position, ref.work_offset) == (
+        "sim-turntable", False, {"A": 0.0}, {"A": 0.0})
+    tt.home()
+    tt.move_to(A=30)
+    ref = tt.reference()
+    assert ref.homed is True and ref.machine_position == {"A": 30.0}
+    lin = SimLinearStage(time_scale=0)
+    assert lin.reference().controller == "sim-linear" and lin.reference().work_offset == {"X": 0.0, "Y": 0.0, "Z": 0.0}
+
+
+def test_a_power_cycle_moves_the_origin_to_where_the_stage_stands():
+    tt = opened(SimTurntable(limits_deg=(-90, 120), time_scale=0.0))
+    tt.home()
+    tt.move_to(A=30)
+    before = tt.reference()
+    tt.power_cycle()
+    assert tt.position() == {"A": 0.0} and tt.true_position() == {"A": 30.0}  # the platter did not turn
+    now = tt.reference()
+    assert now.homed is False and tt.homed is False
+    assert before.differences(now) == ["the stage was homed and is not any more (power cycle or reset)",
+                                       "machine position of A was 30, is now 0"]
+    tt.move_to(A=90)  # 90 from the new origin: 120 at the platter
+    assert tt.true_position()["A"] == pytest.approx(120.0)
+    tt.home()
+    assert tt.true_position() == {"A": 0.0} and tt.reference().homed is True
+
+
+def test_a_power_cycle_during_a_move_stops_it():
+    tt = opened(SimTurntable(time_scale=0.2))
+    errors = []
+
+    def move():
+        try:
+            tt.move_to(A=90)
+        except MotionStopped as e:
+            errors.append(e)
+
+    t = threading.Thread(target=move)
+    t.start()
+    time.sleep(0.15)
+    tt.power_cycle()
+    t.join(2.0)
+    assert not t.is_alive() and len(errors) == 1
+    assert tt.position() == {"A": 0.0} and 0.0 < tt.true_position()["A"] < 90.0
