@@ -23,7 +23,7 @@ import rerun as rr
 
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.geometry import transform_points
-from rigcal.calib.io.atomic import OutputError, output_error
+from rigcal.calib.io.atomic import OutputError, check_output_file, output_error
 
 APPLICATION_ID = "rigcal"
 RESIDUAL_ARROW_SCALE = 20.0  # residual arrows drawn 20x longer than they are, to be seen
@@ -52,12 +52,15 @@ class Recording:
         """Make the folder and the file here, so that a path rerun cannot write is refused with
         the reason (a read-only or full disk, a file where a folder should be) before any work."""
         try:
+            check_output_file(self.path, "recording")
             self.path.parent.mkdir(parents=True, exist_ok=True)
             with open(self.path, "ab"):
                 pass  # rerun truncates it when it starts writing
         except OSError as e:
-            err = output_error(e, self.path, "no recording was started")
+            err = output_error(e, None if e.filename else self.path, "no recording was started")
             raise RecordingError(f"recording {err}", err.exit_status, err.errno) from None
+        except OutputError as err:
+            raise RecordingError(f"{err}; no recording was started", err.exit_status, err.errno) from None
 
     # --- Trace protocol -------------------------------------------------------------
     def stage(self, name: str, **data: Any) -> None:

@@ -45,3 +45,32 @@ def test_a_stage_s_small_vectors_are_written_in_its_log_line(tmp_path):
     lines = [t for ch in RrdReader(str(path)).stream() if str(ch.entity_path) == "/solver/log"
              for row in ch.to_record_batch().column("TextLog:text").to_pylist() for t in row]
     assert lines == ["selfcal/plane_at_infinity: A=[0.1 -0.2 0.3 1], motions=5"]  # the long sv is left out
+
+
+def test_a_recording_that_cannot_be_created_is_a_recording_error_with_the_reason(tmp_path, monkeypatch):
+    import builtins
+    import errno
+
+    import pytest
+
+    from rigcal.app.recording import RecordingError
+
+    (tmp_path / "file").write_text("x\n")
+    with pytest.raises(RecordingError) as e:
+        Recording(tmp_path / "file" / "r.rrd")  # rerun's own RuntimeError before
+    assert e.value.exit_status == 2
+    assert str(e.value) == (f"recording {tmp_path / 'file' / 'r.rrd'}: {tmp_path / 'file'} is a file, not a folder "
+                            "— give a path through folders only; no recording was started")
+    real_open = builtins.open
+
+    def read_only(path, *a, **k):
+        if str(path).endswith("r.rrd"):
+            raise OSError(errno.EROFS, "Read-only file system", str(path))
+        return real_open(path, *a, **k)
+
+    monkeypatch.setattr(builtins, "open", read_only)
+    with pytest.raises(RecordingError) as e:
+        Recording(tmp_path / "r.rrd")
+    assert e.value.exit_status == 1
+    assert str(e.value) == (f"recording {tmp_path / 'r.rrd'}: the file system is read-only — write to a folder on "
+                            "a writable disk; no recording was started")
