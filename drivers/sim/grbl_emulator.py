@@ -10,15 +10,34 @@ What it models (GRBL 1.1 "Interface", "Commands" and "Alarms" pages of its docum
   does not count characters overflows the buffer.
 - real-time bytes picked out of the stream at once: ``?`` status report, ``!`` feed hold (decelerate
   to ``Hold:0``), ``~`` resume, ``0x18`` soft reset (in motion: ``ALARM:3``, position kept).
-- ``$I``, ``$$``, ``$G``, ``$N=V``, ``$X`` unlock, ``$H`` homing (``ok`` when finished), G0/G1/G4,
-  G20/G21, G90/G91, G94, F, X/Y/Z, with ``error:N`` codes 1, 2, 3, 5, 8, 9, 11, 20, 22.
+- ``$I``, ``$$``, ``$G``, ``$#``, ``$N=V``, ``$X`` unlock, ``$H`` homing (``ok`` when finished),
+  G0/G1/G4, G20/G21, G90/G91, G94, F, X/Y/Z, with ``error:N`` codes 1, 2, 3, 5, 8, 9, 10, 11, 20,
+  22, 28, 30.
+- work coordinates as GRBL 1.1 keeps them (``gcode.c``): six systems G54–G59 (kept over a power
+  cycle, as in EEPROM), set with ``G10 L2 Pn`` (offset) or ``G10 L20 Pn`` (so that the current
+  position reads the given value), a ``G92`` offset (cleared by any reset, ``G92.1`` clears it),
+  ``G53`` non-modal machine-coordinate moves (only with G0/G1: ``error:30``), ``$#`` printing them.
+  The work offset is ``WCO = G5x + G92``; a plain move's words are work coordinates.
+- status reports as ``report.c`` builds them: ``MPos`` when ``$10`` bit 0 is set, else ``WPos``
+  (machine minus WCO); the ``WCO:`` field only in some reports: when its counter runs out (every
+  10 reports when idle, 30 when busy) and in the first report after the offset changed.
+- soft limits (``$20=1``, which needs ``$22=1``: ``error:10``): a target outside GRBL's machine
+  space ``[-$130, 0]`` (per axis, ``system_check_travel_limits``) raises ``ALARM:2``; a hard-limit
+  or soft-limit alarm is critical: GRBL prints ``ALARM:N``, then once motion has stopped (after
+  ``critical_delay_s``) ``[MSG:Reset to continue]``; a soft reset received before that message is
+  discarded (``system_clear_exec_state_flag(EXEC_RESET)`` in ``protocol.c``). After the reset:
+  the banner, ``[MSG:'$H'|'$X' to unlock]`` and, with hard limits on (``$21=1``) and a switch still
+  pressed, ``[MSG:Check Limits]``. Homing leaves each axis at ``-$27`` (pull-off), or at
+  ``-$130 + $27`` when its ``$23`` bit inverts the homing direction (``limits.c``).
 - motion along a straight line with a trapezoidal speed profile (feed capped by ``$110``, one
   acceleration ``$120`` in mm/s²), stopping at every block end.
 
 ``reset_on_open=False`` models a board whose DTR reset is cut: its banner went out long before
 the port was opened. Timing is emulated: every duration is divided by ``speedup`` so tests of long moves stay short.
 Faults: ``inject_alarm`` (ALARM:N in the middle of the next move), ``inject_reset`` (the board
-reboots on its own: an unexpected banner), plus the transport faults of ``pty_server``.
+reboots on its own: an unexpected banner), ``inject_short_move`` (the next move ends short of
+its target, as a controller that lost its place would), plus the transport faults of ``pty_server``.
+``execute(line)`` runs a line as if an operator had typed it (a work offset set before a run).
 """
 
 from __future__ import annotations
@@ -106,6 +125,7 @@ class GrblEmulator:
         planner_size: int = 15,
         settings: dict[int, float] | None = None,
         reset_on_open: bool = True,
+        critical_delay_s: float = 0.05,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.lock = threading.RLock()
@@ -119,6 +139,13 @@ class GrblEmulator:
         if settings:
             self.settings.update(settings)
         self.reset_on_open = reset_on_open
+        self.critical_delay_s = critical_delay_s  # emulated s from ALARM:1/2 to [MSG:Reset to continue]
+        self.coord = np.zeros((6, 3))  # G54..G59 offsets, machine mm (EEPROM: kept over power cycles)
+        self.limit_switch = False  # a hard-limit switch is pressed (cleared by $X, as pulling off would)
+        self.homed = False  # a homing cycle completed since power-up
+        self.discarded_resets = 0  # soft resets received before [MSG:Reset to continue]
+        self.status_reports = 0
+        self._short_next: float | None = None
         self._clock = clock
         self._t0 = clock()
         self.mpos = np.zeros(3)
@@ -170,13 +197,21 @@ class GrblEmulator:
             if t >= self._boot_done:
                 self._finish_boot()
             return
+        if self._critical is not None:
+            if t >= self._critical:
+                self._critical = None
+                self._send("[MSG:Reset to continue]")
+            return
         if self._reset_at is not None and t >= self._reset_at:
             self._reset_at = None
             self._boot(hard=True)
             return
         if self.state == "Home":
             if t >= self._home_done:
-                self.mpos = np.zeros(3)
+                pull, inv = self.settings[27], int(self.settings[23])
+                self.mpos = np.array([-(self.settings[130 + i] - pull) if inv >> i & 1 else -pull
+                                      for i in range(3)])
+                self.homed = True
                 self.state = "Idle"
                 self._send("ok")
             return
@@ -188,6 +223,22 @@ class GrblEmulator:
         """Raise ``ALARM:code`` (1 = hard limit) when the next move is ``at_fraction`` done."""
         with self.lock:
             self._alarm_at = (code, at_fraction)
+
+    def inject_short_move(self, fraction: float = 0.5) -> None:
+        """The next move ends, Idle, ``fraction`` of the way to its target."""
+        with self.lock:
+            self._short_next = fraction
+
+    def execute(self, line: str) -> str | None:
+        """Run one line as if it had arrived over the port; its reply (``ok``, ``error:N``)."""
+        with self.lock:
+            self.lines.append(line)
+            return self._execute(line.strip())
+
+    @property
+    def wco(self) -> np.ndarray:
+        """The work coordinate offset (machine = work + WCO), mm."""
+        return self.coord[self.cs] + self.g92
 
     def inject_reset(self, after_s: float = 0.0) -> None:
         """Reboot on its own (brown-out, noise on the reset line) after ``after_s`` emulated s."""
@@ -209,11 +260,17 @@ class GrblEmulator:
         self._alarm_lock = self.settings[22] == 1
         self._alarm_code = 0
         self._dwell_done = 0.0
+        self._critical: float | None = None  # when [MSG:Reset to continue] is due
+        self._wco_counter = 0  # the first report after a reset carries WCO
         self.feed = 0.0
         self.absolute = True
         self.inches = False
+        self.motion_mode = 0
+        self.cs = 0  # G54
+        self.g92 = np.zeros(3)  # gc_init clears the G92 offset on every reset
         if hard:
             self.hardware_resets += 1
+            self.homed = False
             self.mpos = np.zeros(3)
             self.state = "Boot"
             self._boot_done = self.now() + self.boot_s
@@ -229,6 +286,10 @@ class GrblEmulator:
             self._send("[MSG:'$H'|'$X' to unlock]")
         else:
             self.state = "Idle"
+        if self.limit_switch and int(self.settings[21]) == 1:  # CHECK_LIMITS_AT_INIT
+            self.state = "Alarm"
+            self._alarm_lock = True
+            self._send("[MSG:Check Limits]")
 
     def _moving(self) -> bool:
         return self.state in ("Run", "Hold:1", "Home")
@@ -252,6 +313,9 @@ class GrblEmulator:
                 self._start_segment(self._seg_target, self._seg_feed, t)
                 self.state = "Run"
         elif b == 0x18:  # soft reset
+            if self._critical is not None:  # the critical-event loop has not started: flag cleared
+                self.discarded_resets += 1
+                return
             self.soft_resets += 1
             in_motion = self._moving()
             if in_motion:
@@ -269,9 +333,20 @@ class GrblEmulator:
         state = "Idle" if self.state == "Boot" else self.state
         p = self.mpos if self._seg is None else self._seg.pos(self.now())
         v = 0.0 if self._seg is None else self._seg.s_v(self.now())[1] * 60.0
-        fields = [state, "MPos:" + ",".join(f"{x:.3f}" for x in p), f"FS:{v:.0f},0"]
-        if int(self.settings[10]) & 2:
+        self.status_reports += 1
+        mask = int(self.settings[10])
+        if mask & 1:
+            fields = [state, "MPos:" + _xyz(p)]
+        else:
+            fields = [state, "WPos:" + _xyz(p - self.wco)]
+        if mask & 2:
             fields.append(f"Bf:{self.planner_size - len(self._planner)},{self.rx_size - 1 - len(self._rx)}")
+        fields.append(f"FS:{v:.0f},0")
+        if self._wco_counter > 0:
+            self._wco_counter -= 1
+        else:  # REPORT_WCO_REFRESH_BUSY_COUNT 30, REPORT_WCO_REFRESH_IDLE_COUNT 10
+            self._wco_counter = (30 if self._moving() or state.startswith("Hold") else 10) - 1
+            fields.append("WCO:" + _xyz(self.wco))
         return "<" + "|".join(fields) + ">"
 
     def _start_segment(self, target: np.ndarray, feed: float, t: float) -> None:
@@ -303,9 +378,12 @@ class GrblEmulator:
                         self._planner.clear()
                         self.state = "Alarm"
                         self._alarm_code = code
+                        self._alarm_lock = True
                         self._send(f"ALARM:{code}")
-                        if code in (1, 3):
-                            self._send("[MSG:Reset to continue]")
+                        if code == 1:
+                            self.limit_switch = True
+                        if code in (1, 2):
+                            self._critical = t + self.critical_delay_s
                         return
                 if t < end:
                     return
@@ -334,7 +412,11 @@ class GrblEmulator:
                 self.state = "Run"
                 continue
             self.state = "Run"
-            self._start_segment(np.asarray(arg, float), feed, t_free)
+            target = np.asarray(arg, float)
+            if self._short_next is not None:
+                target = self.mpos + (target - self.mpos) * self._short_next
+                self._short_next = None
+            self._start_segment(target, feed, t_free)
             if self._seg is None:
                 continue
 
@@ -353,7 +435,7 @@ class GrblEmulator:
             )
             if is_motion and not raw.strip().startswith("$") and len(self._planner) >= self.planner_size:
                 return  # planner full: the line waits in the RX buffer, unanswered
-            if self.state == "Home":
+            if self.state == "Home" or self._critical is not None:
                 return
             del self._rx[: nl + 1]
             line = raw.strip()
@@ -386,14 +468,27 @@ class GrblEmulator:
                 v = self.settings[k]
                 self._send(f"${k}={v:.3f}" if k >= 100 or k in (11, 12, 24, 25, 27) else f"${k}={int(v)}")
             return "ok"
+        if cmd == "$#":
+            if self.state not in ("Idle", "Alarm"):
+                return "error:8"
+            for i in range(6):
+                self._send(f"[G{54 + i}:{_xyz(self.coord[i])}]")
+            self._send("[G28:0.000,0.000,0.000]")
+            self._send("[G30:0.000,0.000,0.000]")
+            self._send(f"[G92:{_xyz(self.g92)}]")
+            self._send("[TLO:0.000]")
+            self._send("[PRB:0.000,0.000,0.000:0]")
+            return "ok"
         if cmd == "$G":
-            self._send(f"[GC:G0 G54 G17 {'G20' if self.inches else 'G21'} {'G90' if self.absolute else 'G91'}"
+            units, dist = "G20" if self.inches else "G21", "G90" if self.absolute else "G91"
+            self._send(f"[GC:G{self.motion_mode} G{54 + self.cs} G17 {units} {dist}"
                        f" G94 M5 M9 T0 F{self.feed:g} S0]")
             return "ok"
         if cmd == "$X":
             if self.state == "Alarm":
                 self.state = "Idle"
                 self._alarm_lock = False
+                self.limit_switch = False
                 self._send("[MSG:Caution: Unlocked]")
             return "ok"
         if cmd == "$H":
@@ -408,6 +503,8 @@ class GrblEmulator:
             k = int(m.group(1))
             if k not in self.settings:
                 return "error:3"
+            if k == 20 and float(m.group(2)) == 1 and self.settings[22] != 1:
+                return "error:10"
             self.settings[k] = float(m.group(2))
             return "ok"
         return "error:3"
@@ -420,8 +517,10 @@ class GrblEmulator:
         target = dict[str, float]()
         dwell = None
         feed = None
+        non_modal = None  # 10, 53, 92, 92.1
+        l_word = None
         for letter, num in words:
-            if num in ("", "+", "-", ".") :
+            if num in ("", "+", "-", "."):
                 return "error:2"
             value = float(num)
             if letter == "G":
@@ -438,7 +537,14 @@ class GrblEmulator:
                     self.absolute = True
                 elif g == 91:
                     self.absolute = False
-                elif g in (94, 54, 17):
+                elif g in (10, 53, 92, 92.1):
+                    if non_modal is not None:
+                        return "error:21"
+                    non_modal = g
+                elif g in (54, 55, 56, 57, 58, 59):
+                    self.cs = int(g) - 54
+                    self._wco_counter = 0
+                elif g in (94, 17):
                     pass
                 else:
                     return "error:20"
@@ -448,25 +554,39 @@ class GrblEmulator:
                 feed = value * (25.4 if self.inches else 1.0)
             elif letter == "P":
                 dwell = value
+            elif letter == "L":
+                l_word = value
             elif letter == "N":
                 pass
             else:
                 return "error:20"
         if feed is not None:
             self.feed = feed
+        if motion in (0, 1):
+            self.motion_mode = motion
+        if non_modal in (10, 92, 92.1):
+            return self._offsets(non_modal, l_word, dwell, target)
         if motion == 4:
             if dwell is None:
                 return "error:28"
             self._planner.append(("dwell", dwell, 0.0))
             return "ok"
+        if non_modal == 53 and self.motion_mode not in (0, 1):
+            return "error:30"
         if target:
             if motion is None:
-                motion = 1 if self.feed > 0 else 0
+                motion = self.motion_mode
             base = self._planned_end()
             p = base.copy()
+            wco = self.wco
             for letter, v in target.items():
                 i = _AXES.index(letter)
-                p[i] = v if self.absolute else base[i] + v
+                if non_modal == 53:
+                    p[i] = v  # machine coordinates, absolute whatever G90/G91 say
+                elif self.absolute:
+                    p[i] = v + wco[i]
+                else:
+                    p[i] = base[i] + v
             rates = [self.settings[110 + i] for i in range(3) if abs(p[i] - base[i]) > 1e-12] or [1.0]
             if motion == 1:
                 if self.feed <= 0:
@@ -474,9 +594,59 @@ class GrblEmulator:
                 f = min(self.feed, *rates)
             else:
                 f = min(rates)
+            if int(self.settings[20]) == 1 and self._beyond_travel(p):
+                return self._soft_limit_alarm()
             self._planner.append(("move", p, f))
             self._advance(self.now())
         return "ok"
+
+    def _offsets(self, g: float, l_word: float | None, p_word: float | None, target: dict[str, float]) -> str:
+        """G10 L2/L20 Pn, G92 and G92.1 (``gcode.c``), all in machine mm."""
+        pos = self._planned_end()
+        if g == 92.1:
+            self.g92 = np.zeros(3)
+        elif g == 92:
+            if not target:
+                return "error:26"
+            for letter, v in target.items():
+                i = _AXES.index(letter)
+                self.g92[i] = pos[i] - self.coord[self.cs][i] - v
+        else:
+            if l_word not in (2, 20) or p_word is None or not 0 <= p_word <= 6 or p_word != int(p_word):
+                return "error:28"
+            n = self.cs if p_word == 0 else int(p_word) - 1
+            for letter, v in target.items():
+                i = _AXES.index(letter)
+                self.coord[n][i] = v if l_word == 2 else pos[i] - self.g92[i] - v
+        self._wco_counter = 0  # system_flag_wco_change: the next report carries WCO
+        return "ok"
+
+    def _beyond_travel(self, p: np.ndarray) -> bool:
+        """``system_check_travel_limits``: machine space is [-max_travel, 0] on every axis."""
+        return any(p[i] > 0.0 or p[i] < -self.settings[130 + i] for i in range(3))
+
+    def _soft_limit_alarm(self) -> str | None:
+        """``limits_soft_check``: hold a running cycle, then the critical ALARM:2. The line is
+        never answered; the planner is flushed, the machine position kept."""
+        t = self.now()
+        self._advance(t)
+        delay = self.critical_delay_s
+        if self.state == "Run" and self._seg is not None:
+            s, v = self._seg.s_v(t)
+            a = self._seg.a
+            d = min(v * v / (2 * a), self._seg.d - s)
+            self.mpos = self._seg.pos(t) + self._seg.u * d  # where the feed hold brings it to rest
+            delay += v / a
+        elif self._seg is not None:
+            self.mpos = self._seg.pos(t)
+        self._seg, self._seg_target = None, None
+        self._planner.clear()
+        self.state = "Alarm"
+        self._alarm_lock = True
+        self._alarm_code = 2
+        self._send("ALARM:2")
+        self._critical = t + delay
+        return None
 
     def _planned_end(self) -> np.ndarray:
         for kind, arg, _ in reversed(self._planner):
@@ -485,3 +655,7 @@ class GrblEmulator:
         if self._seg_target is not None:
             return self._seg_target.copy()
         return self.mpos.copy()
+
+
+def _xyz(p: np.ndarray) -> str:
+    return ",".join(f"{x:.3f}" for x in p)

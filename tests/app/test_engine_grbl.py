@@ -1,5 +1,7 @@
 """The engine on the GRBL driver over a pty (the emulator): an emergency stop mid-move halts the
-axis short of its target, the run ends aborted with nothing half-recorded, and resume finishes."""
+axis short of its target, the run ends aborted with nothing half-recorded, and resume finishes on
+a board that kept its position; a board that rebooted when the port reopened is refused until the
+operator re-homes. A work offset on the controller never moves the stage past a machine limit."""
 
 from __future__ import annotations
 
@@ -23,7 +25,7 @@ SPEEDUP = 5.0  # 500 deg/min max rate: a 90 deg move takes about 2.2 s of wall t
 
 
 def test_emergency_stop_mid_move_on_grbl_then_resume(tmp_path):
-    emu = GrblEmulator(speedup=SPEEDUP, boot_s=0.2)
+    emu = GrblEmulator(speedup=SPEEDUP, boot_s=0.2, reset_on_open=False)  # reopening keeps the position
     srv = PtyServer(emu, link=tmp_path / "ttygrbl").start()
     try:
         plan = load_plan({"schema_version": 1, "poses": [{"A": 0}, {"A": 90}, {"A": 45}],

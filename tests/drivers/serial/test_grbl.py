@@ -105,7 +105,7 @@ def test_absolute_move_completes_by_status_polling(stage, grbl_emu):
     elapsed = time.monotonic() - t0
     assert stage.position() == {"A": 90.0}
     assert grbl_emu.mpos[0] == pytest.approx(90.0)
-    assert "G21 G90 G1 X90.000 F500.0" in grbl_emu.lines
+    assert "G21 G90 G53 G1 X90.000 F500.000" in grbl_emu.lines
     # the move lasts what the trapezoidal profile says (500 mm/min, 10 mm/s²), scaled
     duration = _Segment(np.zeros(1), np.ones(1), 90.0, 0.0, 500 / 60, 10.0, 0.0).duration
     assert duration == pytest.approx(90 / (500 / 60) + (500 / 60) / 10.0)
@@ -172,7 +172,7 @@ def test_homing_enabled_boots_locked_and_home_unlocks(serve, grbl_opts):
         assert "[MSG:'$H'|'$X' to unlock]" in st.messages and emu.state == "Alarm"
         with pytest.raises(GrblAlarmError, match="home"):
             st.move_to(A=10.0)
-        with pytest.raises(GrblAlarmError, match="not allowed"):
+        with pytest.raises(GrblAlarmError, match="rigcal capture --resume SESSION --unlock"):
             st.unlock()
         written = st.link.log.written_bytes()
         assert b"G1" not in written and b"$X" not in written
@@ -231,9 +231,10 @@ def test_partial_lines_are_reassembled(stage, grbl_emu, grbl_srv):
     assert stage.position() == {"A": 30.0}
 
 
-def test_garbage_bytes_are_a_protocol_error_that_stops_motion(stage, grbl_emu, grbl_srv):
+def test_a_burst_of_garbage_is_a_protocol_error_that_stops_motion(stage, grbl_emu, grbl_srv):
+    # one noise line is skipped (test_grbl_recovery); four in a row are not a GRBL board talking
     stage.move_to(A=1.0)
-    grbl_srv.arm(b"X300.000", garbage=b"\xfe\x8f#\x07\n")
+    grbl_srv.arm(b"X300.000", garbage=b"\xfe\n\x8f\n#\x07\n\xfa\xfb\n")
     with pytest.raises(GrblProtocolError, match="unexpected"):
         stage.move_to(A=300.0)
     tail = stage.link.log.written_bytes().split(b"X300.000")[1]
