@@ -32,6 +32,7 @@ is appended only after its frames are on disk (see app/session.py).
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -43,14 +44,25 @@ import numpy as np
 
 from rigcal.calib.errors import InputError, RigcalError
 from rigcal.drivers.errors import CameraError, SoftLimitError
-from rigcal.drivers.protocols import Camera, FrameSet, Stage, check_soft_limits
+from rigcal.drivers.protocols import Camera, FrameSet, Stage, StageReference, check_soft_limits
 
 from .gates import GateConfig, evaluate_shot
 from .plan import Plan, PlanStep
 from .session import PoseRecord, Session
+from .stage_reference import (
+    REFERENCE_KEY,
+    TARGET_KEY,
+    changes,
+    machine_target,
+    read_reference,
+    refusal,
+    rehomed_note,
+)
 
 #: the last coverage report of a run, in the session's results/ (what a report or the GUI shows)
 COVERAGE_FILE = "coverage.yaml"
+
+log = logging.getLogger(__name__)
 
 
 class State(StrEnum):
@@ -85,6 +97,14 @@ TRANSITIONS: dict[tuple[State, str], State] = {
 
 class EngineStateError(RigcalError):
     """An operation was asked in a state that does not allow it (e.g. resume while running)."""
+
+
+class EngineMessageError(RigcalError):
+    """A message of a kind the engine does not know (a plan or executor out of step with the engine)."""
+
+
+#: the message kinds an executor understands; any other is refused (EngineMessageError)
+MESSAGE_KINDS = frozenset({"checkpoint", "move", "settle", "controls", "capture"})
 
 
 class StateMachine:
@@ -127,6 +147,11 @@ class Msg:
     step: int
     args: dict[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        if self.kind not in MESSAGE_KINDS:
+            raise EngineMessageError(f"unknown engine message {self.kind!r} for step {self.step}; "
+                                     f"known: {', '.join(sorted(MESSAGE_KINDS))}")
+
 
 def plan_messages(steps: Iterable[PlanStep], *, start: int = 0,
                   controls: dict[str, Any] | None = None) -> list[Msg]:
@@ -162,8 +187,11 @@ def plan_messages(steps: Iterable[PlanStep], *, start: int = 0,
 @dataclass
 class RunSummary:
     """What a run did. ``captured`` counts records written by this run, ``skipped`` steps that were
-    already in the session (resume); ``rejected`` lists (step, reasons) of poses that failed their
-    gates after every retry; ``coverage`` is the last CoverageReport as a dict (or None)."""
+    already in the session (resume); ``recaptured`` how many of the captured were listed in
+    ``poses.jsonl`` already but had a frame missing, truncated or empty; ``rejected`` lists (step,
+    reasons) of poses that failed their gates after every retry; ``coverage`` is the last
+    CoverageReport as a dict (or None); ``notes`` what the operator should know (re-homing, an
+    option without effect on this stage)."""
 
     state: str
     session: str
@@ -176,6 +204,8 @@ class RunSummary:
     duration_s: float = 0.0
     error: str | None = None
     coverage: dict[str, Any] | None = None
+    recaptured: int = 0
+    notes: list[str] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -185,7 +215,8 @@ class RunSummary:
         return {"state": self.state, "ok": self.ok, "session": self.session, "steps_total": self.steps_total,
                 "start_index": self.start_index, "captured": self.captured, "skipped": self.skipped,
                 "retries": self.retries, "rejected": self.rejected, "duration_s": self.duration_s,
-                "error": self.error, "coverage": self.coverage}
+                "error": self.error, "coverage": self.coverage, "recaptured": self.recaptured,
+                "notes": list(self.notes)}
 
 
 class NullExecutor:
@@ -264,17 +295,20 @@ class RunEngine:
                 self.machine.fire("abort")
             self._wake.notify_all()
 
-    def emergency_stop(self) -> None:
+    def emergency_stop(self, reason: str = "emergency stop") -> None:
         """Stop the stage first (no lock taken: safe from any thread or a signal handler), then abort."""
         self._stop_stage()
-        self.abort("emergency stop")
+        self.abort(reason)
 
     def _stop_stage(self) -> None:
         if self.stage is not None:
             try:
                 self.stage.stop()
-            except Exception:  # stopping must never raise into the caller; the move itself will fail
-                pass
+            except Exception as e:
+                # stopping must never raise into the caller (a signal handler, the STOP button), but
+                # a stop that failed may leave the stage moving: the operator has to know at once
+                log.error("the stage did not accept the stop command (%s: %s); it may still be moving: "
+                          "use the controller's own stop or power switch", type(e).__name__, e)
 
     def wait(self, seconds: float) -> bool:
         """Sleep ``seconds`` unless aborted; True when the full time passed."""
@@ -359,7 +393,8 @@ class HardwareExecutor:
                  target: Any, gates: GateConfig, retries: int, summary: RunSummary,
                  detector: Detector | None = None, recorder: Any = None, progress: Any = None,
                  coverage: Any = None, grab_timeout_s: float = 2.0,
-                 clock: Callable[[], float] = time.time) -> None:
+                 clock: Callable[[], float] = time.time, recapture: Iterable[int] = (),
+                 reference: StageReference | None = None) -> None:
         self.steps = {s.index: s for s in steps}
         self.total = len(steps)
         self.camera = camera
@@ -380,6 +415,8 @@ class HardwareExecutor:
         self.reported: dict[str, float] = {}
         self._must_move = False
         self.done = summary.skipped
+        self.recapture = set(recapture)  # steps listed in poses.jsonl whose frames are damaged
+        self.reference = reference  # the stage's reference as last read (None: not tracked)
 
     def __call__(self, msg: Msg, engine: RunEngine) -> None:
         if engine.resumed:  # after a pause the stage may have been touched: command the pose again
@@ -402,13 +439,22 @@ class HardwareExecutor:
                 if step.settle_s > 0:
                     engine.wait(step.settle_s)
             self._capture(step, engine)
+        elif msg.kind != "checkpoint":
+            raise EngineMessageError(f"the capture executor does not know message {msg.kind!r} "
+                                     f"(step {msg.step})")
 
     def _move(self, targets: dict[str, float], engine: RunEngine) -> None:
         if self.stage is None:
             raise InputError("the plan moves axes but no stage was given; pass --stage or remove the moves")
         self.commanded = dict(targets)
+        if self.reference is not None:
+            # before the move, so that a capture killed during it leaves where the stage was going
+            self.session.update_meta(**{REFERENCE_KEY: self.reference.to_dict(),
+                                        TARGET_KEY: machine_target(self.reference, targets)})
         self.stage.move_to(**targets)
         self.reported = {k: float(v) for k, v in self.stage.position().items()}
+        if self.reference is not None:
+            self.reference = read_reference(self.stage)
 
     def _images(self, fs: FrameSet) -> dict[str, np.ndarray]:
         missing = [s for s in self.names if s not in fs.frames]
@@ -452,6 +498,8 @@ class HardwareExecutor:
         )
         self.session.append_record(rec)
         self.summary.captured += 1
+        if step.index in self.recapture:
+            self.summary.recaptured += 1
         if not result.ok:
             self.summary.rejected.append({"index": step.index, "pose": step.pose, "failed": result.failed})
         self.done += 1
@@ -526,15 +574,18 @@ def _run_locked(plan: Plan, camera: Camera, stage: Stage | None, session: Sessio
     t0 = time.monotonic()
     steps = plan.steps()
     done = session.completed_indices()
+    # listed in poses.jsonl but not complete (a frame missing, truncated or empty): captured again
+    damaged = {r.index for r in session.records()} - done
     if start is None:
-        first = session.first_missing(len(steps))
-        start = len(steps) if first is None else first
-    elif any(i >= start for i in done):
-        again = sorted(i for i in done if i >= start)
-        raise InputError(f"session {session.path} already holds steps {again[:5]}{'…' if len(again) > 5 else ''} "
-                         f"at or after start {start}; poses.jsonl is append-only, so start at "
-                         f"{max(done) + 1} or capture a new session")
-    remaining = [s for s in steps if s.index >= start]
+        remaining = [s for s in steps if s.index not in done]
+        start = remaining[0].index if remaining else len(steps)
+    else:
+        if any(i >= start for i in done):
+            again = sorted(i for i in done if i >= start)
+            raise InputError(f"session {session.path} already holds steps {again[:5]}{'…' if len(again) > 5 else ''} "
+                             f"at or after start {start}; poses.jsonl is append-only, so start at "
+                             f"{max(done) + 1} or capture a new session")
+        remaining = [s for s in steps if s.index >= start]
     if stage is not None:
         check_plan_limits(remaining, stage, _device_name(stage, plan.stage))
     elif any(s.position for s in remaining):
@@ -542,8 +593,9 @@ def _run_locked(plan: Plan, camera: Camera, stage: Stage | None, session: Sessio
                          "without moves")
     tgt = resolve_target(target if target is not None else plan.target)
     summary = RunSummary(state=State.IDLE.value, session=str(session.path), steps_total=len(steps),
-                         start_index=start, skipped=len(done))
+                         start_index=start, skipped=len([s for s in steps if s.index in done]))
     opened: list[Any] = []
+    tracking = False
     try:
         if open_devices:
             camera.open()
@@ -553,14 +605,19 @@ def _run_locked(plan: Plan, camera: Camera, stage: Stage | None, session: Sessio
                 opened.append(stage)
         names = camera_names(camera)
         _check_session_cameras(session, camera, names)
-        if home and stage is not None:
-            stage.home()
-        cov = _make_coverage(coverage, plan, stage, session, tgt, detector, start)
+        reference = None
+        if stage is not None:
+            reference = _reference_at_start(session, stage, _device_name(stage, plan.stage), home, summary)
+            tracking = reference is not None
+        elif home:
+            summary.notes.append("--home: no stage, nothing homed")
+        cov = _make_coverage(coverage, plan, stage, session, tgt, detector, {s.index for s in remaining})
         executor = HardwareExecutor(steps, camera, stage, session, target=tgt,
                                     gates=GateConfig.from_dict(plan.gates), retries=plan.retries,
                                     summary=summary, detector=detector, recorder=recorder, progress=progress,
-                                    coverage=cov, grab_timeout_s=grab_timeout_s)
-        engine = RunEngine(plan_messages(steps, start=start, controls=plan.camera_controls), executor,
+                                    coverage=cov, grab_timeout_s=grab_timeout_s,
+                                    recapture=damaged, reference=reference)
+        engine = RunEngine(plan_messages(remaining, start=start, controls=plan.camera_controls), executor,
                            stage=stage)
         engine.machine.listeners.append(lambda old, ev, new: _call(recorder, "engine_state", new.value))
         if on_engine is not None:
@@ -585,12 +642,53 @@ def _run_locked(plan: Plan, camera: Camera, stage: Stage | None, session: Sessio
         raise
     finally:
         summary.duration_s = time.monotonic() - t0
+        if tracking:
+            _store_final_reference(session, stage)
         for dev in reversed(opened):
             try:
                 dev.close()
             except Exception:  # closing is best effort: what was captured is on disk already
                 pass
     return summary
+
+
+def _reference_at_start(session: Session, stage: Stage, device: str, home: bool,
+                        summary: RunSummary) -> StageReference | None:
+    """Compare the stage's reference with the one the session stored (a resume), home when asked,
+    store the reference the run starts from; returns it (None: the stage cannot report one).
+    StageReferenceError, before anything moves, when the origin changed and ``home`` is False."""
+    from .stage_reference import stored
+
+    before, target = stored(session.meta)
+    now = read_reference(stage)
+    found: list[str] = []
+    if before is not None and now is None:
+        summary.notes.append(f"{device} cannot report its reference: the resume trusts that it was "
+                             "neither power-cycled nor re-zeroed since the session was captured")
+    elif before is not None and now is not None:
+        found = changes(before, now, target)
+        if found and not home:
+            raise refusal(session.path, device, found)
+    if home:
+        stage.home()
+        now = read_reference(stage)
+        if before is not None:
+            summary.notes.append(rehomed_note(device, now, found))
+    if now is not None:
+        session.update_meta(**{REFERENCE_KEY: now.to_dict(), TARGET_KEY: None})
+    return now
+
+
+def _store_final_reference(session: Session, stage: Stage | None) -> None:
+    """Store where the run left the stage (after a stop too); when the stage cannot tell (a fault,
+    a lost port), what was stored before the last move stays, with that move's target."""
+    try:
+        now = read_reference(stage)
+        if now is not None:
+            session.update_meta(**{REFERENCE_KEY: now.to_dict(), TARGET_KEY: None})
+    except Exception as e:
+        log.warning("could not read the stage's reference at the end of the run (%s: %s); session.yaml "
+                    "keeps the one before the last move", type(e).__name__, e)
 
 
 def _device_name(stage: Stage, spec: str | None) -> str:
@@ -611,7 +709,7 @@ def _check_session_cameras(session: Session, camera: Camera, names: dict[str, st
 
 
 def _make_coverage(coverage: Any, plan: Plan, stage: Stage | None, session: Session, target: Any,
-                   detector: Detector | None, start: int) -> Any:
+                   detector: Detector | None, redo: set[int]) -> Any:
     if coverage is False or coverage is None or target is None:
         return None
     if coverage is not True:
@@ -622,14 +720,14 @@ def _make_coverage(coverage: Any, plan: Plan, stage: Stage | None, session: Sess
     cov = Coverage(axes=axes)
     det = detector if detector is not None else default_detector()
     # a resumed session: the poses already on disk count for coverage too
-    import cv2
+    from rigcal.calib.io.images import read_image_or_none
 
     for rec in session.records():
-        if rec.index >= start:
+        if rec.index in redo:
             continue
         dets, sizes = {}, {}
         for cam, p in rec.frames.items():
-            img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+            img = read_image_or_none(p)
             if img is None:
                 continue
             dets[cam] = det(target, img)

@@ -1,8 +1,8 @@
 """``rigcal capture``: run a plan on the devices into a session folder, or resume one.
 
 ``--dry-run`` lists the moves and the estimated duration and checks every pose against the
-soft limits, moving nothing. Ctrl-C stops the stage at once and keeps what was captured; a
-second Ctrl-C exits immediately.
+soft limits, moving nothing. Ctrl-C, SIGTERM and SIGHUP stop the stage at once and keep what
+was captured; a second one exits immediately.
 """
 
 from __future__ import annotations
@@ -18,7 +18,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stage", help="stage spec, e.g. sim:turntable or grbl:/dev/ttyUSB0 (default: the plan's)")
     parser.add_argument("--dry-run", action="store_true", help="print the moves and estimated duration only")
     parser.add_argument("--resume", metavar="SESSION", help="continue SESSION at its first missing pose")
-    parser.add_argument("--home", action="store_true", help="home the stage before the first move")
+    parser.add_argument("--home", action="store_true",
+                        help="home the stage before the first move; with --resume, re-reference a stage "
+                             "that was power-cycled or re-zeroed since the session was captured")
+    parser.add_argument("--unlock", action="store_true",
+                        help="GRBL: leave an alarm lock ($X) without homing, after you checked the machine")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
 
 
@@ -62,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
     from rigcal.drivers.specs import open_camera
 
     camera = open_camera(camera_spec)
-    stage = _open_stage(stage_spec, plan) if (stage_spec and moves) else None
+    notes: list[str] = []
+    stage = _open_stage(stage_spec, plan, unlock=args.unlock, notes=notes) if (stage_spec and moves) else None
     if session is None:
         out = Path(args.out or time.strftime("session-%Y%m%d-%H%M%S"))
         session = Session.create(out, meta={
@@ -78,10 +83,11 @@ def run(args: argparse.Namespace) -> int:
     recorder = _recorder(session)
     progress = None if args.no_progress else ProgressBar()
     engines: list[Any] = []
-    restore = _install_sigint(engines)
+    restore = _install_stop_signals(engines)
     try:
         summary = run_plan(plan, camera, stage, session, target=plan.target, recorder=recorder,
                            progress=progress, home=args.home, on_engine=engines.append)
+        summary.notes[:0] = notes
     finally:
         restore()
         close = getattr(recorder, "close", None)
@@ -91,8 +97,10 @@ def run(args: argparse.Namespace) -> int:
     d = summary.to_dict()
     cov = summary.coverage or {}
     lines = [f"session {session.path}: {summary.state}, {summary.captured} poses captured"
+             + (f" ({summary.recaptured} again: frames missing, truncated or empty)" if summary.recaptured else "")
              + (f", {summary.skipped} already there" if summary.skipped else "")
              + f", {summary.retries} retries, {summary.duration_s:.1f} s"]
+    lines += [f"  note: {n}" for n in summary.notes]
     lines += [f"  step {r['index']} rejected: {'; '.join(r['failed'])}" for r in summary.rejected]
     if cov:
         from rigcal.app.coverage import coverage_text
@@ -105,36 +113,97 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _dry_run(args: argparse.Namespace, plan: Any, steps: list[Any], stage_spec: str | None, emit: Any) -> int:
+    """List the moves, and check every pose against the soft limits the stage enforces.
+
+    The stage is opened (a serial controller's settings, e.g. GRBL's ``$20`` and ``$130``, are read
+    then; nothing moves) and closed again. When it cannot be opened, the poses are checked against
+    the plan's and the spec's limits only, the output says so, and the exit status is 1: a dry run
+    must not pass for a check of a controller it never reached."""
     from rigcal.app.engine import check_plan_limits
     from rigcal.app.progress import format_duration
+    from rigcal.calib.errors import RigcalError
 
-    checked = "plan stage.axes"
+    checked, reached, limits = "plan stage.axes (no stage moves)", True, {}
     if stage_spec and any(s.position for s in steps):
-        # the device's own soft limits when its driver can tell them without moving anything
         stage = _open_stage(stage_spec, plan)
-        check_plan_limits(steps, stage, stage_spec)
-        checked = f"{stage_spec} soft limits"
+        try:
+            stage.open()
+        except (RigcalError, OSError) as e:
+            reached = False
+            check_plan_limits(steps, stage, stage_spec)  # the limits the driver knows unopened
+            limits = _limits_text(stage)
+            checked = f"plan and spec limits only ({stage_spec} not opened: {e})"
+        else:
+            try:
+                check_plan_limits(steps, stage, stage_spec)
+                limits = _limits_text(stage)
+            finally:
+                stage.close()
+            checked = f"{stage_spec} soft limits"
     moves = plan.moves()
     est = plan.estimate_duration(None)  # the stage's start position is unknown until it is opened
     lines = [f"{len(moves)} moves, {len(steps)} captures, estimated {format_duration(est)} ({est:.1f} s); "
              f"all poses within the {checked}"]
+    lines += [f"  limits {text}" for text in limits.values()]
     lines += ["  move " + ", ".join(f"{k}={v:g}" for k, v in m.items()) for m in moves]
-    emit(args, {"ok": True, "dry_run": True, "moves": moves, "captures": len(steps),
-                "estimated_s": est, "limits_checked": checked}, "\n".join(lines))
-    return 0
+    emit(args, {"ok": reached, "dry_run": True, "moves": moves, "captures": len(steps),
+                "estimated_s": est, "limits_checked": checked, "stage_opened": reached, "limits": limits},
+         "\n".join(lines))
+    return 0 if reached else 1
+
+
+def _limits_text(stage: Any) -> dict[str, str]:
+    """Axis -> its soft limits as the stage enforces them, with where each bound comes from when
+    the driver tells (``limit_sources()``: GRBL, Zaber), e.g. ``A [0, 300] deg = plan [-360, 360]
+    ∩ controller $130 [0, 300]``."""
+    sources = getattr(stage, "limit_sources", None)
+    given = sources() if callable(sources) else {}
+    out = {}
+    for name, ax in stage.axes.items():
+        text = f"{name} [{ax.min:g}, {ax.max:g}] {ax.unit}"
+        parts = given.get(name) if isinstance(given, dict) else None
+        if isinstance(parts, str):
+            text += f" = {parts}"
+        elif parts:
+            text += " = " + " ∩ ".join(_source_text(p) for p in parts)
+        out[name] = text
+    return out
+
+
+def _source_text(part: Any) -> str:
+    """One limit source: a text, a (label, min, max) triple or a mapping with those keys."""
+    if isinstance(part, dict):
+        part = (part.get("source", part.get("label", "?")), part.get("min"), part.get("max"))
+    if isinstance(part, (tuple, list)) and len(part) == 3:
+        label, lo, hi = part
+        bound = [f"{v:g}" if isinstance(v, (int, float)) else "…" for v in (lo, hi)]
+        return f"{label} [{bound[0]}, {bound[1]}]"
+    return str(part)
 
 
 #: stage kinds whose drivers take the plan's axes (names, limits, controller mapping) as ``axes=``
 STAGE_KINDS_WITH_AXES = ("grbl", "zaber")
 
 
-def _open_stage(spec: str, plan: Any) -> Any:
-    """The stage for ``spec``; serial controllers get the plan's axes, simulated ones know their own."""
+#: stage kinds whose controllers lock themselves in alarm and take ``allow_unlock`` (``--unlock``)
+STAGE_KINDS_WITH_UNLOCK = ("grbl",)
+
+
+def _open_stage(spec: str, plan: Any, *, unlock: bool = False, notes: list[str] | None = None) -> Any:
+    """The stage for ``spec``; serial controllers get the plan's axes, simulated ones know their own.
+    ``unlock`` lets a GRBL controller leave an alarm lock without homing; for other kinds it has no
+    effect, which is said in ``notes``."""
     from rigcal.drivers.specs import open_stage, split_spec
 
-    if split_spec(spec)[0] in STAGE_KINDS_WITH_AXES and plan.driver_axes:
-        return open_stage(spec, axes=plan.driver_axes)
-    return open_stage(spec)
+    kind = split_spec(spec)[0]
+    options: dict[str, Any] = {}
+    if kind in STAGE_KINDS_WITH_AXES and plan.driver_axes:
+        options["axes"] = plan.driver_axes
+    if unlock and kind in STAGE_KINDS_WITH_UNLOCK:
+        options["allow_unlock"] = True
+    elif unlock and notes is not None:
+        notes.append(f"--unlock has no effect on {spec}: only GRBL controllers lock themselves in alarm")
+    return open_stage(spec, **options)
 
 
 def _step_keys(plan: Any) -> list[tuple]:
@@ -143,32 +212,90 @@ def _step_keys(plan: Any) -> list[tuple]:
 
 
 def _recorder(session: Any) -> Any:
-    """The rerun recording of the session (app/recording.py): ``recording.rrd``, or for a resumed
-    session ``recording-<n>.rrd`` beside it, so that the earlier part is kept."""
+    """The rerun recording of the session (app/recording.py): one ``recording.rrd`` per session.
+
+    A resume writes a new file that starts with every chunk of the existing recording, then the
+    resumed part, and puts it in place of the old one when it closes (atomically): the session
+    keeps one recording, however often it is resumed, and a resume that dies leaves the old one
+    whole. A recording a crash left torn (rerun cannot read it) is kept beside it as
+    ``recording-torn-<time>.rrd`` (the viewer may still show its beginning) and a new one starts.
+    """
+    import time
+
     from rigcal.app.recording import Recording
 
     path = session.recording_path
-    n = 1
-    while path.exists():
-        path = session.path / f"recording-{n}.rrd"
-        n += 1
-    return Recording(path)
+    if not path.exists():
+        return Recording(path)
+    try:
+        import warnings
+
+        from rerun.chunk import RrdReader
+
+        with warnings.catch_warnings():  # a file without its footer (a crash) is read by a scan
+            warnings.simplefilter("ignore")
+            chunks = RrdReader(str(path)).stream()
+    except Exception:  # rerun raises RuntimeError for a torn or foreign file
+        path.rename(path.with_name(f"recording-torn-{time.strftime('%Y%m%d-%H%M%S')}.rrd"))
+        return Recording(path)
+    return _ContinuedRecording(path, chunks)
 
 
-def _install_sigint(engines: list[Any]):
-    """First Ctrl-C: abort the run (stage stopped at once); second: the default KeyboardInterrupt."""
+class _ContinuedRecording:
+    """A Recording written beside ``final`` under a ``.tmp-`` name (which the next resume removes
+    if this one dies) that holds ``chunks`` first and replaces ``final`` when it closes; every
+    other attribute is the inner Recording's."""
+
+    def __init__(self, final: Any, chunks: Any) -> None:
+        from rigcal.app.recording import Recording
+
+        self.final = final
+        self.inner = Recording(final.with_name(f".tmp-{final.name}"))
+        self.inner.rec.send_chunks(chunks)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+    def close(self) -> None:
+        from rigcal.app.session import fsync_dir
+
+        self.inner.close()
+        if self.inner.path.exists():
+            self.inner.path.replace(self.final)
+            fsync_dir(self.final.parent)
+
+
+#: signals that stop the stage and end the run keeping what was captured: Ctrl-C, ``kill`` (and
+#: systemd, a session logout), a closed terminal. Each must hold the stage: a process that just
+#: dies leaves a GRBL or Zaber controller running the move it was given.
+STOP_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
+
+
+def _install_stop_signals(engines: list[Any]):
+    """First stop signal (any of STOP_SIGNALS): emergency stop of the running engine (stage
+    stopped at once, the run aborted, every captured pose kept); a second, or one before the
+    engine runs: KeyboardInterrupt. Returns a function that restores the previous handlers."""
     import signal
     import threading
 
     if threading.current_thread() is not threading.main_thread():
         return lambda: None
-    previous = signal.getsignal(signal.SIGINT)
+    previous = {}
 
     def handler(signum: int, frame: Any) -> None:
         if engines and not engines[-1].abort_requested:
-            engines[-1].emergency_stop()
+            engines[-1].emergency_stop(f"stopped by {signal.Signals(signum).name}")
             return
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGINT, handler)
-    return lambda: signal.signal(signal.SIGINT, previous)
+    for name in STOP_SIGNALS:
+        sig = getattr(signal, name, None)
+        if sig is not None:
+            previous[sig] = signal.getsignal(sig)
+            signal.signal(sig, handler)
+
+    def restore() -> None:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+    return restore

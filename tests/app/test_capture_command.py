@@ -34,6 +34,8 @@ poses:
 def fake_devices(monkeypatch):
     monkeypatch.setitem(specs.CAMERA_KINDS, "fake", "capture_fakes:open_noise_camera")
     monkeypatch.setitem(specs.STAGE_KINDS, "fake", "capture_fakes:open_fast_stage")
+    monkeypatch.setitem(specs.STAGE_KINDS, "fake-bench", "capture_fakes:open_bench_stage")
+    monkeypatch.setitem(specs.STAGE_KINDS, "fake-unplugged", "capture_fakes:open_unreachable_stage")
 
 
 def _run(*argv: str) -> int:
@@ -58,10 +60,26 @@ def test_dry_run_lists_moves_and_estimate(tmp_path, capsys):
     # 0.25 s, 6 grabs of 0.1 s
     assert out["estimated_s"] == pytest.approx(5.5 + 4 * 0.25 + 0.25 + 0.6)
     assert out["captures"] == 6 and out["limits_checked"] == "fake:fast soft limits"
+    # the stage was opened to read its limits (the fake's [-1000, 1000], not the plan's 2000), then closed
+    assert out["stage_opened"] and out["ok"] and out["limits"] == {"A": "A [-1000, 1000] deg"}
+    stage = capture_fakes._LAST_STAGE[-1]
+    assert not stage.opened and stage.moves == []
     assert not any(tmp_path.glob("session-*"))  # nothing was created
     assert _run("--plan", str(f), "--dry-run") == 0
     text = capsys.readouterr().out
     assert "5 moves, 6 captures, estimated 0:07" in text and "  move A=30" in text
+    assert "  limits A [-1000, 1000] deg" in text
+
+
+def test_dry_run_that_cannot_reach_the_stage_says_so_and_fails(tmp_path, capsys):
+    f = _plan(tmp_path, PLAN.replace("device: fake:fast", "device: 'fake-unplugged:ttyUSB9'"))
+    assert _run("--plan", str(f), "--dry-run", "--json") == 1
+    out = json.loads(capsys.readouterr().out)
+    assert not out["ok"] and not out["stage_opened"]
+    assert out["limits_checked"] == ("plan and spec limits only (fake-unplugged:ttyUSB9 not opened: "
+                                     "fake:unplugged: no such port /dev/ttyUSB9)")
+    assert _run("--plan", str(f), "--dry-run") == 1
+    assert "all poses within the plan and spec limits only" in capsys.readouterr().out
 
 
 def test_pose_beyond_the_device_limits_is_refused_by_name_before_anything_moves(tmp_path):
@@ -96,7 +114,8 @@ def test_capture_then_resume_a_finished_session(tmp_path, capsys):
     assert _run("--resume", str(out), "--json", "--no-progress") == 0
     again = json.loads(capsys.readouterr().out)
     assert again["captured"] == 0 and again["skipped"] == 6 and again["start_index"] == 6
-    assert (out / "recording-1.rrd").is_file()  # the first recording is kept
+    # one recording per session, however often it is resumed
+    assert sorted(p.name for p in out.glob("*.rrd")) == ["recording.rrd"]
 
 
 def test_resume_with_another_plan_is_refused(tmp_path):
@@ -128,7 +147,9 @@ def test_capture_on_grbl_hands_the_plans_axes_to_the_driver(tmp_path, capsys):
                             "letter: Y, scale: 2}}}")
         f = _plan(tmp_path, plan)
         assert _run("--plan", str(f), "--dry-run", "--json") == 0
-        assert json.loads(capsys.readouterr().out)["limits_checked"] == f"{spec} soft limits"
+        dry = json.loads(capsys.readouterr().out)
+        assert dry["limits_checked"] == f"{spec} soft limits" and dry["stage_opened"]
+        assert dry["limits"]["A"].startswith("A [-45, 45] deg")
         out = tmp_path / "s"
         assert _run("--plan", str(f), "--out", str(out), "--json", "--no-progress") == 0
         summary = json.loads(capsys.readouterr().out)

@@ -18,7 +18,15 @@ import cv2
 import numpy as np
 
 from rigcal.drivers.errors import StageError
-from rigcal.drivers.protocols import Axis, CameraInfo, Frame, FrameSet, StreamInfo, check_soft_limits
+from rigcal.drivers.protocols import (
+    Axis,
+    CameraInfo,
+    Frame,
+    FrameSet,
+    StageReference,
+    StreamInfo,
+    check_soft_limits,
+)
 
 W, H = 640, 480
 K0 = np.array([[520.0, 0, 318.0], [0, 520.0, 242.0], [0, 0, 1]])
@@ -138,18 +146,40 @@ def project(board: Board, R: np.ndarray, t: np.ndarray, K: np.ndarray = K0, D: n
 
 
 class FakeStage:
-    """A stage with soft limits that carries the board; moves take ``move_s`` (interruptible)."""
+    """A stage with soft limits that carries the board; moves take ``move_s`` (interruptible).
 
-    def __init__(self, axes: dict[str, tuple[str, float, float]] | None = None, move_s: float = 0.0) -> None:
+    ``reference()`` reports ``controller``, whether it is homed, its position as the machine
+    position and no work offset. ``absolute`` models absolute encoders (always homed, the
+    position survives a power cycle); otherwise :meth:`power_cycle` makes the position 0 where
+    the stage stands and forgets the homing, as a stepper controller does. ``stop_fails`` makes
+    ``stop()`` raise (a controller that no longer answers)."""
+
+    def __init__(self, axes: dict[str, tuple[str, float, float]] | None = None, move_s: float = 0.0, *,
+                 controller: str = "fake-stage 1.0", absolute: bool = False) -> None:
         spec = axes or {"A": ("deg", -60, 60)}
         self._axes = {k: Axis(k, u, lo, hi) for k, (u, lo, hi) in spec.items()}
         self.pos = {k: 0.0 for k in self._axes}
         self.move_s = move_s
         self.moves: list[dict[str, float]] = []
         self.stops = 0
+        self.homes = 0
         self.opened = False
+        self.controller = controller
+        self.absolute = absolute
+        self.homed = absolute
+        self.stop_fails = False
         self._stop = threading.Event()
         self.lock = threading.Lock()
+
+    def reference(self) -> StageReference:
+        with self.lock:
+            return StageReference(self.controller, self.homed, dict(self.pos), {k: 0.0 for k in self._axes})
+
+    def power_cycle(self) -> None:
+        if not self.absolute:
+            with self.lock:
+                self.pos = {k: 0.0 for k in self._axes}
+            self.homed = False
 
     @property
     def axes(self) -> dict[str, Axis]:
@@ -163,6 +193,8 @@ class FakeStage:
 
     def home(self) -> None:
         self.move_to(**{k: 0.0 for k in self._axes})
+        self.homes += 1
+        self.homed = True
 
     def move_to(self, **targets: float) -> None:
         check_soft_limits("fake-stage", self._axes, targets)
@@ -180,6 +212,8 @@ class FakeStage:
     def stop(self) -> None:
         self.stops += 1
         self._stop.set()
+        if self.stop_fails:
+            raise StageError("fake-stage", "no answer to the stop command")
 
 
 @dataclass
@@ -284,6 +318,36 @@ def open_noise_camera(rest: str, **options) -> NoiseCamera:
 
 
 def open_fast_stage(rest: str, **options) -> FakeStage:
-    st = FakeStage({"A": ("deg", -1000, 1000)}, move_s=0.0)
+    """A new fast stage per call (per process in the crash test): absolute encoders, so a resume
+    finds it referenced as the session left it."""
+    st = FakeStage({"A": ("deg", -1000, 1000)}, move_s=0.0, absolute=True)
+    _LAST_STAGE.append(st)
+    return st
+
+
+#: the stage ``fake:bench`` opens: one object that outlives a capture, for resume tests that
+#: power-cycle it in between; tests replace it (``BENCH[0] = FakeStage(...)``)
+BENCH: list[FakeStage] = [FakeStage({"A": ("deg", -1000, 1000)})]
+#: the options the last ``fake:`` stage was opened with (``--unlock`` passes allow_unlock)
+OPENED_WITH: list[dict] = []
+
+
+def open_bench_stage(rest: str, **options) -> FakeStage:
+    OPENED_WITH.append(dict(options))
+    _LAST_STAGE.append(BENCH[0])
+    return BENCH[0]
+
+
+class UnreachableStage(FakeStage):
+    """A stage whose controller is not plugged in: ``open()`` fails, as a serial port that is not there."""
+
+    def open(self) -> None:
+        from rigcal.drivers.errors import DeviceNotFoundError
+
+        raise DeviceNotFoundError("fake:unplugged", "no such port /dev/ttyUSB9")
+
+
+def open_unreachable_stage(rest: str, **options) -> FakeStage:
+    st = UnreachableStage({"A": ("deg", -1000, 1000)})
     _LAST_STAGE.append(st)
     return st
