@@ -30,6 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from rigcal.app.cli import emit
     from rigcal.app.report import build_inputs, write_report
     from rigcal.calib.errors import FileFormatError, InputError
+    from rigcal.calib.io.atomic import check_output_file
 
     session = Path(args.session)
     if not (session / "session.yaml").is_file():
@@ -42,6 +43,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--distance {args.distance}: give a positive distance in metres")
     out = Path(args.out) if args.out else session / "results" / "report.html"
     recording = None if args.no_recording else out.with_suffix(".rrd")
+    # the report takes a while (cross-validation): a path it cannot be written to is refused first
+    check_output_file(out)
+    if recording is not None:
+        check_output_file(recording, "--out (its recording)")
     inp = build_inputs(session, cal, tolerance_items=args.tolerance, compare_path=args.compare,
                        distance_m=args.distance, cross_validation=not args.no_cross_validation)
     summary = write_report(inp, out, recording)

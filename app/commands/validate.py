@@ -159,8 +159,10 @@ def run(args: argparse.Namespace) -> int:
     import yaml
 
     from rigcal.app.cli import emit
-    from rigcal.calib.io.atomic import atomic_write_text
+    from rigcal.calib.io.atomic import atomic_write_text, check_output_file
 
+    if args.out:
+        check_output_file(args.out)  # before the validation, not after it
     v = session_validation(args.session, args.calibration, args.tolerance, args.axis)
     summary = v.summary()
     if args.out:

@@ -328,3 +328,49 @@ def test_an_unexpected_exception_is_one_line_naming_the_file_with_its_traceback(
     monkeypatch.setenv("RIGCAL_TRACEBACK", "1")
     with pytest.raises(KeyError):
         cli.main(["export", "x.yaml", "--format", "json"])
+
+
+def test_validate_and_report_refuse_an_out_folder_before_their_work(tmp_path, capsys):
+    session = tmp_path / "s"
+    (session / "results").mkdir(parents=True)
+    (session / "session.yaml").write_text("schema_version: 1\n")
+    (session / "results" / "calibration.yaml").write_text("not read: the --out check comes first\n")
+    (tmp_path / "here.html").mkdir()
+    rc, _, err = _main(capsys, "report", session, "--out", tmp_path / "here.html")
+    assert rc == 2 and f"--out {tmp_path / 'here.html'}: it is a folder, not a file" in _one_line(err, "report")
+    rc, _, err = _main(capsys, "validate", session, "--out", tmp_path / "here.html")
+    assert rc == 2 and f"--out {tmp_path / 'here.html'}: it is a folder, not a file" in _one_line(err, "validate")
+
+
+# --- the mapping itself --------------------------------------------------------------------------
+def test_describe_maps_each_kind_of_failure_to_its_status():
+    from rigcal.app.failures import describe
+    from rigcal.calib.errors import FileFormatError, SolverError
+
+    cases = {
+        FileFormatError("plan.yaml: line 3: bad"): (2, "plan.yaml: line 3: bad"),
+        SolverError("no convergence after 50 iterations"): (1, "no convergence after 50 iterations"),
+        OSError(errno.ENOSPC, "No space left on device"): (1, "no space left on the disk — free space"),
+        OSError(errno.ENOENT, "No such file or directory", "in.yaml"): (2, "in.yaml: no such file or folder — "),
+        OSError(errno.EIO, "Input/output error", "/dev/ttyUSB0"): (1, "/dev/ttyUSB0: Input/output error — check "
+                                                                      "that the device is connected"),
+        RecursionError("maximum recursion depth exceeded"): (2, "the input is nested too deeply to read"),
+        MemoryError(): (1, "out of memory — the input is too large"),
+        RuntimeError("Failed to create file: Read-only file system (os error 30), path: r.rrd"):
+            (1, "the recording cannot be written (Failed to create file: Read-only file system"),
+    }
+    for e, (status, start) in cases.items():
+        f = describe(e)
+        assert (f.exit_status, f.bug) == (status, False), e
+        assert f.message.startswith(start), f.message
+
+
+def test_a_several_line_message_is_folded_into_one():
+    from rigcal.app.failures import describe
+    from rigcal.calib.errors import FileFormatError
+
+    text = ('plan.yaml: not valid YAML: while parsing a flow mapping\n  in "plan.yaml", line 1, column 1\n'
+            '    {a: [1, 2\n    ^\nexpected \',\' or \'}\', but got \'<stream end>\'\n')
+    assert describe(FileFormatError(text)).message == (
+        'plan.yaml: not valid YAML: while parsing a flow mapping; in "plan.yaml", line 1, column 1; {a: [1, 2; '
+        "expected ',' or '}', but got '<stream end>'")
