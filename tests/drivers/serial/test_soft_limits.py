@@ -136,3 +136,71 @@ def test_zaber_never_writes_a_move_beyond_the_limits(zaber_rig, requests):
     for axis, steps in re.findall(r"/1 (\d) \d+ move abs (-?\d+)", written):
         per, hi = (0.000234375, 120.0) if axis == "1" else (0.047625e-3, 7.5)
         assert 0.0 <= int(steps) * per <= hi
+
+
+@pytest.fixture(scope="module")
+def zaber_port(tmp_path_factory):
+    emu = ZaberEmulator((2,), speedup=2000.0, homed=True)
+    srv = PtyServer(emu, link=tmp_path_factory.mktemp("pty") / "ttyZU").start()
+    yield srv, emu
+    srv.stop()
+
+
+DEG_STEP, MM_STEP = 0.000234375, 0.047625e-3
+fraction = st.one_of(st.floats(-0.5, 1.5), st.sampled_from([0.0, 1.0, 1.0001, -0.0001]), st.just(float("nan")))
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(rot_unit=st.sampled_from(["deg", "rad"]), lin_unit=st.sampled_from(["mm", "m", "um", "µm"]),
+       plan=st.tuples(st.floats(-200, 0), st.floats(1, 300), st.floats(0, 5), st.floats(0.5, 20)),
+       device=st.tuples(st.integers(-1_000_000, 0), st.integers(0, 1_500_000),
+                        st.integers(0, 50_000), st.integers(100_000, 500_000)),
+       requests=st.lists(st.tuples(fraction, fraction), min_size=1, max_size=3))
+def test_zaber_in_any_unit_never_goes_beyond_plan_or_device_limits(zaber_port, rot_unit, lin_unit, plan, device,
+                                                                    requests):
+    srv, emu = zaber_port
+    a_lo, a_span, x_lo, x_span = plan
+    native = {"A": (a_lo, a_lo + a_span), "X": (x_lo, x_lo + x_span)}  # deg, mm
+    units, per = {"A": rot_unit, "X": lin_unit}, {"A": DEG_STEP, "X": MM_STEP}
+    emu.axes[(1, 1)].limit_min, emu.axes[(1, 1)].limit_max = device[0], device[1]
+    emu.axes[(1, 2)].limit_min, emu.axes[(1, 2)].limit_max = device[2], device[3]
+    dev = {"A": (device[0], device[1]), "X": (device[2], device[3])}
+    axes = {n: {"address": 1, "axis": 1 if n == "A" else 2, "unit": units[n], "per_microstep": per[n],
+                "min": convert(native[n][0], native_unit(units[n]), units[n]),
+                "max": convert(native[n][1], native_unit(units[n]), units[n])} for n in native}
+    # the effective range in the native unit: plan ∩ device
+    eff = {n: (max(native[n][0], dev[n][0] * per[n]), min(native[n][1], dev[n][1] * per[n])) for n in native}
+    stage = ZaberStage(srv.path, axes=axes, timeout_s=0.5, poll_interval_s=0.001)
+    try:
+        try:
+            stage.open()
+        except SoftLimitError:
+            assert any(lo > hi for lo, hi in eff.values())
+            return
+        for n in native:
+            got = stage.axes[n]
+            assert convert(got.min, units[n], native_unit(units[n])) == pytest.approx(eff[n][0], abs=1e-9)
+            assert convert(got.max, units[n], native_unit(units[n])) == pytest.approx(eff[n][1], abs=1e-9)
+        mark = len(stage.link.log.written)
+        for fa, fx in requests:
+            want = {n: native[n][0] + f * (native[n][1] - native[n][0]) for n, f in (("A", fa), ("X", fx))}
+            inside = all(eff[n][0] <= v <= eff[n][1] for n, v in want.items())
+            edge = any(min(abs(v - eff[n][0]), abs(v - eff[n][1])) < 1e-6 for n, v in want.items())
+            req = {n: convert(v, native_unit(units[n]), units[n]) for n, v in want.items()}
+            try:
+                stage.move_to(**req)
+            except SoftLimitError:
+                assert edge or not inside
+                continue
+            assert edge or inside
+            pos = stage.position()
+            for n, v in want.items():  # the device went where the plan's unit says, to a microstep
+                reached = convert(pos[n], units[n], native_unit(units[n]))
+                assert abs(reached - v) <= per[n] + 1e-9  # rounded, or clamped inside the limits
+        written = b"".join(b for _, b in stage.link.log.written[mark:]).decode()
+        for axis, steps in re.findall(r"/1 (\d) \d+ move abs (-?\d+)", written):
+            n = "A" if axis == "1" else "X"
+            assert dev[n][0] <= int(steps) <= dev[n][1]
+            assert native[n][0] - 1e-9 <= int(steps) * per[n] <= native[n][1] + 1e-9
+    finally:
+        stage.close()
