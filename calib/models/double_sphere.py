@@ -11,6 +11,12 @@ defined on the valid set eqs. (43–45):
     z > −w2 d1,   w2 = (w1 + ξ) / √(2 w1 ξ + ξ² + 1),
     w1 = α / (1 − α) if α ≤ 0.5 else (1 − α) / α.
 
+This is the published condition (Basalt's and Kalibr's too), kept so that the same points are
+valid here as there. It lies a little inside the fold of the projection: the exact fold is where
+the second sphere's point has z = −w1, i.e. z + ξ d1 = −w1 d2; for :meth:`DoubleSphere.example`
+the published limit is 125.61° from the axis and the fold 126.58°; for α = 0 (the unified model,
+valid to z > −ξ d1) the published w2 is ξ/√(1 + ξ²) instead of ξ.
+
 The closed-form back-projection, eqs. (46–51): with m = ((u − cx)/fx, (v − cy)/fy), r² = |m|²,
 
     m_z = (1 − α² r²) / (α √(1 − (2α − 1) r²) + 1 − α)                             eq. (50)
