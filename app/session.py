@@ -268,6 +268,8 @@ class Session:
             _undo_create(path, created)
             if isinstance(e, OSError):
                 raise output_error(e, path, "no session was created") from None
+            if isinstance(e, OutputError):
+                raise OutputError(f"{e}; no session was created", e.exit_status, e.errno) from None
             raise
         return s
 
@@ -490,9 +492,8 @@ _KEPT = "the poses stored before are kept; resume with rigcal capture --resume o
 
 
 def _undo_create(path: Path, created: list[Path]) -> None:
-    """Remove what :meth:`Session.create` made in a folder it created itself (nothing else)."""
-    if not created:
-        return
+    """Remove what :meth:`Session.create` made (the folder was new or empty, so what is in it is
+    its own), and the folders in ``created`` (made by it, innermost first) when they are empty."""
     for name in (SESSION_FILE, FRAMES_DIR, RESULTS_DIR):
         p = path / name
         try:

@@ -291,6 +291,11 @@ def test_capture_into_a_read_only_folder_leaves_no_session_behind(tmp_path, caps
     rc, _, err = _main(capsys, "capture", "--plan", _plan(tmp_path), "--out", out, "--no-progress", "--json")
     assert rc == 1 and "session.yaml: the file system is read-only" in _one_line(err, "capture")
     assert not (tmp_path / "new").exists() and _files(tmp_path) == ["plan.yaml"]
+    empty = tmp_path / "empty"
+    empty.mkdir()  # an existing empty folder is kept, and kept empty
+    rc, _, err = _main(capsys, "capture", "--plan", _plan(tmp_path), "--out", empty, "--no-progress")
+    assert rc == 1 and "no session was created" in _one_line(err, "capture")
+    assert empty.is_dir() and list(empty.iterdir()) == []
 
 
 # --- what is not a rigcal error ----------------------------------------------------------------
