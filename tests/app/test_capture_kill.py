@@ -1,4 +1,5 @@
-"""kill -9 at 20 random moments of a capture: nothing completed is lost, resume finishes the plan."""
+"""kill -9 at 20 random moments of a capture: nothing completed is lost, resume finishes the plan;
+SIGTERM and SIGHUP stop the stage as Ctrl-C does."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 from rigcal.app.session import Session
 
@@ -118,3 +120,46 @@ def test_sigkill_at_random_moments_then_resume(tmp_path):
     assert not list(out.rglob(".tmp-*"))
     elapsed = time.monotonic() - t0
     print(f"{KILLS} kills, {len(done)} poses before the last resume, {elapsed:.1f} s")
+
+
+# ---- SIGTERM and SIGHUP hold the stage as Ctrl-C does ------------------------------------------
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_sigterm_and_sighup_hold_a_grbl_stage_and_leave_a_resumable_session(tmp_path, sig):
+    from rigcal.drivers.sim.grbl_emulator import GrblEmulator
+    from rigcal.drivers.sim.pty_server import PtyServer
+
+    # 500 deg/min at 5x: the 0 -> 90 deg move takes about 2.2 s; a board without DTR reset keeps
+    # its position for the resume
+    emu = GrblEmulator(speedup=5.0, boot_s=0.2, reset_on_open=False)
+    srv = PtyServer(emu, link=tmp_path / "ttygrbl").start()
+    try:
+        spec = f"grbl:{srv.path}?timeout_s=0.5&boot_timeout_s=1&poll_interval_s=0.005"
+        plan = tmp_path / "plan.yaml"
+        plan.write_text(f"schema_version: 1\ncamera: fake:noise\nstage: {{device: '{spec}', axes: "
+                        "{A: {unit: deg, min: -360, max: 360}}}\nposes:\n  - {A: 0}\n  - {A: 90}\n  - {A: 45}\n")
+        out = tmp_path / "s"
+        p, lines, cond = _start(["--plan", str(plan), "--out", str(out)])
+        _wait_lines(lines, cond, 1)  # pose 0 is on disk; the move to 90 starts
+        time.sleep(0.5)
+        holds_before = emu.realtime.count(ord("!"))
+        p.send_signal(sig)
+        stdout = p.stdout.read()
+        p.wait(20)
+        assert p.returncode == 1, "".join(lines[-5:])
+        assert "aborted, 1 poses captured" in stdout and f"stopped by {sig.name}" in stdout
+        assert f"resume with rigcal capture --resume {out}" in stdout
+        assert emu.realtime.count(ord("!")) > holds_before  # the feed hold went out
+        stopped_at = float(emu.mpos[0])
+        assert 1.0 < stopped_at < 80.0, stopped_at  # held on the way, short of 90
+        time.sleep(0.3)
+        assert float(emu.mpos[0]) == stopped_at  # and it stays there
+        assert [r.index for r in Session.open(out).records()] == [0]
+        p, lines, _ = _start(["--resume", str(out), "--json"])
+        summary = json.loads(p.stdout.read().strip().splitlines()[-1])
+        p.wait(30)
+        assert p.returncode == 0, "".join(lines[-5:])
+        assert summary["state"] == "done" and summary["captured"] == 2 and summary["start_index"] == 1
+        assert [r.commanded["A"] for r in Session.open(out).records()] == [0.0, 90.0, 45.0]
+    finally:
+        srv.stop()

@@ -11,8 +11,12 @@ import numpy as np
 import pytest
 
 from rigcal.app.engine import (
+    MESSAGE_KINDS,
     TRANSITIONS,
+    EngineMessageError,
     EngineStateError,
+    HardwareExecutor,
+    Msg,
     NullExecutor,
     RunEngine,
     State,
@@ -125,6 +129,42 @@ def test_error_leaves_engine_failed_with_stage_stopped():
     with pytest.raises(RuntimeError):
         eng.run()
     assert eng.state is State.FAILED and stage.stops == 1
+
+
+def test_unknown_messages_are_refused():
+    assert MESSAGE_KINDS == {"checkpoint", "move", "settle", "controls", "capture"}
+    with pytest.raises(EngineMessageError, match="unknown engine message 'jump' for step 3"):
+        Msg("jump", 3)
+
+
+def test_the_capture_executor_refuses_a_message_it_does_not_know(tmp_path):
+    from types import SimpleNamespace
+
+    from rigcal.app.engine import RunSummary
+    from rigcal.app.gates import GateConfig
+
+    stage = FakeStage({"A": ("deg", -60, 60)})
+    ex = HardwareExecutor(_plan([{"A": 0}]).steps(), FakeStereo(stage), stage, Session.create(tmp_path / "s", meta={}),
+                          target=None, gates=GateConfig(), retries=0,
+                          summary=RunSummary("idle", "s", 1, 0))
+    eng = RunEngine([], ex, stage=stage)
+    with pytest.raises(EngineMessageError, match="does not know message 'home'"):
+        ex(SimpleNamespace(kind="home", step=0, args={}), eng)
+    assert stage.moves == []
+
+
+def test_a_failed_emergency_stop_is_logged_as_an_error(caplog):
+    stage = FakeStage({"A": ("deg", -60, 60)})
+    stage.stop_fails = True
+    eng = RunEngine(plan_messages(_plan([{"A": 0}]).steps()), NullExecutor(), stage=stage)
+    with caplog.at_level("ERROR", logger="rigcal.app.engine"):
+        eng.emergency_stop()  # never raises: it runs in signal handlers and the STOP button
+    assert eng.abort_requested and stage.stops == 2  # the stop, then again on abort
+    errors = [r for r in caplog.records if r.levelname == "ERROR"]
+    assert len(errors) == 2
+    first = errors[0].message
+    assert "did not accept the stop command (StageError: fake-stage: no answer to the stop command)" in first
+    assert "it may still be moving" in first
 
 
 # ---- on fake devices -----------------------------------------------------------------------
