@@ -379,3 +379,12 @@ def test_a_several_line_message_is_folded_into_one():
     assert describe(FileFormatError(text)).message == (
         'plan.yaml: not valid YAML: while parsing a flow mapping; in "plan.yaml", line 1, column 1; {a: [1, 2; '
         "expected ',' or '}', but got '<stream end>'")
+
+
+def test_capture_out_through_a_file_is_exit_2_and_creates_nothing(tmp_path, capsys):
+    (tmp_path / "notes").write_text("x\n")
+    rc, _, err = _main(capsys, "capture", "--plan", _plan(tmp_path), "--out", tmp_path / "notes" / "s",
+                       "--no-progress")
+    line = _one_line(err, "capture")
+    assert rc == 2 and "a part of the path is a file, not a folder" in line and "no session was created" in line
+    assert _files(tmp_path) == ["notes", "plan.yaml"]
