@@ -202,3 +202,78 @@ def test_bad_pose_raises(model):
         project_board_jacobians(model, np.array([0.0, np.nan, 0.0]), np.zeros(3), p)
     with pytest.raises(ModelInputError, match="p_board"):
         project_board(model, np.zeros(3), np.zeros(3), p[:, :2])
+
+
+# --- fields of view past 90° -------------------------------------------------------------------
+#: The models whose field of view reaches past 90° from the optical axis; each exposes
+#: ``theta_max``, the largest angle (radians) it represents.
+WIDE_MODELS = ("double-sphere", "eucm", "kannala-brandt", "omnidir")
+
+
+@pytest.fixture(params=WIDE_MODELS)
+def wide_model(request):
+    return model_class(request.param).example()
+
+
+def rays_between(lo: float, hi: float, n: int, seed: int) -> np.ndarray:
+    """Unit directions (n, 3), uniform in azimuth and in θ ∈ [lo, hi)."""
+    rng = np.random.default_rng(seed)
+    th = rng.uniform(lo, hi, n)
+    ph = rng.uniform(0.0, 2 * np.pi, n)
+    return np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], axis=1)
+
+
+def test_the_wide_models_are_those_with_theta_max():
+    have = {n for n in known_models() if hasattr(model_class(n).example(), "theta_max")}
+    assert have == set(WIDE_MODELS)
+
+
+def test_wide_example_sees_past_90_degrees_in_its_image(wide_model):
+    w, h = wide_model.image_size
+    corners = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]])
+    _, d = wide_model.unproject(corners)
+    assert np.all(np.degrees(np.arccos(d[:, 2])) > 95.0)
+    assert np.degrees(wide_model.theta_max) > 120.0
+    # only the corners see past 90°: of the suite's random pixels at most 2% do, hence the
+    # tests below, over the whole field of view
+    _, d = wide_model.unproject(image_pixels(wide_model, N_POINTS, seed=1))
+    assert np.sum(d[:, 2] < 0) <= 0.02 * N_POINTS
+
+
+def test_round_trip_over_the_whole_field_of_view(wide_model):
+    """Rays up to 1e-3 rad inside θ_max, most outside the example's image: project, unproject."""
+    d_true = rays_between(0.0, wide_model.theta_max - 1e-3, 4000, seed=10)
+    q = wide_model.project(d_true * 1.7)
+    assert np.all(np.isfinite(q))
+    o, d = wide_model.unproject(q)
+    assert np.all(o == 0.0)
+    assert np.max(np.linalg.norm(d - d_true, axis=1)) <= 1e-11
+    assert np.max(np.abs(wide_model.project(d) - q)) <= PIXEL_TOL
+    assert np.sum(d[:, 2] < 0) > 0.2 * d.shape[0]
+
+
+def test_jacobians_past_90_degrees_match_central_differences(wide_model, numeric_jacobian, column_error):
+    p = rays_between(np.pi / 2 + 0.01, wide_model.theta_max - 0.05, 60, seed=11) * 1.3
+    assert np.all(p[:, 2] < 0)
+    _, dq_dp, dq_dk = wide_model.project_jacobians(p)
+    assert np.all(np.isfinite(dq_dp)) and np.all(np.isfinite(dq_dk))
+    h = 1e-6 * np.linalg.norm(p, axis=1)
+    num = np.zeros_like(dq_dp)
+    for j in range(3):
+        e = np.zeros_like(p)
+        e[:, j] = h
+        num[:, :, j] = (wide_model.project(p + e) - wide_model.project(p - e)) / (2 * h[:, None])
+    assert np.max(column_error(dq_dp, num)) <= JACOBIAN_TOL
+    k0 = wide_model.params.copy()
+    num_k = numeric_jacobian(lambda k: wide_model.with_params(k).project(p), k0, 1e-6 * np.maximum(np.abs(k0), 1e-2))
+    err = column_error(dq_dk, num_k)
+    assert np.max(err) <= JACOBIAN_TOL, dict(zip(wide_model.param_names, err))
+
+
+def test_beyond_theta_max_projects_to_nan(wide_model):
+    th = np.array([wide_model.theta_max - 1e-6, min(wide_model.theta_max + 1e-6, np.pi), np.pi])
+    p = np.stack([np.sin(th), np.zeros(3), np.cos(th)], axis=1)
+    q = wide_model.project(p)
+    assert np.all(np.isfinite(q[0])) and np.all(np.isnan(q[1:]))
+    _, dq_dp, dq_dk = wide_model.project_jacobians(p)
+    assert np.all(np.isnan(dq_dp[1:])) and np.all(np.isnan(dq_dk[1:]))
