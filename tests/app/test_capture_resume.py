@@ -181,6 +181,75 @@ def test_sim_turntable_power_cycle_between_capture_and_resume(tmp_path, capsys):
     set_world(None)
 
 
+def _grbl(tmp_path, **emu_options):
+    from rigcal.drivers.sim.grbl_emulator import GrblEmulator
+    from rigcal.drivers.sim.pty_server import PtyServer
+
+    # a board whose port opening does not pulse its reset line: only power_cycle() loses the position
+    emu = GrblEmulator(speedup=20.0, boot_s=0.2, reset_on_open=False, **emu_options)
+    srv = PtyServer(emu, link=tmp_path / "ttygrbl").start()
+    spec = f"grbl:{srv.path}?timeout_s=0.5&boot_timeout_s=1&poll_interval_s=0.005"
+    plan = tmp_path / "plan.yaml"
+    plan.write_text(f"schema_version: 1\ncamera: fake:noise\nstage: {{device: '{spec}', axes: "
+                    "{A: {unit: deg, min: -90, max: 90}}}\nposes:\n  - sweep: {A: [0, 60, 30]}\n")
+    return emu, srv, spec, plan
+
+
+def test_grbl_power_cycle_between_capture_and_resume(tmp_path, capsys):
+    emu, srv, spec, plan = _grbl(tmp_path)
+    try:
+        out = tmp_path / "s"
+        assert _run("--plan", str(plan), "--out", str(out), "--no-progress") == 0
+        _keep_first(out, 1)
+        assert float(emu.mpos[0]) == pytest.approx(60.0)
+        emu.power_cycle()  # the table stands at 60 deg; GRBL boots with MPos 0 there
+        n = len(emu.lines)
+        with pytest.raises(StageReferenceError) as e:
+            _run("--resume", str(out), "--no-progress")
+        assert "machine position of A was 60, is now 0" in str(e.value)
+        assert not [line for line in emu.lines[n:] if line.startswith("G")]  # nothing moved
+        assert _run("--resume", str(out), "--home", "--json", "--no-progress") == 0
+        summary = _last_json(capsys)
+        assert summary["state"] == "done" and summary["captured"] == 2 and summary["skipped"] == 1
+        # $22=0: no switches; the resume goes on from the new zero and says what that means
+        assert "$H" not in emu.lines
+        assert "but it has no homing switches" in summary["notes"][0]
+        assert float(emu.mpos[0]) == pytest.approx(60.0, abs=0.002)
+    finally:
+        srv.stop()
+
+
+def test_grbl_work_offset_changed_between_capture_and_resume(tmp_path):
+    emu, srv, spec, plan = _grbl(tmp_path)
+    try:
+        out = tmp_path / "s"
+        assert _run("--plan", str(plan), "--out", str(out), "--no-progress") == 0
+        _keep_first(out, 1)
+        assert emu.execute("G10 L20 P1 X20") == "ok"  # the current position (60) is now work X20
+        with pytest.raises(StageReferenceError, match="work offset of A was 0, is now 40"):
+            _run("--resume", str(out), "--no-progress")
+    finally:
+        srv.stop()
+
+
+def test_grbl_with_homing_switches_re_homes_to_the_same_origin(tmp_path, capsys):
+    emu, srv, spec, plan = _grbl(tmp_path, homing=True)
+    try:
+        out = tmp_path / "s"
+        assert _run("--plan", str(plan), "--out", str(out), "--home", "--no-progress") == 0
+        _keep_first(out, 1)
+        emu.power_cycle()
+        with pytest.raises(StageReferenceError, match="was homed and is not any more"):
+            _run("--resume", str(out), "--no-progress")
+        assert _run("--resume", str(out), "--home", "--json", "--no-progress") == 0
+        summary = _last_json(capsys)
+        assert summary["captured"] == 2 and emu.lines.count("$H") == 2
+        assert "re-homed after the stage was homed and is not any more" in summary["notes"][0]
+        assert summary["notes"][0].endswith("machine origin restored by its homing switches")
+    finally:
+        srv.stop()
+
+
 # ---- one recording per session ----------------------------------------------------------------
 def _stage_rows(path: Path) -> int:
     from rerun.chunk import RrdReader
