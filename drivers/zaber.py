@@ -172,6 +172,8 @@ def parse_reply(line: str) -> ZaberReply | None:
         return None
     if m.group(8) is not None:
         body = line.strip()[1 : line.strip().rindex(":")]
+        if not body.isascii():  # bytes the link could not decode: the line was corrupted
+            raise ValueError(f"checksummed reply {line!r} is not ASCII")
         if lrc(body) != m.group(8).upper():
             raise ValueError(f"checksum {m.group(8)} of {line!r} should be {lrc(body)}")
     return ZaberReply(int(m.group(1)), int(m.group(2)), int(m.group(3)) if m.group(3) else None,
@@ -216,6 +218,9 @@ class ZaberAxis:
         return int(min(max(round(value / per), lo), hi))
 
 
+#: the largest position a device can be sent, in microsteps (a 32-bit signed integer)
+MAX_MICROSTEPS = 2**31 - 1
+
 #: native units per microstep when an axis does not say (X-RSW rotary, X-LSM linear)
 DEFAULT_PER_MICROSTEP = {"rotary": 0.000234375, "linear": 0.047625e-3}
 
@@ -244,6 +249,10 @@ def _axis_map(axes: Mapping[str, Any] | None) -> dict[str, ZaberAxis]:
                 and math.isfinite(ax.max) and ax.min <= ax.max):
             raise DeviceSpecError(
                 f"zaber axis {name!r}: need 0 < per_microstep < inf and finite min <= max, got {ax}")
+        if max(abs(ax.min), abs(ax.max)) / ax.unit_per_microstep > MAX_MICROSTEPS:
+            raise DeviceSpecError(
+                f"zaber axis {name!r}: limits [{ax.min:g}, {ax.max:g}] {ax.unit} are beyond ±2^31 microsteps of "
+                f"{ax.per_microstep:g} {native_unit(ax.unit)}; is per_microstep in {native_unit(ax.unit)}?")
         out[str(name)] = ax
     return out
 
@@ -303,6 +312,8 @@ class ZaberStage(SerialStage):
         self._sources: dict[str, list[str]] = {
             n: [f"{limits_from} {_describe(a.min, a.max, a.unit)}"] for n, a in self._map.items()}
         for name, (lo, hi) in (spec_limits or {}).items():
+            if math.isnan(lo) or math.isnan(hi):
+                raise DeviceSpecError(f"{device}: min/max of axis {name!r} must be numbers, got {lo}, {hi}")
             if name not in self._map:
                 raise DeviceSpecError(f"{device}: limits for axis {name!r}, but the axes are {', '.join(self._map)}")
             self._map[name] = _intersect(device, self._map[name], float(lo), float(hi), "device spec")
