@@ -1,8 +1,9 @@
 """Mei's unified omnidirectional camera, numerically identical to ``cv2.omnidir.projectPoints``.
 
 C. Mei and P. Rives, "Single View Point Omnidirectional Camera Calibration from Planar Grids",
-ICRA 2007, §III (the projection model, steps 1-5), in the parameterisation of OpenCV's omnidir
-module: with p = (x, y, z) a point in the camera frame,
+ICRA 2007, the five steps of its projection model (to the unit sphere, to the frame centred at
+(0, 0, ξ), to the normalised plane, distortion, generalised camera matrix), in the
+parameterisation of OpenCV's omnidir module: with p = (x, y, z) a point in the camera frame,
 
     p_s = p / |p|                                          (point on the unit sphere)   (U1)
     m = (x_s, y_s) / (z_s + ξ)                             (centre moved by ξ, to plane) (U2)
@@ -10,15 +11,16 @@ module: with p = (x, y, z) a point in the camera frame,
     u = fx m_d,x + s m_d,y + cx,   v = fy m_d,y + cy       (generalised camera matrix)   (U4)
 
 Back-projection inverts (U4) and (U3) (Newton's method, :func:`~.pinhole.undistort`) and lifts
-m onto the sphere in closed form (Mei & Rives, the inverse of step 3): with r² = |m|²,
+m onto the sphere in closed form (the inverse of steps 1-3): with r² = |m|²,
 
     η = (ξ + √(1 + (1 − ξ²) r²)) / (1 + r²),   p_s = (η m_x, η m_y, η − ξ).             (U5)
 
-Valid field of view: (U2) folds where 1 + ξ z_s = 0, so the model is defined for z_s > −w with
-w = ξ for ξ ≤ 1 and w = 1/ξ for ξ > 1 (the unified model's valid set, Usenko et al. 2018), and
+Valid field of view: (U2) is singular at z_s = −ξ and folds at z_s = −1/ξ (where 1 + ξ z_s = 0,
+rays beyond land on pixels of rays inside), so the model is defined for z_s > −w with w = ξ for
+ξ ≤ 1 and w = 1/ξ for ξ > 1 (the unified model's valid set, as Usenko et al. 2018 state it), and
 for radii where the radial part of (U3) increases, r < r_max (first positive root of
-1 + 3 k1 r² + 5 k2 r⁴). Beyond it :meth:`Omnidir.project` returns NaN. Rays past 90° (z < 0)
-are inside that field of view whenever ξ > 0.
+1 + 3 k1 r² + 5 k2 r⁴). Beyond it :meth:`Omnidir.project` returns NaN. For ξ > 0 the field of
+view reaches past 90° (z < 0) unless the distortion limit r_max comes first.
 
 Skew: OpenCV's K has a skew ``s``. It is a structural option (``skew=False`` by default: s is
 fixed at zero and is no parameter, as in most calibrations); with ``skew=True`` the parameter
