@@ -3,6 +3,10 @@
 ``v4l2:/dev/video0``, ``v4l2-sbs:…``, ``v4l2-pair:/dev/video0,/dev/video2``, ``replay:DIR``,
 ``sim:stereo``; ``grbl:/dev/ttyUSB0``, ``zaber:/dev/ttyUSB1``, ``grbl:socket://127.0.0.1:PORT``,
 ``sim:turntable``. Each kind maps to ``module:function`` and is imported only when used.
+
+Soft limits in a stage spec (``zaber:/dev/ttyUSB1?min=0&max=10``, in the axis unit) narrow the
+plan's when both are given; they never widen them. The Zaber driver also intersects the devices'
+own ``limit.min``/``limit.max`` on ``open()`` and tells where each came from (``limit_sources()``).
 """
 
 from __future__ import annotations
