@@ -1,5 +1,6 @@
 """The devices panel: choose, connect and disconnect the camera and the stage; camera controls
-with the automatic modes off; jog buttons and position readout within the soft limits; home."""
+with the automatic modes off; jog buttons and position readout within the soft limits; home; unlock a
+GRBL alarm lock (after the operator checked the machine)."""
 
 from __future__ import annotations
 
@@ -71,7 +72,11 @@ class DevicesPanel(QWidget):
         self.stage_connect = QPushButton("Connect")
         self.stage_disconnect = QPushButton("Disconnect")
         self.home = QPushButton("Home")
-        for b in (self.stage_connect, self.stage_disconnect, self.home):
+        # GRBL's $X: only after the operator checked the machine (the alarm message says why)
+        self.unlock = QPushButton("Unlock")
+        self.unlock.setToolTip("Leave the controller's alarm lock without homing (GRBL $X); "
+                               "check the machine first: after a hard limit or a reset its position is lost")
+        for b in (self.stage_connect, self.stage_disconnect, self.home, self.unlock):
             row.addWidget(b)
         sl.addLayout(row)
         self.stage_info = QLabel("not connected")
@@ -89,6 +94,7 @@ class DevicesPanel(QWidget):
         self.stage_connect.clicked.connect(self.connect_stage)
         self.stage_disconnect.clicked.connect(self.disconnect_stage)
         self.home.clicked.connect(self.home_stage)
+        self.unlock.clicked.connect(self.unlock_stage)
         self.apply_controls.clicked.connect(self.apply)
         window.dispatcher.bridge(self.devices, self.on_event)
         self.timer = QTimer(self)
@@ -121,6 +127,7 @@ class DevicesPanel(QWidget):
         self.stage_connect.setEnabled(free)
         self.stage_disconnect.setEnabled(free and d.stage is not None)
         self.home.setEnabled(free and d.stage is not None)
+        self.unlock.setEnabled(free and d.can_unlock)
         self.update_position()
 
     # ---- actions --------------------------------------------------------------------------
@@ -149,6 +156,9 @@ class DevicesPanel(QWidget):
 
     def home_stage(self) -> None:
         self.window_.jobs.start("move", lambda job: self.devices.home(), context="homing the stage")
+
+    def unlock_stage(self) -> None:
+        self.window_.jobs.start("move", lambda job: self.devices.unlock(), context="unlocking the stage")
 
     def apply(self) -> None:
         values = {n: sb.value() for n, sb in self.controls.items()
@@ -218,3 +228,4 @@ class DevicesPanel(QWidget):
             row["minus"].setEnabled(free and d.can_jog(name, -step))
             row["plus"].setEnabled(free and d.can_jog(name, +step))
         self.home.setEnabled(free)
+        self.unlock.setEnabled(free and d.can_unlock)

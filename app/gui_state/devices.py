@@ -3,7 +3,8 @@
 :func:`available_cameras` / :func:`available_stages` list the simulated devices, the V4L2
 capture nodes and, for each serial port, a GRBL and a Zaber spec. :class:`DevicesState` holds the
 connected camera and stage (opened from spec strings by ``rigcal.drivers.specs``), sets camera
-controls with the automatic modes off, jogs within the soft limits, homes and stops.
+controls with the automatic modes off, jogs within the soft limits, homes, unlocks a controller's
+alarm lock (GRBL) and stops.
 """
 
 from __future__ import annotations
@@ -168,7 +169,7 @@ class DevicesState(Observable):
         st.open()
         self.stage, self.stage_spec = st, spec
         log.info("stage %s connected: axes %s", spec, st.axes)
-        self.notify("stage", connected=True, spec=spec, axes=st.axes)
+        self.notify("stage", connected=True, spec=spec, axes=st.axes, unlockable=self.can_unlock)
         self.notify("position", readout=self.readout())
         return st.axes
 
@@ -244,6 +245,31 @@ class DevicesState(Observable):
         finally:
             self._moving.clear()
             self.notify("position", readout=self.readout())
+        return dict(st.position())
+
+    @property
+    def can_unlock(self) -> bool:
+        """The connected stage has an alarm lock an operator may leave without homing (GRBL)."""
+        return callable(getattr(self.stage, "unlock", None))
+
+    def unlock(self) -> dict[str, float]:
+        """Leave the controller's alarm lock without homing (GRBL ``$X``); the operator pressing
+        the button is the consent the driver asks for (``allow_unlock``, as ``--unlock`` on the
+        command line), given for this unlock only. Returns the position read back."""
+        st = self._require_stage()
+        self._require_free("unlock the stage")
+        if not self.can_unlock:
+            raise InputError(f"{self.stage_spec} has no alarm lock to leave; home it or reconnect it instead")
+        allowed = getattr(st, "allow_unlock", None)
+        if allowed is not None:
+            st.allow_unlock = True  # type: ignore[attr-defined]
+        try:
+            st.unlock()  # type: ignore[attr-defined]
+        finally:
+            if allowed is not None:
+                st.allow_unlock = allowed  # type: ignore[attr-defined]
+        log.warning("stage %s unlocked without homing by the operator", self.stage_spec)
+        self.notify("position", readout=self.readout())
         return dict(st.position())
 
     def stop(self) -> None:

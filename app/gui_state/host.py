@@ -135,7 +135,7 @@ class Host:
     def call(self, call_id: int, command: str, args: tuple, kwargs: dict[str, Any]) -> Any:
         d = self.devices
         if command in ("connect_camera", "disconnect_camera", "connect_stage", "disconnect_stage", "set_controls",
-                       "jog", "move_to", "home"):
+                       "jog", "move_to", "home", "unlock"):
             return getattr(d, command)(*args, **kwargs)
         if command == "live_start":
             (target_spec,) = args

@@ -180,6 +180,7 @@ class RemoteDevices(_Mirror):
         self.controls: dict[str, Any] = {}
         self.stage: Any = None
         self.stage_spec = ""
+        self.can_unlock = False  # the host's stage has an alarm lock to leave (GRBL)
         self.owner = ""
         self._readout = StageReadout()
 
@@ -194,6 +195,7 @@ class RemoteDevices(_Mirror):
         elif event == "stage":
             self.stage = dict(data.get("axes") or {}) if data["connected"] else None
             self.stage_spec = data["spec"] if data["connected"] else ""
+            self.can_unlock = bool(data.get("unlockable")) and bool(data["connected"])
             if not data["connected"]:
                 self._readout = StageReadout()
         elif event == "position":
@@ -225,6 +227,9 @@ class RemoteDevices(_Mirror):
 
     def home(self) -> dict[str, float]:
         return self.client.call("home")
+
+    def unlock(self) -> dict[str, float]:
+        return self.client.call("unlock")
 
     def stop(self) -> None:
         """STOP: sent at once; the host stops the stage before anything else. Never raises."""
