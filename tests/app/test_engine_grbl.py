@@ -56,3 +56,27 @@ def test_emergency_stop_mid_move_on_grbl_then_resume(tmp_path):
         assert float(emu.mpos[0]) == pytest.approx(45.0, abs=0.002)
     finally:
         srv.stop()
+
+
+@pytest.mark.parametrize("mask", [0, 1], ids=["WPos reports", "MPos reports"])
+def test_a_work_offset_on_the_controller_never_takes_a_pose_past_its_limit(tmp_path, mask):
+    # the issue: G10 L20 P1 X-300 (WCO:300), limit ±360, pose {A: 300} went to MPos 600 and the
+    # run said "done" with commanded = reported = 300
+    emu = GrblEmulator(speedup=50.0, boot_s=0.2, settings={10: mask})
+    emu.execute("G10 L20 P1 X-300")
+    srv = PtyServer(emu, link=tmp_path / "ttygrbl").start()
+    try:
+        plan = load_plan({"schema_version": 1, "poses": [{"A": 300}],
+                          "stage": {"device": f"grbl:{srv.path}",
+                                    "axes": {"A": {"unit": "deg", "min": -360, "max": 360}}}})
+        opts = dict(timeout_s=0.5, boot_timeout_s=1.0, poll_interval_s=0.005)
+        stage = open_stage(plan.stage, axes=plan.driver_axes, **opts)
+        session = Session.create(tmp_path / "s", meta={"plan": plan.raw})
+        summary = run_plan(plan, NoiseCamera(), stage, session, target=None)
+        assert summary.state == "done" and summary.captured == 1
+        assert float(emu.mpos[0]) == pytest.approx(300.0, abs=0.002)  # machine 300, never 600
+        (rec,) = Session.open(tmp_path / "s").records()
+        assert rec.commanded == {"A": 300.0} and rec.reported["A"] == pytest.approx(300.0, abs=0.002)
+        assert -360.0 <= float(emu.mpos[0]) <= 360.0
+    finally:
+        srv.stop()

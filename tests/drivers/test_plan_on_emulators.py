@@ -67,3 +67,24 @@ def test_turntable_plan_runs_on_the_emulated_stage(tmp_path, kind):
         assert final == pytest.approx(POSES[-1], abs=tol)
     finally:
         srv.stop()
+
+
+def test_a_plan_in_radians_moves_grbl_in_degrees(tmp_path):
+    emu = GrblEmulator(speedup=SPEEDUP, boot_s=0.5)
+    srv = PtyServer(emu, link=tmp_path / "ttygrbl").start()
+    try:
+        poses = [0.0, 0.5, -0.25]
+        plan = load_plan({"schema_version": 1, "camera": "v4l2-y8i:/dev/video0", "settle_s": 0.01,
+                          "stage": {"device": f"grbl:{srv.path}",
+                                    "axes": {"A": {"unit": "rad", "min": -3.2, "max": 3.2}}},
+                          "poses": [{"A": a} for a in poses]})
+        stage = open_stage(plan.stage, axes=plan.driver_axes, timeout_s=0.5, boot_timeout_s=0.5,
+                           poll_interval_s=0.005)
+        summary, session = run(tmp_path, plan, stage, home=False)
+        assert summary.state == "done" and summary.captured == 3
+        sent = [line.split()[4] for line in emu.lines if " G53 G1 " in line]
+        assert sent == ["X0.000", "X28.648", "X-14.324"]  # degrees on the wire
+        assert [r.reported["A"] for r in session.records()] == pytest.approx(poses, abs=2e-5)
+        assert float(emu.mpos[0]) == pytest.approx(-14.324, abs=1e-3)
+    finally:
+        srv.stop()
