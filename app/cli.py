@@ -67,7 +67,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"rigcal {args.command}: interrupted; what was stored is kept", file=sys.stderr)
         return 1
     except Exception as e:
-        failure = describe(e)
+        failure = describe(e, keep_report=not let_through())
         if failure.bug and let_through():
             raise
         if getattr(args, "json", False):

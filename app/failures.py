@@ -48,8 +48,9 @@ def one_line(text: str) -> str:
     return "; ".join(kept)
 
 
-def describe(e: BaseException) -> Failure:
-    """The :class:`Failure` the command line reports for exception ``e`` (see the module text)."""
+def describe(e: BaseException, keep_report: bool = True) -> Failure:
+    """The :class:`Failure` the command line reports for exception ``e`` (see the module text);
+    ``keep_report=False`` writes no traceback file for a bug (it is about to be raised)."""
     from rigcal.calib.errors import RigcalError
     from rigcal.calib.io.atomic import output_error
 
@@ -74,7 +75,7 @@ def describe(e: BaseException) -> Failure:
     if isinstance(e, RuntimeError) and "Failed to create file" in str(e):
         return Failure(f"the recording cannot be written ({one_line(str(e))}) — write it to another folder or disk",
                        1, name)
-    report = _write_report(e)
+    report = _write_report(e) if keep_report else None
     where = f"the traceback in {report}" if report else "the traceback printed below"
     text = one_line(str(e))
     return Failure(f"unexpected {name}{': ' + text if text else ''} — this is a bug; please report it with {where}",
