@@ -112,3 +112,20 @@ def test_bad_stage_specs(small_world):
         open_stage("sim:turntable?time_scale=-2")
     with pytest.raises(DeviceSpecError, match="'tsai'"):
         open_stage("sim:turntable?model=tsai")
+
+
+def test_a_power_cycled_turntable_renders_where_the_platter_stands(small_world):
+    """After a power cycle the reported angle restarts at 0 but the board stays where it was: a
+    resume without homing would pair new angles with old views."""
+    cam, stage = open_camera("sim:stereo?noise=0"), open_stage("sim:turntable?time_scale=0")
+    cam.open()
+    stage.open()
+    stage.home()
+    stage.move_to(A=25)
+    assert stage.reference().to_dict() == {"controller": "sim-turntable", "homed": True,
+                                           "machine_position": {"A": 25.0}, "work_offset": {"A": 0.0}}
+    stage.power_cycle()
+    assert open_stage("sim:turntable").reference().homed is False  # the same stage, opened again
+    assert stage.position() == {"A": 0.0} and cam.grab().meta["A_true_deg"] == 25
+    stage.home()
+    assert cam.grab().meta["A_true_deg"] == 0
