@@ -333,6 +333,7 @@ def test_an_unexpected_exception_is_one_line_naming_the_file_with_its_traceback(
     monkeypatch.setenv("RIGCAL_TRACEBACK", "1")
     with pytest.raises(KeyError):
         cli.main(["export", "x.yaml", "--format", "json"])
+    assert list(tmp_path.glob("rigcal-bug-*.txt")) == [report]  # raised: no second report file
 
 
 def test_validate_and_report_refuse_an_out_folder_before_their_work(tmp_path, capsys):
