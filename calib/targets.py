@@ -104,13 +104,13 @@ class Target(ABC):
         if "target_type" in d:
             return _from_kalibr(d, source)
         kind = d.get("type")
-        if kind not in _CLASSES:
+        if not isinstance(kind, str) or kind not in _CLASSES:
             raise TargetSpecError(
                 f"{source}: unknown target type {kind!r}; use one of {', '.join(TARGET_TYPES)}"
             )
         cls = _CLASSES[kind]
         allowed = {"type", *cls._yaml_fields()}
-        unknown = sorted(set(d) - allowed)
+        unknown = sorted(set(d) - allowed, key=str)
         if unknown:
             raise TargetSpecError(
                 f"{source}: unknown key(s) {', '.join(map(repr, unknown))} for a {kind} target; "

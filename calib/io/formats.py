@@ -7,7 +7,6 @@ returns an :class:`ExportReport` (files written, which cameras were refitted and
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -20,7 +19,7 @@ from .json_format import looks_like_json, read_json, write_json
 from .kalibr import looks_like_kalibr, read_kalibr, write_kalibr
 from .opencv_yaml import looks_like_opencv, parse_opencv_text, read_opencv, write_opencv
 from .ros_camera_info import looks_like_ros, read_ros, write_ros
-from .yamlsafe import load_yaml, read_text
+from .yamlsafe import load_json, load_yaml, read_text
 
 FORMATS: tuple[str, ...] = ("rigcal", "json", "opencv", "ros", "kalibr")
 _SUFFIX = {"rigcal": ".yaml", "json": ".json", "opencv": ".yml", "ros": ".yaml", "kalibr": ".yaml"}
@@ -42,9 +41,9 @@ def detect_format(path: str | os.PathLike[str]) -> str:
     text = read_text(path)
     if looks_like_json(text):
         try:
-            json.loads(text)
+            load_json(text, str(path), allow_nan=True)
             return "json"
-        except ValueError:
+        except FileFormatError:
             pass  # a YAML flow mapping also starts with "{"
     # The structure decides; a YAML directive or OpenCV's matrix tag alone does not.
     d = parse_opencv_text(text, str(path)) if looks_like_opencv(text) else load_yaml(text, str(path))

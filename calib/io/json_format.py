@@ -17,7 +17,7 @@ from ..errors import FileFormatError
 from . import fields as F
 from .atomic import atomic_write_text
 from .calibration_yaml import calibration_from_dict, calibration_to_dict
-from .yamlsafe import MAX_YAML_BYTES, read_text
+from .yamlsafe import MAX_YAML_BYTES, load_json, read_text
 
 
 def calibration_json(cal: Calibration) -> str:
@@ -45,14 +45,8 @@ def read_json(path: str | os.PathLike[str]) -> Calibration:
 def calibration_from_json(text: str) -> Calibration:
     if len(text) > MAX_YAML_BYTES:
         raise FileFormatError(f"{len(text)} characters is too large for a calibration file")
-
-    def no_constant(name: str) -> Any:
-        raise FileFormatError(f"{name} is not a number a calibration file may hold")
-
-    try:
-        d = json.loads(text, parse_constant=no_constant)
-    except json.JSONDecodeError as e:
-        raise FileFormatError(f"line {e.lineno}, column {e.colno}: not valid JSON ({e.msg})") from None
+    # the budgets of calib/io/yamlsafe: nesting depth, integer digits, no NaN or Infinity
+    d = load_json(text, "")
     return calibration_from_dict(d)
 
 

@@ -57,6 +57,19 @@ class _BudgetLoader(yaml.SafeLoader):
         self._path: list[Any] = []
         self._node: Any = None  # the node being constructed, for the line of a constructor's error
 
+    # The scanner's cost grows with the square of the flow nesting (it keeps a possible simple
+    # key per level and walks them all for each token), so depth is refused there too, as the
+    # bracket or the indentation opens, before the composer ever sees the node.
+    def fetch_flow_collection_start(self, TokenClass: Any) -> None:
+        if self.flow_level >= MAX_DEPTH:
+            raise self._refuse(self.get_mark(), f"nested more than {MAX_DEPTH} levels deep")
+        super().fetch_flow_collection_start(TokenClass)
+
+    def add_indent(self, column: int) -> bool:
+        if len(self.indents) >= MAX_DEPTH:
+            raise self._refuse(self.get_mark(), f"nested more than {MAX_DEPTH} levels deep")
+        return super().add_indent(column)
+
     def construct_object(self, node: Any, deep: bool = False) -> Any:
         self._node = node
         return super().construct_object(node, deep=deep)
@@ -154,20 +167,23 @@ def _one_line(e: BaseException, source: str, text: str) -> FileFormatError:
 
 
 def _check_size(text: str, source: str) -> None:
+    pre = f"{source}: " if source else ""
     if not isinstance(text, str):
-        raise FileFormatError(f"{source}: expected text, got {type(text).__name__}")
+        raise FileFormatError(f"{pre}expected text, got {type(text).__name__}")
     if len(text) > MAX_YAML_BYTES:
-        raise FileFormatError(f"{source}: {len(text)} characters is too large (at most {MAX_YAML_BYTES})")
+        raise FileFormatError(f"{pre}{len(text)} characters is too large (at most {MAX_YAML_BYTES})")
     nul = text.find("\x00")
     if nul >= 0:
-        raise FileFormatError(f"{source}: line {text.count(chr(10), 0, nul) + 1}: a NUL byte; "
-                              "this is not a text file")
+        raise FileFormatError(f"{pre}line {text.count(chr(10), 0, nul) + 1}: a NUL byte; this is not a text file")
 
 
 def load_yaml(text: str, source: str) -> Any:
     """Parse YAML ``text`` (from ``source``, named in errors) within this module's budgets."""
     _check_size(text, source)
-    loader = _BudgetLoader(text, source)
+    try:
+        loader = _BudgetLoader(text, source)
+    except yaml.YAMLError as e:  # the reader refuses a control character before parsing
+        raise _one_line(e, source, text) from None
     try:
         return loader.get_single_data()
     except yaml.YAMLError as e:
@@ -183,7 +199,10 @@ def load_yaml_lines(text: str, source: str) -> tuple[Any, dict[tuple, int]]:
     (a tuple of keys and list indices, ``()`` for the top). A key given twice in one mapping
     is refused (a plan with two ``poses:`` would silently lose one)."""
     _check_size(text, source)
-    loader = _BudgetLoader(text, source)
+    try:
+        loader = _BudgetLoader(text, source)
+    except yaml.YAMLError as e:
+        raise _one_line(e, source, text) from None
     lines: dict[tuple, int] = {}
 
     def build(n: yaml.Node, path: tuple) -> Any:
@@ -225,12 +244,13 @@ _JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
 def load_json(text: str, source: str, *, allow_nan: bool = False) -> Any:
     """Parse JSON ``text`` within this module's budgets (size, nesting depth, integer digits);
     every refusal one FileFormatError line naming ``source``."""
+    pre = f"{source}: " if source else ""
     _check_size(text, source)
     depth = 0
     for m in re.finditer(r"[\[\]{}]", _JSON_STRING.sub('""', text)):
         depth += 1 if m.group() in "[{" else -1
         if depth > MAX_DEPTH:
-            raise FileFormatError(f"{source}: nested more than {MAX_DEPTH} levels deep")
+            raise FileFormatError(f"{pre}nested more than {MAX_DEPTH} levels deep")
 
     def no_constant(name: str) -> Any:
         raise FileFormatError(f"{name} is not a number this file may hold")
@@ -240,11 +260,11 @@ def load_json(text: str, source: str, *, allow_nan: bool = False) -> Any:
             return json.loads(text, parse_int=_refuse_int)
         return json.loads(text, parse_int=_refuse_int, parse_constant=no_constant)
     except json.JSONDecodeError as e:
-        raise FileFormatError(f"{source}: line {e.lineno}, column {e.colno}: not valid JSON ({e.msg})") from None
+        raise FileFormatError(f"{pre}line {e.lineno}, column {e.colno}: not valid JSON ({e.msg})") from None
     except FileFormatError as e:
-        raise FileFormatError(f"{source}: {e}") from None
+        raise FileFormatError(f"{pre}{e}") from None
     except (ValueError, RecursionError) as e:
-        raise FileFormatError(f"{source}: not valid JSON ({' '.join(str(e).split())})") from None
+        raise FileFormatError(f"{pre}not valid JSON ({' '.join(str(e).split())})") from None
 
 
 class _Dumper(yaml.SafeDumper):

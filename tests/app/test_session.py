@@ -227,7 +227,8 @@ def test_session_yaml_that_is_hostile_or_of_wrong_types_is_refused_in_one_line(t
         b"schema_version: 1\ncreated: caf\xe9\n": f"{f}: byte 30 is not UTF-8; session.yaml is YAML text",
         b"schema_version: 1\nplan:\n  a: &a [1, 1, 1, 1, 1, 1, 1, 1]\n  b: [*a, *a, *a, *a]\n":
             f"{f}: line 3: plan.a: YAML anchors and aliases (&a / *a) are not allowed",
-        b"schema_version: 1\nplan: " + b"[" * 5000 + b"]" * 5000 + b"\n": f"{f}: line 2: ...0][0][0]",
+        b"schema_version: 1\nplan: " + b"[" * 5000 + b"]" * 5000 + b"\n":
+            f"{f}: line 2: plan: nested more than 64 levels deep",
         b"schema_version: 1\ncameras: cam0\n": f"{f}: cameras must be a mapping or a list, found str 'cam0'",
         b"schema_version: 1\ncameras: [cam0, [1]]\n": f"{f}: cameras[1] must be a camera name or a mapping",
         b"schema_version: 1\nplan: [1, 2]\n": f"{f}: plan must be a mapping, found list [1, 2]",
@@ -240,6 +241,4 @@ def test_session_yaml_that_is_hostile_or_of_wrong_types_is_refused_in_one_line(t
         with pytest.raises(SessionError) as e:
             Session.open(s.path)
         assert str(e.value).startswith(expected), (content, str(e.value))
-        if b"[[[" in content:
-            assert str(e.value).endswith("[0]: nested more than 64 levels deep")
         assert "\n" not in str(e.value)

@@ -35,7 +35,7 @@ def test_json_refuses_nan_outside_statistics(tmp_path, stereo_cal):
     with pytest.raises(FileFormatError, match=r"extra\.gain: JSON cannot hold inf"):
         calibration_json(stereo_cal)
     (tmp_path / "c.json").write_text('{"schema_version": NaN}')
-    with pytest.raises(FileFormatError, match=r"c\.json: NaN is not a number a calibration file may hold"):
+    with pytest.raises(FileFormatError, match=r"c\.json: NaN is not a number this file may hold"):
         read_json(tmp_path / "c.json")
     (tmp_path / "c.json").write_text('{"schema_version": 1,')
     with pytest.raises(FileFormatError, match=r"c\.json: line 1, column 22: not valid JSON"):
