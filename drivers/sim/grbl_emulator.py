@@ -26,9 +26,10 @@ What it models (GRBL 1.1 "Interface", "Commands" and "Alarms" pages of its docum
   or soft-limit alarm is critical: GRBL prints ``ALARM:N``, then once motion has stopped (after
   ``critical_delay_s``) ``[MSG:Reset to continue]``; a soft reset received before that message is
   discarded (``system_clear_exec_state_flag(EXEC_RESET)`` in ``protocol.c``). After the reset:
-  the banner, ``[MSG:'$H'|'$X' to unlock]`` and, with hard limits on (``$21=1``) and a switch still
-  pressed, ``[MSG:Check Limits]``. Homing leaves each axis at ``-$27`` (pull-off), or at
-  ``-$130 + $27`` when its ``$23`` bit inverts the homing direction (``limits.c``).
+  the offending line's ``ok`` (``mc_line`` returns on abort), the banner, ``[MSG:'$H'|'$X' to
+  unlock]`` and, with hard limits on (``$21=1``) and a switch still pressed, ``[MSG:Check Limits]``.
+  Homing leaves each axis at ``-$27`` (pull-off), or at ``-$130 + $27`` when its ``$23`` bit
+  inverts the homing direction (``limits.c``).
 - motion along a straight line with a trapezoidal speed profile (feed capped by ``$110``, one
   acceleration ``$120`` in mm/s²), stopping at every block end.
 
@@ -146,6 +147,7 @@ class GrblEmulator:
         self.discarded_resets = 0  # soft resets received before [MSG:Reset to continue]
         self.status_reports = 0
         self._short_next: float | None = None
+        self._ok_on_reset = False
         self._clock = clock
         self._t0 = clock()
         self.mpos = np.zeros(3)
@@ -317,6 +319,9 @@ class GrblEmulator:
                 self.discarded_resets += 1
                 return
             self.soft_resets += 1
+            if self._ok_on_reset:
+                self._ok_on_reset = False
+                self._send("ok")
             in_motion = self._moving()
             if in_motion:
                 self._advance(t)
@@ -646,6 +651,7 @@ class GrblEmulator:
         self._alarm_code = 2
         self._send("ALARM:2")
         self._critical = t + delay
+        self._ok_on_reset = True  # mc_line returns on sys.abort: the line's ok precedes the banner
         return None
 
     def _planned_end(self) -> np.ndarray:

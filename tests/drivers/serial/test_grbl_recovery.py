@@ -31,7 +31,7 @@ def test_emulator_discards_a_reset_sent_before_reset_to_continue():
     assert talk(emu, b"\x18") == [] and emu.discarded_resets == 1 and emu.state == "Alarm"
     assert talk(emu, b"", advance_s=5.0) == ["[MSG:Reset to continue]"]
     out = talk(emu, b"\x18")
-    assert out == ["Grbl 1.1h ['$' for help]", "[MSG:'$H'|'$X' to unlock]"] and emu.soft_resets == 1
+    assert out == ["ok", "Grbl 1.1h ['$' for help]", "[MSG:'$H'|'$X' to unlock]"] and emu.soft_resets == 1
 
 
 def test_a_soft_limit_alarm_is_reset_after_grbl_asks_and_keeps_its_messages(serve, grbl_opts):
