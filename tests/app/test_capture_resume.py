@@ -250,6 +250,35 @@ def test_grbl_with_homing_switches_re_homes_to_the_same_origin(tmp_path, capsys)
         srv.stop()
 
 
+# ---- damaged poses are captured again ---------------------------------------------------------
+def test_resume_recaptures_missing_truncated_and_empty_frames(tmp_path, capsys):
+    from rigcal.app.cli import main
+
+    out = _captured(tmp_path, plan=PLAN.replace("'fake-bench:'", "fake:fast"), keep=6)
+    frames = {r.index: r.frames for r in Session.open(out).records()}
+    frames[1]["cam0"].unlink()  # deleted
+    data = frames[2]["cam1"].read_bytes()
+    frames[2]["cam1"].write_bytes(data[: len(data) // 2])  # truncated
+    frames[4]["cam0"].write_bytes(b"")  # emptied
+    capsys.readouterr()
+    assert main(["capture", "--resume", str(out), "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "done, 3 poses captured (3 again: frames missing, truncated or empty), 3 already there" in text
+    s = Session.open(out)
+    assert s.completed_indices() == set(range(6))
+    assert main(["capture", "--resume", str(out), "--json", "--no-progress"]) == 0
+    again = _last_json(capsys)
+    assert again["captured"] == 0 and again["recaptured"] == 0 and again["skipped"] == 6
+    import cv2
+    import numpy as np
+    from capture_fakes import noise_image
+
+    for i in (1, 2, 4):  # whole frames of the right pose
+        for k, cam in enumerate(("cam0", "cam1")):
+            img = cv2.imread(str(s.frame_path(cam, i)), cv2.IMREAD_UNCHANGED)
+            assert np.array_equal(img, noise_image(10.0 * i, k)), (i, cam)
+
+
 # ---- one recording per session ----------------------------------------------------------------
 def _stage_rows(path: Path) -> int:
     from rerun.chunk import RrdReader
