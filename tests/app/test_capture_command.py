@@ -159,3 +159,27 @@ def test_capture_on_grbl_hands_the_plans_axes_to_the_driver(tmp_path, capsys):
         assert float(emu.mpos[1]) == pytest.approx(10.0, abs=0.004) and float(emu.mpos[0]) == 0.0
     finally:
         srv.stop()
+
+
+def test_dry_run_reads_the_controllers_own_soft_limits(tmp_path, capsys):
+    from rigcal.drivers.sim.grbl_emulator import GrblEmulator
+    from rigcal.drivers.sim.pty_server import PtyServer
+
+    # soft limits on in the controller ($20=1, homing on): X travels 300 mm below the home switch
+    emu = GrblEmulator(speedup=20.0, boot_s=0.2, homing=True, settings={20: 1, 130: 300})
+    srv = PtyServer(emu, link=tmp_path / "ttygrbl").start()
+    try:
+        spec = f"grbl:{srv.path}?timeout_s=0.5&boot_timeout_s=1&poll_interval_s=0.005"
+        plan = (f"schema_version: 1\ncamera: fake:noise\nstage: {{device: '{spec}', axes: "
+                "{A: {unit: deg, min: -360, max: 360}}}\nposes:\n  - {A: -10}\n  - {A: -200}\n")
+        f = _plan(tmp_path, plan)
+        assert _run("--plan", str(f), "--dry-run") == 0
+        text = capsys.readouterr().out
+        assert "all poses within the " + spec + " soft limits" in text
+        assert "  limits A [-300, 0] deg = plan [-360, 360] deg ∩ controller $20=1 $130=300" in text
+        # the plan allows +10, the controller does not: refused before anything moves
+        with pytest.raises(SoftLimitError, match=r"A=10 deg is beyond the soft limits \[-300, 0\]"):
+            _run("--plan", str(_plan(tmp_path, plan.replace("{A: -10}", "{A: 10}"))), "--dry-run")
+        assert not [line for line in emu.lines if line.startswith("G")]  # nothing moved
+    finally:
+        srv.stop()
