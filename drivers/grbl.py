@@ -326,14 +326,15 @@ def _span(lo: float, hi: float, unit: str) -> str:
 class GrblStage(SerialStage):
     """A GRBL 1.1 controller as a ``Stage``.
 
-    ``where``: port path, ``socket://host:port`` or USB serial number. ``axes``: the plan's axes
-    (see ``_axis_map``); ``spec_limits``: axis -> (min, max) from the device spec, intersected with
-    the plan's. ``feed`` in GRBL units/min (default: the smallest ``$11x`` max rate of the moved
-    axes). Timeouts in seconds: ``timeout_s`` for each answer (a status request is re-sent up to
-    ``status_retries`` times within it), ``boot_timeout_s`` for the banner, ``move_timeout_s`` added
-    to twice the computed duration of a move. ``home_mode``: ``"switches"`` (``$H``), ``"zero"``
-    (move every axis to 0; refused when 0 is outside an axis' limits), ``"auto"`` ($H when
-    ``$22=1``). ``tolerance``: GRBL units between commanded and reported machine position.
+    ``where``: port path, ``socket://host:port`` or USB serial number. ``axes``: the plan's axes (see
+    ``_axis_map``; ``axes_source`` names them in ``limit_sources``); ``spec_limits``: axis -> (min, max)
+    from the device spec, intersected with the axes' own. ``feed`` in GRBL units/min (default: the
+    smallest ``$11x`` max rate of the moved axes). Timeouts in seconds: ``timeout_s`` for each answer (a
+    status request is re-sent up to ``status_retries`` times within it), ``boot_timeout_s`` for the
+    banner, ``move_timeout_s`` added to twice the computed duration of a move. ``home_mode``:
+    ``"switches"`` (``$H``), ``"zero"`` (move every axis to 0; refused when 0 is outside an axis'
+    limits), ``"auto"`` ($H when ``$22=1``). ``tolerance``: GRBL units between commanded and reported
+    machine position.
 
     After ``open()``, ``axes`` carry the effective soft limits and ``limit_sources()`` maps each
     axis to where its limits came from, in words (plan, default, spec, controller ``$20``/``$13x``).
@@ -350,6 +351,7 @@ class GrblStage(SerialStage):
         device: str | None = None,
         axes: Mapping[str, Any] | None = None,
         spec_limits: Mapping[str, tuple[float, float]] | None = None,
+        axes_source: str = "plan",
         feed: float | None = None,
         baudrate: int = 115200,
         timeout_s: float = 2.0,
@@ -370,7 +372,7 @@ class GrblStage(SerialStage):
         dev = device or f"grbl:{where}"
         self._map = _axis_map(axes)
         self._sources: dict[str, list[str]] = {
-            n: [f"{'plan' if axes else 'default'} {_span(a.min, a.max, a.unit)}"] for n, a in self._map.items()
+            n: [f"{axes_source if axes else 'default'} {_span(a.min, a.max, a.unit)}"] for n, a in self._map.items()
         }
         for name, (lo, hi) in (spec_limits or {}).items():
             if name not in self._map:
@@ -604,6 +606,8 @@ class GrblStage(SerialStage):
             i = line.find("Grbl ")
             if i >= 0:
                 return line[i:]
+            if line == "ALARM:3":  # the reset caught the machine moving: its position is lost
+                self._alarm_code, self._homed, self._last_known = 3, False, None
             # anything else before the banner is boot noise
 
     def _ready(self) -> None:
@@ -963,7 +967,10 @@ def open_grbl_stage(where: str, **options: Any) -> GrblStage:
     if axis and not plan_axes:
         name = str(axis.pop("axis", "A"))
         defaults = {"unit": "deg", "min": -360.0, "max": 360.0} if name == "A" else {"unit": "mm"}
-        opts["axes"] = {name: {**defaults, **axis}}
+        limits = {k: float(axis.pop(k)) for k in ("min", "max") if k in axis}
+        opts["axes"], opts["axes_source"] = {name: {**defaults, **axis}}, "default"
+        if limits:
+            opts["spec_limits"] = {name: (limits.get("min", -math.inf), limits.get("max", math.inf))}
     elif axis:
         opts["axes"], opts["spec_limits"] = _merge_spec_axis(spec, dict(plan_axes), axis)
     return GrblStage(port, device=spec, **opts)

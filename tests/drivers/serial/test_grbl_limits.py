@@ -76,6 +76,12 @@ def test_limits_in_the_device_spec_are_kept_when_the_plan_gives_axes(serve, grbl
         st.close()
 
 
+def test_limits_from_the_spec_alone_are_named_as_such():
+    st = open_stage("grbl:/dev/null?min=-10&max=10")
+    assert st.limit_sources() == {"A": ["default [-360, 360] deg", "spec [-10, 10] deg"]}
+    assert (st.axes["A"].min, st.axes["A"].max) == (-10.0, 10.0)
+
+
 def test_spec_axis_options_that_disagree_with_the_plan_are_refused():
     with pytest.raises(DeviceSpecError, match="letter=Y disagrees"):
         open_stage("grbl:/dev/null?letter=Y&min=0", axes={"A": {"unit": "deg", "letter": "X"}})
