@@ -14,14 +14,15 @@ k is stamped ``k / fps``. Options: ``replay:DIR?loop=1&fps=10``.
 
 from __future__ import annotations
 
-import json
 import threading
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from rigcal.calib.errors import FileFormatError
 from rigcal.calib.io.images import ImageReadError, read_image
+from rigcal.calib.io.yamlsafe import load_json
 
 from .errors import CameraError, DeviceNotFoundError, DeviceSpecError
 from .protocols import CameraInfo, Frame, FrameSet, StreamInfo
@@ -143,10 +144,10 @@ def _session_times(path: Path) -> dict[str, float]:
     out: dict[str, float] = {}
     for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
         try:
-            rec = json.loads(line)
+            rec = load_json(line, str(path), allow_nan=True)
             out[f"{int(rec['index']):06d}"] = float(rec["time"])
-        except (ValueError, KeyError, TypeError):
-            continue  # a torn last line after a crash, or a line without a time
+        except (FileFormatError, ValueError, KeyError, TypeError, OverflowError):
+            continue  # a torn last line after a crash, a line without a time, or not a record at all
     return out
 
 

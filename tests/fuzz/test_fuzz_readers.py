@@ -398,3 +398,30 @@ def test_the_fuzzer_finds_what_it_is_meant_to_find(tmp_path):
         _check("self-test", lambda: {}[[1]])
     for d in (COUNTS, REFUSED, FAILED):
         d.pop("self-test", None)
+
+
+def test_replay_camera_survives_mutated_frames_and_poses(tmp_path):
+    from rigcal.drivers.replay import open_replay_camera
+
+    root = _session(tmp_path)
+    frame = root / "frames" / "cam1" / "000001.png"
+    frame_seed = frame.read_bytes()
+    poses_seed = (root / "poses.jsonl").read_bytes()
+
+    def play() -> None:
+        cam = open_replay_camera(str(root))
+        cam.open()
+        try:
+            for _ in range(3):
+                cam.grab()
+        finally:
+            cam.close()
+
+    @FUZZ
+    @given(mutated(frame_seed), mutated(poses_seed))
+    def run(png: bytes, poses: bytes) -> None:
+        frame.write_bytes(png)
+        (root / "poses.jsonl").write_bytes(poses)
+        _check("replay", play)
+
+    run()

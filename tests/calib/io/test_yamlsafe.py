@@ -106,3 +106,20 @@ def test_every_yaml_reader_refuses_a_bomb_and_deep_nesting_in_one_line(tmp_path)
     path.write_text("%YAML:1.0\n---\nimage_width: " + "7" * 200 + "\ncamera_matrix: !!opencv-matrix\n  rows: 3\n")
     with pytest.raises(FileFormatError, match=r"f\.yaml: line 3: image_width: an integer of 200 digits"):
         read_opencv(path)
+
+
+def test_json_calibrations_refuse_deep_nesting_and_huge_integers_in_one_line(tmp_path):
+    # today: RecursionError from json.loads in the format detection and in read_json
+    from rigcal.calib.io.formats import read_any
+    from rigcal.calib.io.json_format import read_json
+
+    path = tmp_path / "c.json"
+    path.write_text('{"schema_version": ' + "[" * 5000 + "]" * 5000 + "}")
+    for read in (read_json, read_any):
+        with pytest.raises(FileFormatError) as e:
+            read(path)
+        assert str(e.value).endswith("nested more than 64 levels deep"), str(e.value)
+    path.write_text('{"schema_version": ' + "1" * 4000 + "}")
+    with pytest.raises(FileFormatError) as e:
+        read_json(path)
+    assert str(e.value) == f"{path}: an integer of 4000 digits; at most 100 are allowed"
