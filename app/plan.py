@@ -335,6 +335,16 @@ def _validate(data: Any, source: str, lines: dict[tuple, int]) -> Plan:
                     raise c.fail((*p, "min"), f"min {lo:g} is greater than max {hi:g}")
                 if "speed" in spec:
                     speeds[str(name)] = c.number(spec, "speed", p, minimum=1e-12)
+                # the controller mapping: checked here so that a typo names its line, not a driver error
+                for k in ("scale", "per_microstep"):
+                    if k in spec and not c.number(spec, k, p) > 0:
+                        raise c.fail((*p, k), f"must be greater than 0, found {spec[k]!r}")
+                for k in ("address", "axis"):
+                    if k in spec:
+                        c.number(spec, k, p, minimum=1, integer=True)
+                if "letter" in spec and (not isinstance(spec["letter"], str) or len(spec["letter"]) != 1):
+                    raise c.fail((*p, "letter"),
+                                 f"must be one controller axis letter such as X, found {spec['letter']!r}")
                 for k in spec:
                     if k not in _AXIS_KEYS:
                         raise c.fail((*p, k), f"unknown field {k!r}; use {', '.join(_AXIS_KEYS)}")

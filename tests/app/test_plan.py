@@ -197,6 +197,12 @@ def test_a_billion_laughs_plan_is_refused_at_its_first_anchor():
          "p.yaml line 3, field poses[0][3]: a sweep entry takes only"),
         ("schema_version: 1\nstage: {device: sim:turntable, axes: {A: {unit: furlong, min: 0, max: 1}}}\n"
          "poses: [{A: 1}]\n", "field stage.axes.A.unit: unit 'furlong' is not known; use deg or rad"),
+        ("schema_version: 1\nstage: {device: grbl:/dev/x, axes: {A: {unit: deg, min: 0, max: 1, scale: 0}}}\n"
+         "poses: [{A: 1}]\n", "p.yaml line 2, field stage.axes.A.scale: must be greater than 0, found 0"),
+        ("schema_version: 1\nstage: {device: zaber:/dev/x, axes: {A: {unit: mm, min: 0, max: 1, address: x}}}\n"
+         "poses: [{A: 1}]\n", "field stage.axes.A.address: must be a number, found 'x'"),
+        ("schema_version: 1\nstage: {device: grbl:/dev/x, axes: {A: {unit: deg, min: 0, max: 1, letter: [X]}}}\n"
+         "poses: [{A: 1}]\n", "field stage.axes.A.letter: must be one controller axis letter such as X, found ['X']"),
     ],
 )
 def test_malformed_plans_give_one_line_naming_the_line(text, expected):
