@@ -425,3 +425,50 @@ def test_replay_camera_survives_mutated_frames_and_poses(tmp_path):
         _check("replay", play)
 
     run()
+
+
+_LEAF = st.one_of(st.none(), st.booleans(), st.integers(-10**30, 10**30), st.floats(allow_nan=True),
+                  st.text(max_size=6), st.sampled_from(["deg", "mm", "rad", "furlong", "A", "sweep", "sim:x"]))
+_ANY = st.recursive(_LEAF, lambda inner: st.one_of(st.lists(inner, max_size=4),
+                                                   st.dictionaries(st.one_of(st.text(max_size=3), st.integers()),
+                                                                   inner, max_size=4)), max_leaves=12)
+
+
+@st.composite
+def plan_dicts(draw: st.DrawFn) -> dict[str, Any]:
+    """A valid plan with 1-3 of its fields (at any depth) replaced by arbitrary plain data."""
+    import yaml
+
+    plan = yaml.safe_load(PLAN)
+    for _ in range(draw(st.integers(1, 3))):
+        node: Any = plan
+        while isinstance(node, dict | list) and node and draw(st.booleans()):
+            key = draw(st.sampled_from(sorted(node, key=str) if isinstance(node, dict) else range(len(node))))
+            if not isinstance(node[key], dict | list) or not node[key]:
+                break
+            node = node[key]
+        if isinstance(node, dict) and node:
+            node[draw(st.sampled_from(sorted(node, key=str)))] = draw(_ANY)
+        elif isinstance(node, list) and node:
+            node[draw(st.integers(0, len(node) - 1))] = draw(_ANY)
+    return plan
+
+
+def test_plan_validation_survives_arbitrary_values_and_keeps_every_move_within_the_limits():
+    from rigcal.app.plan import MAX_STEPS, load_plan
+
+    @settings(FUZZ, max_examples=2 * EXAMPLES)
+    @given(plan_dicts())
+    def run(data: dict[str, Any]) -> None:
+        result: list[Any] = []
+        _check("plan-dict", lambda: result.append(load_plan(data)))
+        if result:
+            plan = result[0]
+            steps = plan.steps()
+            assert len(steps) <= MAX_STEPS
+            for step in steps:
+                for axis, value in step.position.items():
+                    ax = plan.axes.get(axis)
+                    assert ax is None or ax.min <= value <= ax.max, (axis, value, ax)
+
+    run()
