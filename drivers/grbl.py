@@ -417,6 +417,7 @@ class GrblStage(SerialStage):
         self._expect_banner = False
         self._resync = False
         self._homed = False
+        self._silent = False  # the last exchange timed out and nothing was heard since
         self._wco: dict[str, float] | None = None
         self._last_known: dict[str, float] | None = None
 
@@ -510,6 +511,7 @@ class GrblStage(SerialStage):
         offset and the state; apply the controller's soft limits."""
         self._expect_banner = True
         self._homed = False  # a new connection knows of no homing cycle
+        self._silent = False
         self._wco = None
         try:
             banner = self._wait_banner(self.boot_timeout_s)
@@ -600,7 +602,7 @@ class GrblStage(SerialStage):
     def _wait_banner(self, timeout_s: float) -> str | None:
         deadline = time.monotonic() + timeout_s
         while True:
-            line = self.link.readline(max(0.0, deadline - time.monotonic()))
+            line = self._line(max(0.0, deadline - time.monotonic()))
             if line is None:
                 return None
             i = line.find("Grbl ")
@@ -610,9 +612,28 @@ class GrblStage(SerialStage):
                 self._alarm_code, self._homed, self._last_known = 3, False, None
             # anything else before the banner is boot noise
 
+    def _line(self, timeout_s: float) -> str | None:
+        """The next line from the port; any line means the controller is not silent."""
+        line = self.link.readline(timeout_s)
+        if line is not None:
+            self._silent = False
+        return line
+
+    def _silence(self, message: str) -> GrblTimeoutError:
+        self._silent = True
+        return GrblTimeoutError(self.device, message)
+
     def _ready(self) -> None:
-        """Reconnect when the port went away; soft-reset when a halt left the board unsynchronised."""
+        """Reconnect when the port went away; after a silence, one short status request (a
+        controller still silent is not waited for a full timeout again); soft-reset when a halt
+        left the board unsynchronised."""
         super()._ready()
+        if self._silent:
+            self.link.write(b"?")
+            if self._line(self.timeout_s / (self.status_retries + 1)) is None:
+                raise GrblTimeoutError(self.device, "the controller has not answered since it fell silent; "
+                                       "check its power and cable (a feed hold was sent)")
+            self.link.drain(quiet_s=0.02, max_s=0.2)
         if self._resync:  # never true after a reconnect: the handshake in _connect resynchronised
             self._soft_reset()
 
@@ -642,7 +663,7 @@ class GrblStage(SerialStage):
         up to ``max_garbage`` noise lines in a row skipped (more raise GrblProtocolError)."""
         deadline = time.monotonic() + timeout_s
         while True:
-            line = self.link.readline(max(0.0, deadline - time.monotonic()))
+            line = self._line(max(0.0, deadline - time.monotonic()))
             if line is None:
                 return None
             if line.startswith("ALARM:"):
@@ -698,7 +719,7 @@ class GrblStage(SerialStage):
         """Read lines until ``until`` (True) or ``timeout_s`` (False), keeping every ``[MSG:…]`` text."""
         deadline = time.monotonic() + timeout_s
         while True:
-            line = self.link.readline(max(0.0, deadline - time.monotonic()))
+            line = self._line(max(0.0, deadline - time.monotonic()))
             if line is None:
                 return False
             if line.startswith("[MSG:"):
@@ -716,7 +737,7 @@ class GrblStage(SerialStage):
             self.link.write(b"\x18")
             if self._wait_banner(self.timeout_s) is None:
                 self._resync = True
-                raise GrblTimeoutError(self.device, f"no banner within {self.timeout_s:g} s after a soft reset")
+                raise self._silence(f"no banner within {self.timeout_s:g} s after a soft reset")
             after = self.link.drain(quiet_s=0.03, max_s=0.2)
             self.messages.extend(after)
             if said is not None:
@@ -742,9 +763,7 @@ class GrblStage(SerialStage):
             while True:
                 line = self._read(max(0.0, deadline - time.monotonic()))
                 if line is None:
-                    raise GrblTimeoutError(
-                        self.device, f"no answer to {inflight[0][0]!r} within {timeout_s:g} s"
-                    )
+                    raise self._silence(f"no answer to {inflight[0][0]!r} within {timeout_s:g} s")
                 if line == "ok" or line.startswith("error:"):
                     sent, n = inflight.popleft()
                     used -= n
@@ -818,9 +837,7 @@ class GrblStage(SerialStage):
                     if line.startswith("["):
                         continue
                     raise self._unexpected(line, "waiting for a status report")
-        raise GrblTimeoutError(
-            self.device, f"no status report within {self.timeout_s:g} s ({tries} requests '?'); motion held"
-        )
+        raise self._silence(f"no status report within {self.timeout_s:g} s ({tries} requests '?'); motion held")
 
     # -- motion ----------------------------------------------------------------------------------
     def _rate(self, number: int, what: str, letters: list[str]) -> float:
@@ -918,6 +935,9 @@ class GrblStage(SerialStage):
     def _finish_stop(self, quiet: bool = False) -> None:
         deadline = time.monotonic() + self.timeout_s
         try:
+            if self._silent:  # the hold is written; a controller that did not answer is not waited for
+                raise GrblTimeoutError(self.device, "feed hold sent, but the controller has not answered "
+                                       "since it fell silent")
             while True:
                 try:
                     st = self._poll()

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -14,6 +15,7 @@ import pytest
 from rigcal.app.engine import run_plan
 from rigcal.app.plan import load_plan
 from rigcal.app.session import Session
+from rigcal.drivers.grbl import GrblTimeoutError
 from rigcal.drivers.sim.grbl_emulator import GrblEmulator
 from rigcal.drivers.sim.pty_server import PtyServer
 from rigcal.drivers.specs import open_stage
@@ -78,5 +80,28 @@ def test_a_work_offset_on_the_controller_never_takes_a_pose_past_its_limit(tmp_p
         (rec,) = Session.open(tmp_path / "s").records()
         assert rec.commanded == {"A": 300.0} and rec.reported["A"] == pytest.approx(300.0, abs=0.002)
         assert -360.0 <= float(emu.mpos[0]) <= 360.0
+    finally:
+        srv.stop()
+
+
+def test_a_controller_falling_silent_mid_move_ends_the_run_within_about_one_timeout(tmp_path):
+    # the move times out (1 timeout), the engine's stop and final reference read must not wait
+    # a full timeout each again (they did: about 3 timeouts in all)
+    emu = GrblEmulator(speedup=SPEEDUP, boot_s=0.2)
+    srv = PtyServer(emu, link=tmp_path / "ttygrbl").start()
+    try:
+        plan = load_plan({"schema_version": 1, "poses": [{"A": 0}, {"A": 90}],
+                          "stage": {"device": f"grbl:{srv.path}",
+                                    "axes": {"A": {"unit": "deg", "min": -360, "max": 360}}}})
+        stage = open_stage(plan.stage, axes=plan.driver_axes, timeout_s=1.0, boot_timeout_s=1.0,
+                           poll_interval_s=0.005)
+        session = Session.create(tmp_path / "s", meta={"plan": plan.raw})
+        srv.arm(b"X90.000 F500.000\n?", mute=True)  # silent from the first status request of the move
+        with pytest.raises(GrblTimeoutError):
+            run_plan(plan, NoiseCamera(), stage, session, target=None)
+        t_end = time.monotonic()
+        t_move = next(t for t, b in stage.link.log.written if b"X90.000" in b)
+        assert (t_end - t_move) / stage.timeout_s <= 1.5
+        assert [r.index for r in Session.open(tmp_path / "s").records()] == [0]
     finally:
         srv.stop()
