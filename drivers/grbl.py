@@ -540,7 +540,7 @@ class GrblStage(SerialStage):
         self.options_line = next((s for s in info if s.startswith("[OPT:")), "")
         self.settings = {}
         for s in self.command("$$"):
-            m = re.fullmatch(r"\$(\d+)=(-?[0-9.]+)", s)
+            m = re.fullmatch(r"\$(\d{1,4})=(-?(?:\d{1,30}(?:\.\d{0,30})?|\.\d{1,30}))", s)
             if m:
                 self.settings[int(m.group(1))] = float(m.group(2))
         self._apply_controller_limits()

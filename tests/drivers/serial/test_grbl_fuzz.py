@@ -57,7 +57,8 @@ class CorruptingGrbl(GrblEmulator):
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(corrupt=st.dictionaries(st.integers(1, 40), st.binary(max_size=30) | st.sampled_from(
     [b"<Idle|WPos:1,2,3>\r\n", b"ALARM:x\r\n", b"ALARM:2\r\n", b"error:99\r\n", b"error:\r\n", b"ok\r\n",
-     b"[MSG:Check Limits]\r\n", b"Grbl 1.1h ['$' for help]\r\n", b"$130=abc\r\n", b"[G54:a,b,c]\r\n"]),
+     b"[MSG:Check Limits]\r\n", b"Grbl 1.1h ['$' for help]\r\n", b"$130=abc\r\n", b"$110=1.2.3\r\n",
+     b"$" + b"9" * 5000 + b"=1\r\n", b"[G54:a,b,c]\r\n"]),
     max_size=3))
 def test_a_corrupted_controller_gives_device_errors_only_and_never_hangs(tmp_path, corrupt):
     emu = CorruptingGrbl(corrupt, speedup=2000.0, boot_s=0.5)
@@ -75,3 +76,17 @@ def test_a_corrupted_controller_gives_device_errors_only_and_never_hangs(tmp_pat
         stage.close()
         srv.stop()
     assert time.monotonic() - t0 < 10.0
+
+
+def test_settings_that_are_not_numbers_are_ignored_not_raised(tmp_path):
+    # the 5th line after the open is the first of $$ (banner, blank, $I's two lines and ok come first)
+    emu = CorruptingGrbl({}, speedup=2000.0, boot_s=0.5)
+    srv = PtyServer(emu, link=tmp_path / "ttyS").start()
+    stage = GrblStage(srv.path, timeout_s=0.3, boot_timeout_s=0.3, poll_interval_s=0.001)
+    try:
+        emu.corrupt = {n: b"$110=1.2.3\r\n" for n in range(6, 9)}
+        stage.open()
+        assert 110 not in stage.settings or stage.settings[110] == 500.0
+    finally:
+        stage.close()
+        srv.stop()
