@@ -212,57 +212,11 @@ def _step_keys(plan: Any) -> list[tuple]:
 
 
 def _recorder(session: Any) -> Any:
-    """The rerun recording of the session (app/recording.py): one ``recording.rrd`` per session.
+    """The rerun recording of the session: its one ``recording.rrd``, continued on a resume
+    (app/session_recording.py)."""
+    from rigcal.app.session_recording import open_session_recording
 
-    A resume writes a new file that starts with every chunk of the existing recording, then the
-    resumed part, and puts it in place of the old one when it closes (atomically): the session
-    keeps one recording, however often it is resumed, and a resume that dies leaves the old one
-    whole. A recording a crash left torn (rerun cannot read it) is kept beside it as
-    ``recording-torn-<time>.rrd`` (the viewer may still show its beginning) and a new one starts.
-    """
-    import time
-
-    from rigcal.app.recording import Recording
-
-    path = session.recording_path
-    if not path.exists():
-        return Recording(path)
-    try:
-        import warnings
-
-        from rerun.chunk import RrdReader
-
-        with warnings.catch_warnings():  # a file without its footer (a crash) is read by a scan
-            warnings.simplefilter("ignore")
-            chunks = RrdReader(str(path)).stream()
-    except Exception:  # rerun raises RuntimeError for a torn or foreign file
-        path.rename(path.with_name(f"recording-torn-{time.strftime('%Y%m%d-%H%M%S')}.rrd"))
-        return Recording(path)
-    return _ContinuedRecording(path, chunks)
-
-
-class _ContinuedRecording:
-    """A Recording written beside ``final`` under a ``.tmp-`` name (which the next resume removes
-    if this one dies) that holds ``chunks`` first and replaces ``final`` when it closes; every
-    other attribute is the inner Recording's."""
-
-    def __init__(self, final: Any, chunks: Any) -> None:
-        from rigcal.app.recording import Recording
-
-        self.final = final
-        self.inner = Recording(final.with_name(f".tmp-{final.name}"))
-        self.inner.rec.send_chunks(chunks)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.inner, name)
-
-    def close(self) -> None:
-        from rigcal.app.session import fsync_dir
-
-        self.inner.close()
-        if self.inner.path.exists():
-            self.inner.path.replace(self.final)
-            fsync_dir(self.final.parent)
+    return open_session_recording(session)
 
 
 #: signals that stop the stage and end the run keeping what was captured: Ctrl-C, ``kill`` (and

@@ -63,8 +63,13 @@ class PlanPanel(QWidget):
         self.abort_button = QPushButton("Abort")
         self.continue_button = QPushButton("Continue session")
         self.continue_button.setToolTip("capture the poses the current session is still missing, with its own plan")
+        # offered when a continue was refused because the stage lost its reference (power cycle, new zero)
+        self.rehome_button = QPushButton("Re-home and continue")
+        self.rehome_button.setToolTip("home the stage, record its new reference and continue the session; "
+                                      "the poses captured so far are kept")
+        self.rehome_offered = False
         for b in (self.dry_button, self.run_button, self.pause_button, self.resume_button, self.abort_button,
-                  self.continue_button):
+                  self.continue_button, self.rehome_button):
             row.addWidget(b)
         ll.addLayout(row)
         self.dry_text = QLabel("")
@@ -105,6 +110,7 @@ class PlanPanel(QWidget):
         self.resume_button.clicked.connect(lambda: self.control("resume"))
         self.abort_button.clicked.connect(lambda: self.control("abort"))
         self.continue_button.clicked.connect(self.continue_session)
+        self.rehome_button.clicked.connect(lambda: self.continue_session(home=True))
         window.dispatcher.bridge(self.state.run, self.on_run_event)
         self.update_enabled()
 
@@ -191,8 +197,10 @@ class PlanPanel(QWidget):
                                 on_done=lambda summary: self.window_.session_ready(out))
         self.update_enabled()
 
-    def continue_session(self) -> None:
-        """Resume the current session at its first missing pose, with the plan stored in it."""
+    def continue_session(self, home: bool = False) -> None:
+        """Resume the current session at its first missing pose, with the plan stored in it;
+        ``home`` re-references the stage first (offered after a refusal because the stage's
+        reference changed: ``rigcal capture --resume SESSION --home``)."""
         from rigcal.app.plan import PlanError, load_plan
         from rigcal.app.session import Session
 
@@ -211,9 +219,16 @@ class PlanPanel(QWidget):
         self.poses.setRowCount(0)
         self.progress.setRange(0, len(plan.steps()))
         self.run_status.setText(f"continuing {display_path(path)}")
-        self.window_.jobs.start("run", lambda job: self.state.run.run(plan, path, resume=True),
-                                context="continuing the session", on_done=lambda s: self.window_.session_ready(path))
+        self.rehome_offered = False
+        self.window_.jobs.start("run", lambda job: self.state.run.run(plan, path, resume=True, home=home),
+                                context="continuing the session", on_done=lambda s: self.window_.session_ready(path),
+                                on_fail=self._offer_rehome)
         self.update_enabled()
+
+    def _offer_rehome(self, error: BaseException) -> None:
+        from rigcal.app.stage_reference import StageReferenceError
+
+        self.rehome_offered = isinstance(error, StageReferenceError)
 
     def control(self, what: str) -> None:
         try:
@@ -233,6 +248,7 @@ class PlanPanel(QWidget):
         self.abort_button.setEnabled(running)
         self.sim_button.setEnabled(not running)
         self.continue_button.setEnabled(not running and self.window_.state.session is not None)
+        self.rehome_button.setEnabled(not running and self.rehome_offered and self.window_.state.session is not None)
         self.load_button.setEnabled(not running)
 
     # ---- run events (GUI thread) ------------------------------------------------------------

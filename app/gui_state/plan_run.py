@@ -198,9 +198,11 @@ class RunState(Observable):
         self.pause_latch.clear()
 
     def run(self, plan: Plan, session_dir: str | Path, *, resume: bool = False,
-            simulated_truth: bool = True) -> dict[str, Any]:
+            simulated_truth: bool = True, home: bool = False) -> dict[str, Any]:
         """Run ``plan`` on the connected devices into ``session_dir`` (a new session, or with
         ``resume`` an existing one from its first missing pose); returns the RunSummary as a dict.
+        ``home`` homes the stage first; on a resume it also accepts a stage whose reference changed
+        since the session was captured (app/stage_reference.py) and records the new one.
 
         For simulated devices (``sim:`` specs) the world's truth is written to ``truth.yaml``.
         """
@@ -220,14 +222,9 @@ class RunState(Observable):
         sim = dev.camera_spec.startswith("sim:")
         if sim and simulated_truth:
             self._write_truth(session)
-        from rigcal.app.recording import Recording
+        from rigcal.app.session_recording import open_session_recording
 
-        path = session.recording_path
-        n = 1
-        while path.exists():  # a resumed session keeps the recording of its earlier part
-            path = session.path / f"recording-{n}.rrd"
-            n += 1
-        recording = Recording(path)
+        recording = open_session_recording(session)  # a resume continues the session's one recording
         self.progress = RunProgress(state=State.RUNNING.value, total=len(steps), session=str(session.path))
         self.eta = EtaEstimator()
         observer = _RunObserver(self, recording, {s.index: s for s in steps})
@@ -237,7 +234,7 @@ class RunState(Observable):
         t0 = time.monotonic()
         try:
             summary = run_plan(plan, camera, dev.stage, session, target=plan.target, recorder=observer,
-                               progress=observer, open_devices=False, on_engine=self._on_engine)
+                               progress=observer, open_devices=False, on_engine=self._on_engine, home=home)
             out = summary.to_dict()
         except Exception as e:
             out = getattr(e, "run_summary", None)

@@ -311,8 +311,8 @@ class RemoteRun(_Mirror):
             p.summary, p.state = data["summary"], data["summary"]["state"]
         super().apply(event, data)
 
-    def run(self, plan: Any, session_dir: str | Path, *, resume: bool = False) -> dict[str, Any]:
-        return self.client.call("run", plan.raw, str(session_dir), resume=resume)
+    def run(self, plan: Any, session_dir: str | Path, *, resume: bool = False, home: bool = False) -> dict[str, Any]:
+        return self.client.call("run", plan.raw, str(session_dir), resume=resume, home=home)
 
     def pause(self) -> None:
         self.client.control("pause")
