@@ -11,8 +11,8 @@ What it models (GRBL 1.1 "Interface", "Commands" and "Alarms" pages of its docum
 - real-time bytes picked out of the stream at once: ``?`` status report, ``!`` feed hold (decelerate
   to ``Hold:0``), ``~`` resume, ``0x18`` soft reset (in motion: ``ALARM:3``, position kept).
 - ``$I``, ``$$``, ``$G``, ``$#``, ``$N=V``, ``$X`` unlock, ``$H`` homing (``ok`` when finished),
-  G0/G1/G4, G20/G21, G90/G91, G94, F, X/Y/Z, with ``error:N`` codes 1, 2, 3, 5, 8, 9, 10, 11, 20,
-  22, 28, 30.
+  G0/G1/G4/G80, G20/G21, G90/G91, G94, F, X/Y/Z, with ``error:N`` codes 1, 2, 3, 5, 8, 9, 10, 11,
+  20, 21, 22, 26, 28, 30, 31.
 - work coordinates as GRBL 1.1 keeps them (``gcode.c``): six systems G54–G59 (kept over a power
   cycle, as in EEPROM), set with ``G10 L2 Pn`` (offset) or ``G10 L20 Pn`` (so that the current
   position reads the given value), a ``G92`` offset (cleared by any reset, ``G92.1`` clears it),
@@ -549,6 +549,8 @@ class GrblEmulator:
                 elif g in (54, 55, 56, 57, 58, 59):
                     self.cs = int(g) - 54
                     self._wco_counter = 0
+                elif g == 80:
+                    motion = 80  # motion mode cancel
                 elif g in (94, 17):
                     pass
                 else:
@@ -567,7 +569,9 @@ class GrblEmulator:
                 return "error:20"
         if feed is not None:
             self.feed = feed
-        if motion in (0, 1):
+        if motion == 4 and non_modal is not None:
+            return "error:21"  # G4 is in G53's modal group (non-modal commands)
+        if motion in (0, 1, 80):
             self.motion_mode = motion
         if non_modal in (10, 92, 92.1):
             return self._offsets(non_modal, l_word, dwell, target)
@@ -581,6 +585,8 @@ class GrblEmulator:
         if target:
             if motion is None:
                 motion = self.motion_mode
+            if motion == 80:
+                return "error:31"  # axis words and no motion mode to use them
             base = self._planned_end()
             p = base.copy()
             wco = self.wco

@@ -63,6 +63,14 @@ def test_emulator_moves_in_work_coordinates_unless_g53():
     assert emu.mpos[0] == pytest.approx(20.0)
 
 
+def test_emulator_g53_needs_g0_or_g1_as_grbl_does():
+    emu = booted()
+    assert talk(emu, b"G80\n") == ["ok"]
+    assert talk(emu, b"G53 X10\n") == ["error:30"]  # G53 only allowed with G0 and G1 motion modes
+    assert talk(emu, b"G53 G4 P1\n") == ["error:21"]  # two non-modal commands in one block
+    assert talk(emu, b"G53 G0 X0\n") == ["ok"]
+
+
 def test_emulator_status_reports_wpos_with_wco_every_tenth_report_when_idle():
     emu = booted(settings={10: 0})
     talk(emu, b"G10 L20 P1 X-300\n")
