@@ -20,7 +20,7 @@ from .protocols import Camera, Stage
 #: camera kind -> "module:factory"; factory(spec_rest: str, **options) -> Camera
 CAMERA_KINDS: dict[str, str] = {
     "sim": "rigcal.drivers.sim.devices:open_sim_camera",
-    "replay": "rigcal.drivers.replay:open_replay_camera",
+    "replay": "rigcal.drivers.bag:open_replay",  # a bag (.bag, .db3, .mcap), else drivers/replay
     "v4l2": "rigcal.drivers.v4l2.camera:open_v4l2_camera",
     "v4l2-sbs": "rigcal.drivers.v4l2.camera:open_v4l2_sbs_camera",
     "v4l2-tb": "rigcal.drivers.v4l2.camera:open_v4l2_tb_camera",
