@@ -1,20 +1,49 @@
 """``rigcal export``: write a calibration in the files other systems read, or convert between them.
 
-``rigcal export CAL --format opencv|ros|kalibr|json|rigcal [--camera NAME]... [--out FILE]
-[--approximate] [--from rigcal|json|opencv|ros|kalibr]``. CAL is detected from its content
-when ``--from`` is not given; a ROS stereo pair or OpenCV's intrinsics + extrinsics are given
-as two files.
+``rigcal export CAL --format FORMAT [--camera NAME]... [--out FILE] [--approximate]
+[--from FORMAT]``. CAL is detected from its content when ``--from`` is not given; a ROS stereo
+pair or OpenCV's intrinsics + extrinsics are given as two files. ``--help`` lists every format
+with what it can hold (:data:`HOLDS`).
 """
 
 from __future__ import annotations
 
 import argparse
+import textwrap
 
-FORMATS_OUT = ("opencv", "ros", "kalibr", "json", "rigcal")
-FORMATS_IN = ("rigcal", "json", "opencv", "ros", "kalibr")
+#: What each format holds: cameras, camera models (in rigcal's names), and what it keeps of the rig.
+HOLDS: dict[str, str] = {
+    "rigcal": "every camera and model, the rig, residuals, views (calibration.yaml; exact)",
+    "json": "the same content as rigcal, as JSON",
+    "opencv": "1 or 2 cameras (OpenCV FileStorage YAML): pinhole k1..k6 s1..s4 (distCoeffs of 4, 5, 8, 12) "
+    "or kannala-brandt (cv2.fisheye); a pair also gets R T E F and the rectification",
+    "ros": "1 or 2 cameras (camera_info YAML, a pair in a folder): pinhole plumb_bob (k1 k2 p1 p2 k3), "
+    "rational_polynomial (+ k4 k5 k6), equidistant (kannala-brandt)",
+    "kalibr": "any number of cameras (camchain): pinhole radtan (k1 k2 p1 p2) or equidistant (kannala-brandt); "
+    "rig poses as T_cn_cnm1; reads omni (Mei) cameras with --approximate",
+    "colmap": "any number of cameras (cameras.txt, or binary when FILE ends in .bin): PINHOLE, OPENCV "
+    "(k1 k2 p1 p2), FULL_OPENCV (k1..k6), OPENCV_FISHEYE (kannala-brandt); intrinsics only, "
+    "principal point +0.5 px (COLMAP's pixel origin is the top-left corner)",
+}
+FORMATS_OUT = ("opencv", "ros", "kalibr", "colmap", "json", "rigcal")
+FORMATS_IN = ("rigcal", "json", "opencv", "ros", "kalibr", "colmap")
+
+
+def formats_help() -> str:
+    """The help text listing every format with what it can hold, one paragraph each."""
+    lines = textwrap.wrap("formats, and what each can hold (a camera model a format cannot hold is refused, or "
+                          "refitted with --approximate and the largest difference reported in px):", width=96)
+    for name in dict.fromkeys(FORMATS_OUT + FORMATS_IN):
+        direction = "write, read" if name in FORMATS_OUT and name in FORMATS_IN else (
+            "write" if name in FORMATS_OUT else "read")
+        lines.append(textwrap.fill(f"{name} ({direction}): {HOLDS[name]}", width=96,
+                                   initial_indent="  ", subsequent_indent="      "))
+    return "\n".join(lines)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.epilog = formats_help()
     p.add_argument("cal", nargs="+", metavar="CAL",
                    help="calibration file(s): calibration.yaml, or a file of another format (two files for a "
                    "ROS stereo pair, or OpenCV intrinsics.yml + extrinsics.yml)")

@@ -1,8 +1,9 @@
 """One entry point for every calibration file format: detect, read, write.
 
 Formats: ``rigcal`` (calibration.yaml), ``json``, ``opencv`` (FileStorage YAML), ``ros``
-(camera_info per camera), ``kalibr`` (camchain). Reading returns a Calibration; writing
-returns an :class:`ExportReport` (files written, which cameras were refitted and by how much).
+(camera_info per camera), ``kalibr`` (camchain), ``colmap`` (cameras.txt / cameras.bin).
+Reading returns a Calibration; writing returns an :class:`ExportReport` (files written,
+which cameras were refitted and by how much).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from pathlib import Path
 from ..calibration import Calibration
 from ..errors import FileFormatError, InputError
 from .calibration_yaml import read_calibration, write_calibration
+from .colmap import looks_like_colmap_binary, looks_like_colmap_text, read_colmap, write_colmap
 from .convert import ExportReport, select_cameras
 from .json_format import looks_like_json, read_json, write_json
 from .kalibr import looks_like_kalibr, read_kalibr, write_kalibr
@@ -21,8 +23,8 @@ from .opencv_yaml import looks_like_opencv, parse_opencv_text, read_opencv, writ
 from .ros_camera_info import looks_like_ros, read_ros, write_ros
 from .yamlsafe import load_json, load_yaml, read_text
 
-FORMATS: tuple[str, ...] = ("rigcal", "json", "opencv", "ros", "kalibr")
-_SUFFIX = {"rigcal": ".yaml", "json": ".json", "opencv": ".yml", "ros": ".yaml", "kalibr": ".yaml"}
+FORMATS: tuple[str, ...] = ("rigcal", "json", "opencv", "ros", "kalibr", "colmap")
+_SUFFIX = {"rigcal": ".yaml", "json": ".json", "opencv": ".yml", "ros": ".yaml", "kalibr": ".yaml", "colmap": ".txt"}
 
 Paths = str | os.PathLike[str] | Sequence[str | os.PathLike[str]]
 
@@ -38,7 +40,11 @@ def _paths(paths: Paths) -> list[Path]:
 
 def detect_format(path: str | os.PathLike[str]) -> str:
     """The format of a calibration file, from its content (not its name)."""
+    if _is_colmap_binary(path):
+        return "colmap"
     text = read_text(path)
+    if looks_like_colmap_text(text):
+        return "colmap"
     if looks_like_json(text):
         try:
             load_json(text, str(path), allow_nan=True)
@@ -57,9 +63,19 @@ def detect_format(path: str | os.PathLike[str]) -> str:
         if "camera_matrix" in d or "M1" in d or "M2" in d:
             return "opencv"
     raise FileFormatError(
-        f"{path}: not a calibration file rigcal recognises (rigcal, json, opencv, ros, kalibr); "
+        f"{path}: not a calibration file rigcal recognises ({', '.join(FORMATS)}); "
         "name its format with --from"
     )
+
+
+def _is_colmap_binary(path: str | os.PathLike[str]) -> bool:
+    """True for a COLMAP cameras.bin (checked on its bytes; a missing file is left to read_text)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(1024 * 1024 + 1)
+    except OSError:
+        return False
+    return len(head) <= 1024 * 1024 and looks_like_colmap_binary(head)
 
 
 def read_any(
@@ -70,7 +86,7 @@ def read_any(
     fmt = fmt or detect_format(ps[0])
     if fmt not in FORMATS:
         raise InputError(f"--from {fmt}: unknown format; known: {', '.join(FORMATS)}")
-    if fmt in ("rigcal", "json", "kalibr") and len(ps) != 1:
+    if fmt in ("rigcal", "json", "kalibr", "colmap") and len(ps) != 1:
         raise InputError(f"{fmt} calibrations are one file; got {len(ps)}")
     if fmt == "rigcal":
         return read_calibration(ps[0]), fmt
@@ -80,6 +96,8 @@ def read_any(
         return read_opencv(ps, image_size), fmt
     if fmt == "ros":
         return read_ros(ps), fmt
+    if fmt == "colmap":
+        return read_colmap(ps[0]), fmt
     return read_kalibr(ps[0], approximate), fmt
 
 
@@ -97,6 +115,8 @@ def write_any(
         return write_ros(cal, out, cameras, approximate)
     if fmt == "kalibr":
         return write_kalibr(cal, out, cameras, approximate)
+    if fmt == "colmap":
+        return write_colmap(cal, out, cameras, approximate)
     if fmt in ("rigcal", "json"):
         if cameras:
             cal = subset(cal, select_cameras(cal, cameras, fmt))

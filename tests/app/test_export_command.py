@@ -105,3 +105,36 @@ def test_malformed_input_exits_2_with_the_key(tmp_path, capsys):
     assert json.loads(out.splitlines()[-1])["error_type"] == "FileFormatError"
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].endswith("calibration.yaml: cameras.right.T_rig_cam: expected 4x4, got 3x4")
+
+
+def test_help_lists_every_format_with_what_it_holds(capsys):
+    from rigcal.app.commands.export import FORMATS_IN, FORMATS_OUT, HOLDS
+
+    with pytest.raises(SystemExit) as e:
+        cli.main(["export", "--help"])
+    assert e.value.code == 0
+    out = " ".join(capsys.readouterr().out.split())
+    for name in dict.fromkeys(FORMATS_OUT + FORMATS_IN):
+        assert f" {name} (" in out and " ".join(HOLDS[name].split()) in out
+    assert "FULL_OPENCV (k1..k6), OPENCV_FISHEYE (kannala-brandt)" in out
+
+
+def test_export_to_colmap_text_and_binary_and_back(tmp_path, capsys):
+    src = tmp_path / "calibration.yaml"
+    write_calibration(_cal(), src)
+    status, out, _ = _run(capsys, src, "--format", "colmap", "--json")
+    assert status == 0
+    written = tmp_path / "calibration.colmap.txt"
+    summary = json.loads(out)
+    assert summary["written"] == [str(written)]
+    assert {c["kind"] for c in summary["cameras"].values()} == {"FULL_OPENCV"}
+    assert "rig's camera poses are not written" in summary["notes"][0]
+    line = written.read_text().splitlines()[4].split()
+    assert line[:4] == ["1", "FULL_OPENCV", "640", "480"] and float(line[6]) == 322.4 + 0.5
+    status, _, _ = _run(capsys, written, "--format", "colmap", "--out", tmp_path / "cameras.bin")
+    assert status == 0 and (tmp_path / "cameras.bin").stat().st_size == 8 + 2 * (24 + 12 * 8)
+    status, out, _ = _run(capsys, tmp_path / "cameras.bin", "--format", "rigcal", "--out", tmp_path / "b.yaml",
+                          "--json")
+    assert status == 0 and json.loads(out)["from"] == "colmap"
+    back = read_calibration(tmp_path / "b.yaml")
+    assert back.cameras["camera2"].model.param("cx") == 322.4
