@@ -250,6 +250,33 @@ def test_grbl_with_homing_switches_re_homes_to_the_same_origin(tmp_path, capsys)
         srv.stop()
 
 
+def test_zaber_stall_between_capture_and_resume(tmp_path, capsys):
+    from rigcal.drivers.sim.pty_server import PtyServer
+    from rigcal.drivers.sim.zaber_emulator import ZaberEmulator
+
+    emu = ZaberEmulator(speedup=50.0, homed=False, limit_min=-1_536_000, limit_max=1_536_000)
+    srv = PtyServer(emu, link=tmp_path / "ttyzaber").start()
+    try:
+        spec = f"zaber:{srv.path}?timeout_s=0.3&poll_interval_s=0.005"
+        plan = tmp_path / "plan.yaml"
+        plan.write_text(f"schema_version: 1\ncamera: fake:noise\nstage: {{device: '{spec}', axes: "
+                        "{A: {unit: deg, min: -90, max: 90}}}\nposes:\n  - sweep: {A: [0, 60, 30]}\n")
+        out = tmp_path / "s"
+        assert _run("--plan", str(plan), "--out", str(out), "--home", "--no-progress") == 0
+        _keep_first(out, 1)
+        emu.stall(1, 1)  # FS: the position is not trusted until the axis is homed
+        with pytest.raises(StageReferenceError, match="the stage was homed and is not any more"):
+            _run("--resume", str(out), "--no-progress")
+        assert _run("--resume", str(out), "--home", "--json", "--no-progress") == 0
+        summary = _last_json(capsys)
+        assert summary["state"] == "done" and summary["captured"] == 2
+        assert summary["notes"][0].endswith("machine origin restored by its homing switches")
+        assert "FS" not in emu.axes[(1, 1)].flags
+        assert emu.axes[(1, 1)].pos * 0.000234375 == pytest.approx(60.0, abs=0.0002)
+    finally:
+        srv.stop()
+
+
 # ---- damaged poses are captured again ---------------------------------------------------------
 def test_resume_recaptures_missing_truncated_and_empty_frames(tmp_path, capsys):
     from rigcal.app.cli import main
