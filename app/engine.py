@@ -24,10 +24,15 @@ failed     reset     idle
 =========  ========  =========
 
 :meth:`RunEngine.emergency_stop` may be called from any thread at any moment: it calls the
-stage's ``stop()`` first, without taking any lock, then aborts. Safety rules: every target of the
-steps still to run is checked against the stage's soft limits before the first move; after a
-pause the current pose is commanded again (someone may have touched the stage); a pose's record
-is appended only after its frames are on disk (see app/session.py).
+stage's ``stop()`` first, without taking any lock, then aborts (a stop the stage refuses is logged
+at error level: the stage may still be moving). Safety rules: every target of the steps still to
+run is checked against the stage's soft limits before the first move; a resume whose stage has
+another reference than the session stored (power cycle, new zero, another controller) is refused
+before anything moves, unless ``home`` re-references it (app/stage_reference.py); the reference is
+stored before every move, with the move's target, and after the run; after a pause the current
+pose is commanded again (someone may have touched the stage); a pose's record is appended only
+after its frames are on disk (see app/session.py), and a pose listed with a frame missing,
+truncated or empty is captured again.
 """
 
 from __future__ import annotations
@@ -557,9 +562,11 @@ def run_plan(plan: Plan, camera: Camera, stage: Stage | None, session: Session, 
     ``open_devices`` opens the devices first and closes them at the end; ``coverage`` True for a
     :class:`rigcal.app.coverage.Coverage` per camera, False for none, or an object with
     ``add_view`` and ``report``; ``on_engine`` receives the RunEngine before it starts (for pause,
-    abort and emergency stop from another thread). Errors stop the stage and are raised with the
-    summary as ``error.run_summary``. The session is locked for the run (SessionBusyError when
-    another process captures into it).
+    abort and emergency stop from another thread); ``home`` homes the stage after opening it and,
+    on a resume, accepts a stage whose reference changed (see app/stage_reference.py; without it
+    such a resume raises StageReferenceError before anything moves). Errors stop the stage and are
+    raised with the summary as ``error.run_summary``. The session is locked for the run
+    (SessionBusyError when another process captures into it).
     """
     with session.lock():
         return _run_locked(plan, camera, stage, session, target=target, recorder=recorder, progress=progress,
