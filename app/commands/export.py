@@ -24,9 +24,12 @@ HOLDS: dict[str, str] = {
     "colmap": "any number of cameras (cameras.txt, or binary when FILE ends in .bin): PINHOLE, OPENCV "
     "(k1 k2 p1 p2), FULL_OPENCV (k1..k6), OPENCV_FISHEYE (kannala-brandt); intrinsics only, "
     "principal point +0.5 px (COLMAP's pixel origin is the top-left corner)",
+    "mrcal": "any number of cameras (one .cameramodel each; several in a folder): LENSMODEL_PINHOLE, "
+    "LENSMODEL_OPENCV4/5/8/12 (pinhole k1..k6 s1..s4); rig poses as rt_cam_ref; no fisheye "
+    "(CAHVOR, splined and other mrcal models are refused on reading)",
 }
-FORMATS_OUT = ("opencv", "ros", "kalibr", "colmap", "json", "rigcal")
-FORMATS_IN = ("rigcal", "json", "opencv", "ros", "kalibr", "colmap")
+FORMATS_OUT = ("opencv", "ros", "kalibr", "colmap", "mrcal", "json", "rigcal")
+FORMATS_IN = ("rigcal", "json", "opencv", "ros", "kalibr", "colmap", "mrcal")
 
 
 def formats_help() -> str:
@@ -53,8 +56,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera", "-c", action="append", metavar="NAME",
                    help="camera to export (repeat for a pair; default: every camera)")
     p.add_argument("--out", "-o", metavar="FILE",
-                   help="file to write (ROS, two cameras: a folder with one <camera>.yaml each); "
-                   "default: beside CAL, named <stem>.<format>.yaml")
+                   help="file to write (ROS or mrcal, several cameras: a folder with one file per camera); "
+                   "default: beside CAL, named <stem>.<format> with the format's suffix")
     p.add_argument("--approximate", action="store_true",
                    help="refit a model the target format holds when it cannot hold the camera exactly, "
                    "and report the largest projection difference in px")
@@ -65,14 +68,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from rigcal.app.cli import emit
     from rigcal.calib.io.atomic import check_output_file, check_output_folder
-    from rigcal.calib.io.formats import default_output, read_any, select_cameras, write_any
+    from rigcal.calib.io.formats import PER_CAMERA, default_output, read_any, select_cameras, write_any
 
     cal, source_format = read_any(args.cal, args.source_format, args.approximate,
                                   tuple(args.image_size) if args.image_size else None)
     n = len(select_cameras(cal, args.camera, args.format))
     out = args.out or str(default_output(args.cal[0], args.format, n))
     # a path that cannot take the export is refused before anything is converted or written
-    if args.format == "ros" and n > 1:
+    if args.format in PER_CAMERA and n > 1:
         check_output_folder(out)
     else:
         check_output_file(out)

@@ -1,7 +1,8 @@
 """One entry point for every calibration file format: detect, read, write.
 
 Formats: ``rigcal`` (calibration.yaml), ``json``, ``opencv`` (FileStorage YAML), ``ros``
-(camera_info per camera), ``kalibr`` (camchain), ``colmap`` (cameras.txt / cameras.bin).
+(camera_info per camera), ``kalibr`` (camchain), ``colmap`` (cameras.txt / cameras.bin),
+``mrcal`` (.cameramodel per camera).
 Reading returns a Calibration; writing returns an :class:`ExportReport` (files written,
 which cameras were refitted and by how much).
 """
@@ -19,12 +20,16 @@ from .colmap import looks_like_colmap_binary, looks_like_colmap_text, read_colma
 from .convert import ExportReport, select_cameras
 from .json_format import looks_like_json, read_json, write_json
 from .kalibr import looks_like_kalibr, read_kalibr, write_kalibr
+from .mrcal_model import looks_like_mrcal, read_mrcal, write_mrcal
 from .opencv_yaml import looks_like_opencv, parse_opencv_text, read_opencv, write_opencv
 from .ros_camera_info import looks_like_ros, read_ros, write_ros
 from .yamlsafe import load_json, load_yaml, read_text
 
-FORMATS: tuple[str, ...] = ("rigcal", "json", "opencv", "ros", "kalibr", "colmap")
-_SUFFIX = {"rigcal": ".yaml", "json": ".json", "opencv": ".yml", "ros": ".yaml", "kalibr": ".yaml", "colmap": ".txt"}
+FORMATS: tuple[str, ...] = ("rigcal", "json", "opencv", "ros", "kalibr", "colmap", "mrcal")
+_SUFFIX = {"rigcal": ".yaml", "json": ".json", "opencv": ".yml", "ros": ".yaml", "kalibr": ".yaml", "colmap": ".txt",
+           "mrcal": ".cameramodel"}
+#: Formats that write one file per camera: several cameras go to a folder.
+PER_CAMERA: tuple[str, ...] = ("ros", "mrcal")
 
 Paths = str | os.PathLike[str] | Sequence[str | os.PathLike[str]]
 
@@ -45,6 +50,8 @@ def detect_format(path: str | os.PathLike[str]) -> str:
     text = read_text(path)
     if looks_like_colmap_text(text):
         return "colmap"
+    if looks_like_mrcal(text):
+        return "mrcal"
     if looks_like_json(text):
         try:
             load_json(text, str(path), allow_nan=True)
@@ -98,6 +105,8 @@ def read_any(
         return read_ros(ps), fmt
     if fmt == "colmap":
         return read_colmap(ps[0]), fmt
+    if fmt == "mrcal":
+        return read_mrcal(ps), fmt
     return read_kalibr(ps[0], approximate), fmt
 
 
@@ -117,6 +126,8 @@ def write_any(
         return write_kalibr(cal, out, cameras, approximate)
     if fmt == "colmap":
         return write_colmap(cal, out, cameras, approximate)
+    if fmt == "mrcal":
+        return write_mrcal(cal, out, cameras, approximate)
     if fmt in ("rigcal", "json"):
         if cameras:
             cal = subset(cal, select_cameras(cal, cameras, fmt))
@@ -148,12 +159,13 @@ def subset(cal: Calibration, names: Sequence[str]) -> Calibration:
 def default_output(source: str | os.PathLike[str], fmt: str, n_cameras: int) -> Path:
     """Where an export goes when no --out is given: beside the source, named by the format.
 
-    A ROS stereo pair goes to a folder ``<stem>.ros/`` with one ``<camera>.yaml`` each.
+    A ROS stereo pair goes to a folder ``<stem>.ros/`` with one ``<camera>.yaml`` each, several
+    mrcal cameras to ``<stem>.mrcal/`` with one ``<camera>.cameramodel`` each.
     """
     src = Path(source)
     stem = src.stem
-    if fmt == "ros" and n_cameras > 1:
-        return src.with_name(f"{stem}.ros")
+    if fmt in PER_CAMERA and n_cameras > 1:
+        return src.with_name(f"{stem}.{fmt}")
     return src.with_name(f"{stem}.{fmt}{_SUFFIX[fmt]}")
 
 

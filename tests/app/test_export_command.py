@@ -138,3 +138,21 @@ def test_export_to_colmap_text_and_binary_and_back(tmp_path, capsys):
     assert status == 0 and json.loads(out)["from"] == "colmap"
     back = read_calibration(tmp_path / "b.yaml")
     assert back.cameras["camera2"].model.param("cx") == 322.4
+
+
+def test_export_a_pair_to_mrcal_and_back(tmp_path, capsys):
+    src = tmp_path / "calibration.yaml"
+    write_calibration(_cal(), src)
+    status, out, _ = _run(capsys, src, "--format", "mrcal", "--json")
+    assert status == 0
+    folder = tmp_path / "calibration.mrcal"
+    assert json.loads(out)["written"] == [str(folder / "left.cameramodel"), str(folder / "right.cameramodel")]
+    assert json.loads(out)["cameras"]["left"]["kind"] == "LENSMODEL_OPENCV5"
+    status, out, _ = _run(capsys, folder / "left.cameramodel", folder / "right.cameramodel", "--format", "rigcal",
+                          "--out", tmp_path / "back.yaml", "--json")
+    assert status == 0 and json.loads(out)["from"] == "mrcal"
+    back, orig = read_calibration(tmp_path / "back.yaml"), _cal()
+    assert back.cameras["right"].model.params.tobytes() == orig.cameras["right"].model.params.tobytes()
+    assert np.max(np.abs(back.cameras["right"].T_rig_cam - orig.cameras["right"].T_rig_cam)) < 1e-15
+    status, out, _ = _run(capsys, src, "--format", "mrcal", "--camera", "right", "--out", tmp_path / "r.cameramodel")
+    assert status == 0 and "'lensmodel':  'LENSMODEL_OPENCV5'" in (tmp_path / "r.cameramodel").read_text()
