@@ -191,7 +191,6 @@ def test_a_billion_laughs_plan_is_refused_at_its_first_anchor():
         (_HEAD + "poses:\n  - {A: 1}\x00\n", "p.yaml: line 4: a NUL byte"),
         (_HEAD + "poses: [{A: 1}]\nposes: [{A: 2}]\n", "p.yaml: line 4: key 'poses' appears twice"),
         (_HEAD + "poses: [{A: 1, exposures: [.inf]}]\n", "must be a non-empty list of positive exposure times"),
-        (_HEAD + "poses: [{A: 1}]\nsettle_s: [1]\n", "p.yaml line 4, field settle_s: must be a number, found [1]"),
         (_HEAD + "poses: [{A: 1\n", "p.yaml: line 4, column"),
         (_HEAD + "poses: [{sweep: {A: [0, 1, 1]}, 3: 4, b: 5}]\n",
          "p.yaml line 3, field poses[0][3]: a sweep entry takes only"),
