@@ -93,6 +93,33 @@ def read_ray_table(path: str | os.PathLike[str]) -> tuple[dict[str, Any], dict[s
         raise FileFormatError(f"{path}: {e}") from None
 
 
+#: Largest ray table read, in bytes of its arrays (a 4000 × 3000 table of float64 rays is 288 MB).
+MAX_TABLE_BYTES = 1024 * 1024 * 1024
+
+
+def _check_array_sizes(data: bytes, name: str) -> None:
+    """Refuse a table whose arrays declare more than :data:`MAX_TABLE_BYTES` before any is
+    allocated (numpy allocates the declared shape first, so a 1 kB file can ask for terabytes)."""
+    import zipfile
+
+    total = 0
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as z:
+            for info in z.infolist():
+                with z.open(info) as f:
+                    version = np.lib.format.read_magic(f)
+                    if version == (1, 0):
+                        shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+                    else:
+                        shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+                total += int(np.prod(shape, dtype=object)) * dtype.itemsize
+                if total > MAX_TABLE_BYTES:
+                    raise FileFormatError(f"table: {name} declares arrays of more than {MAX_TABLE_BYTES} bytes "
+                                          f"({info.filename}: shape {list(shape)})")
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
+        raise FileFormatError(f"table: {name} is not a numeric .npz ({' '.join(str(e).split())})") from None
+
+
 def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     doc = F.mapping(load_yaml(read_text(path), str(path)), "")
     version = F.integer(F.require(doc, "schema_version", ""), "schema_version")
@@ -112,6 +139,7 @@ def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     if digest != F.text(F.require(doc, "sha256", ""), "sha256"):
         raise FileFormatError(f"sha256: {table.name} does not match its header (it was replaced or damaged)")
     described = F.mapping(F.require(doc, "arrays", ""), "arrays")
+    _check_array_sizes(data, table.name)
     try:
         with np.load(io.BytesIO(data), allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files}

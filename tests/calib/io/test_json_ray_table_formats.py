@@ -111,3 +111,27 @@ def test_a_pinhole_cannot_hold_a_fisheye_beyond_90_degrees():
     fish = KannalaBrandt.example()  # corners about 105 degrees off axis
     with pytest.raises(RefitError, match=r"pinhole-opencv cannot see \d+ of \d+ sampled rays.*fisheye"):
         refit(fish, PinholeOpenCV((1024, 1024), np.array([312.4, 311.7, 513.2, 509.8, 0, 0, 0, 0, 0])))
+
+
+def test_a_ray_table_declaring_terabytes_is_refused_before_allocation(tmp_path):
+    # numpy allocates an array's declared shape before reading it: 100000 x 100000 x 3 float64 is 240 GB
+    import hashlib
+    import io
+    import re
+    import zipfile
+
+    path = tmp_path / "rays.yaml"
+    write_ray_table(path, {"model": "x"}, {"rays": np.zeros((3, 4, 3))})
+    npy = io.BytesIO()
+    np.lib.format.write_array_header_1_0(npy, {"descr": "<f8", "fortran_order": False, "shape": (100000, 100000, 3)})
+    npy.write(b"\0" * 64)
+    z = io.BytesIO()
+    with zipfile.ZipFile(z, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("rays.npy", npy.getvalue())
+    (tmp_path / "rays.npz").write_bytes(z.getvalue())
+    digest = hashlib.sha256(z.getvalue()).hexdigest()
+    path.write_text(re.sub(r"sha256: \w+", f"sha256: {digest}", path.read_text()))
+    with pytest.raises(FileFormatError) as e:
+        read_ray_table(path)
+    assert str(e.value) == (f"{path}: table: rays.npz declares arrays of more than 1073741824 bytes "
+                            "(rays.npy: shape [100000, 100000, 3])")
