@@ -229,7 +229,7 @@ def test_bad_files(tmp_path):
     with pytest.raises(TargetSpecError, match="mapping"):
         load_target(p)
     p.write_text("type: [unclosed\n")
-    with pytest.raises(FileFormatError, match="not readable YAML"):
+    with pytest.raises(FileFormatError, match=r"line 2, column 1: not valid YAML \(while parsing a flow sequence"):
         load_target(p)
 
 
