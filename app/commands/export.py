@@ -15,8 +15,10 @@ import textwrap
 HOLDS: dict[str, str] = {
     "rigcal": "every camera and model, the rig, residuals, views (calibration.yaml; exact)",
     "json": "the same content as rigcal, as JSON",
-    "opencv": "1 or 2 cameras (OpenCV FileStorage YAML): pinhole k1..k6 s1..s4 (distCoeffs of 4, 5, 8, 12) "
-    "or kannala-brandt (cv2.fisheye); a pair also gets R T E F and the rectification",
+    "opencv": "any number of cameras (OpenCV FileStorage: YAML, or XML when FILE ends in .xml): pinhole "
+    "k1..k6 s1..s4 (distCoeffs of 4, 5, 8, 12) or kannala-brandt (cv2.fisheye); a pair gets stereo_calib's "
+    "M1 D1 M2 D2 R T E F and the rectification, three or more camera_matrix_i, distortion_coefficients_i, "
+    "R_i, T_i (camera 0 into camera i)",
     "ros": "1 or 2 cameras (camera_info YAML, a pair in a folder): pinhole plumb_bob (k1 k2 p1 p2 k3), "
     "rational_polynomial (+ k4 k5 k6), equidistant (kannala-brandt)",
     "kalibr": "any number of cameras (camchain): pinhole radtan (k1 k2 p1 p2) or equidistant (kannala-brandt); "

@@ -21,6 +21,7 @@ from .convert import ExportReport, select_cameras
 from .json_format import looks_like_json, read_json, write_json
 from .kalibr import looks_like_kalibr, read_kalibr, write_kalibr
 from .mrcal_model import looks_like_mrcal, read_mrcal, write_mrcal
+from .opencv_xml import looks_like_opencv_xml, parse_opencv_xml
 from .opencv_yaml import looks_like_opencv, parse_opencv_text, read_opencv, write_opencv
 from .ros_camera_info import looks_like_ros, read_ros, write_ros
 from .yamlsafe import load_json, load_yaml, read_text
@@ -52,6 +53,10 @@ def detect_format(path: str | os.PathLike[str]) -> str:
         return "colmap"
     if looks_like_mrcal(text):
         return "mrcal"
+    if looks_like_opencv_xml(text):
+        d = parse_opencv_xml(text, str(path))
+        if "camera_matrix" in d or "M1" in d or "M2" in d or "camera_count" in d:
+            return "opencv"
     if looks_like_json(text):
         try:
             load_json(text, str(path), allow_nan=True)
@@ -67,7 +72,7 @@ def detect_format(path: str | os.PathLike[str]) -> str:
             return "ros"
         if looks_like_kalibr(d):
             return "kalibr"
-        if "camera_matrix" in d or "M1" in d or "M2" in d:
+        if "camera_matrix" in d or "M1" in d or "M2" in d or "camera_count" in d:
             return "opencv"
     raise FileFormatError(
         f"{path}: not a calibration file rigcal recognises ({', '.join(FORMATS)}); "

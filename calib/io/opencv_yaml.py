@@ -43,7 +43,7 @@ from ..models.pinhole import OPENCV_TERMS, PinholeOpenCV
 from ..rectify import essential_fundamental, stereo_rectify
 from . import fields as F
 from .atomic import atomic_write_text
-from .convert import ExportReport, Kind, hold, relative_to_first, select_cameras
+from .convert import ExportReport, Held, Kind, hold, relative_to_first, select_cameras
 from .yamlsafe import load_yaml, read_text, yaml_number
 
 #: The camera models an OpenCV file holds: distCoeffs of length 4, 5, 8, 12, and cv2.fisheye.
@@ -68,12 +68,19 @@ def write_opencv(
     approximate: bool = False,
     alpha: float = 0.0,
 ) -> ExportReport:
-    """Write one camera or a stereo pair of ``cal`` as OpenCV FileStorage YAML, atomically.
+    """Write one camera, a stereo pair or more cameras of ``cal`` as OpenCV FileStorage, atomically:
+    XML when ``path`` ends in ``.xml`` (:mod:`.opencv_xml`, as ``cv2.FileStorage`` decides), YAML otherwise.
 
-    ``cameras`` picks one or two (default: all, which must be one or two); ``alpha`` is the
-    rectification's free scaling (:func:`.rectify.stereo_rectify`).
+    ``cameras`` picks the cameras (default: all); ``alpha`` is the rectification's free
+    scaling (:func:`.rectify.stereo_rectify`).
     """
-    text, report = opencv_text(cal, cameras, approximate, alpha)
+    entries, report = opencv_entries(cal, cameras, approximate, alpha)
+    if Path(path).suffix.lower() == ".xml":
+        from .opencv_xml import xml_text
+
+        text = xml_text(entries)
+    else:
+        text = yaml_text(entries)
     atomic_write_text(path, text)
     report.written.append(str(path))
     return report
@@ -82,28 +89,49 @@ def write_opencv(
 def opencv_text(
     cal: Calibration, cameras: Sequence[str] | None = None, approximate: bool = False, alpha: float = 0.0
 ) -> tuple[str, ExportReport]:
-    """The OpenCV YAML text of one camera or a pair, and how each camera was held."""
-    names = select_cameras(cal, cameras, "an OpenCV calibration file", most=2)
+    """The OpenCV YAML text of one camera, a pair or more cameras, and how each camera was held."""
+    entries, report = opencv_entries(cal, cameras, approximate, alpha)
+    return yaml_text(entries), report
+
+
+#: One key of an OpenCV file and its value: int, float, text or a matrix (float64 array).
+Entry = tuple[str, "int | float | str | np.ndarray"]
+
+
+def opencv_entries(
+    cal: Calibration, cameras: Sequence[str] | None = None, approximate: bool = False, alpha: float = 0.0
+) -> tuple[list[Entry], ExportReport]:
+    """The keys and values of an OpenCV calibration file, in order, whatever its syntax (YAML, XML).
+
+    One camera: the calibration sample's keys; two: ``stereo_calib.cpp``'s; three or more:
+    the N-camera layout of :func:`_n_camera_entries`.
+    """
+    names = select_cameras(cal, cameras, "an OpenCV calibration file")
     report = ExportReport("opencv")
     held = [hold(n, cal.cameras[n].model, KINDS, "OpenCV", approximate) for n in names]
     report.held.extend(held)
+    out: list[Entry] = []
+    r = cal.residuals
+    if r.views:
+        out.append(("nr_of_frames", int(r.views)))
+    if len(held) > 2:
+        out += _n_camera_entries(cal, names, held)
+        if np.isfinite(r.rms_px):
+            out.append(("avg_reprojection_error", float(r.rms_px)))
+        return out, report
     fisheye = [h.kind.fisheye for h in held]
     if len(set(fisheye)) > 1:
         raise FileFormatError(
             f"an OpenCV stereo file holds two cameras of one kind; {names[0]} and {names[1]} differ "
             "(pinhole and fisheye); export them one by one with --camera"
         )
-    out = ["%YAML:1.0", "---"]
-    r = cal.residuals
-    if r.views:
-        out.append(f"nr_of_frames: {int(r.views)}")
     w, h = held[0].model.image_size
-    out += [f"image_width: {w}", f"image_height: {h}"]
+    out += [("image_width", int(w)), ("image_height", int(h))]
     if len(held) == 1:
-        out.append(f"camera_name: {_string(names[0])}")
-        out.append(f"fisheye_model: {int(fisheye[0])}")
-        out += _matrix("camera_matrix", held[0].model.K())
-        out += _matrix("distortion_coefficients", _dist(held[0].model).reshape(-1, 1))
+        out.append(("camera_name", _string(names[0])))
+        out.append(("fisheye_model", int(fisheye[0])))
+        out.append(("camera_matrix", held[0].model.K()))
+        out.append(("distortion_coefficients", _dist(held[0].model).reshape(-1, 1)))
         rms = cal.cameras[names[0]].rms_px
     else:
         if held[0].model.image_size != held[1].model.image_size:
@@ -111,24 +139,56 @@ def opencv_text(
                 f"an OpenCV stereo file has one image size; {names[0]} is {held[0].model.image_size}, "
                 f"{names[1]} is {held[1].model.image_size}; export them one by one with --camera"
             )
-        out.append(f"camera_name_1: {_string(names[0])}")
-        out.append(f"camera_name_2: {_string(names[1])}")
-        out.append(f"fisheye_model: {int(fisheye[0])}")
+        out.append(("camera_name_1", _string(names[0])))
+        out.append(("camera_name_2", _string(names[1])))
+        out.append(("fisheye_model", int(fisheye[0])))
         m0, m1 = held[0].model, held[1].model
         T_first = relative_to_first(cal, names)
         T_c2_c1 = invert_T(T_first[names[1]])
         E, Fm = essential_fundamental(m0, m1, T_c2_c1)
         rect = stereo_rectify(m0, m1, T_c2_c1, alpha)
-        out += _matrix("M1", m0.K()) + _matrix("D1", _dist(m0).reshape(1, -1))
-        out += _matrix("M2", m1.K()) + _matrix("D2", _dist(m1).reshape(1, -1))
-        out += _matrix("R", T_c2_c1[:3, :3]) + _matrix("T", T_c2_c1[:3, 3].reshape(3, 1))
-        out += _matrix("E", E) + _matrix("F", Fm)
-        out += _matrix("R1", rect.R0) + _matrix("R2", rect.R1)
-        out += _matrix("P1", rect.P0) + _matrix("P2", rect.P1) + _matrix("Q", rect.Q)
+        out += [("M1", m0.K()), ("D1", _dist(m0).reshape(1, -1)), ("M2", m1.K()), ("D2", _dist(m1).reshape(1, -1))]
+        out += [("R", T_c2_c1[:3, :3]), ("T", T_c2_c1[:3, 3].reshape(3, 1)), ("E", E), ("F", Fm)]
+        out += [("R1", rect.R0), ("R2", rect.R1), ("P1", rect.P0), ("P2", rect.P1), ("Q", rect.Q)]
         rms = r.rms_px
     if np.isfinite(rms):
-        out.append(f"avg_reprojection_error: {yaml_number(rms)}")
-    return "\n".join(out) + "\n", report
+        out.append(("avg_reprojection_error", float(rms)))
+    return out, report
+
+
+def _n_camera_entries(cal: Calibration, names: Sequence[str], held: Sequence[Held]) -> list[Entry]:
+    """Three or more cameras: ``camera_count`` N, then per camera i = 0..N-1 ``camera_name_i``,
+    ``image_width_i``, ``image_height_i``, ``fisheye_model_i``, ``camera_matrix_i``,
+    ``distortion_coefficients_i`` (a column, as in the one-camera file) and, for i >= 1, ``R_i``
+    (3x3) and ``T_i`` (3x1) mapping camera 0 points into camera i (``T_ci_c0``, the convention of
+    the stereo file's R and T). Camera 0 is the reference; each camera keeps its own size and kind.
+    """
+    T_first = relative_to_first(cal, names)
+    out: list[Entry] = [("camera_count", len(names))]
+    for i, (n, h) in enumerate(zip(names, held)):
+        w, hh = h.model.image_size
+        out += [(f"camera_name_{i}", _string(n)), (f"image_width_{i}", int(w)), (f"image_height_{i}", int(hh))]
+        out += [(f"fisheye_model_{i}", int(h.kind.fisheye)), (f"camera_matrix_{i}", h.model.K())]
+        out.append((f"distortion_coefficients_{i}", _dist(h.model).reshape(-1, 1)))
+        if i > 0:
+            T_ci_c0 = invert_T(T_first[n])
+            out += [(f"R_{i}", T_ci_c0[:3, :3]), (f"T_{i}", T_ci_c0[:3, 3].reshape(3, 1))]
+    return out
+
+
+def yaml_text(entries: Sequence[Entry]) -> str:
+    """The FileStorage YAML text of ``entries``, numbers exact (shortest ``repr``)."""
+    out = ["%YAML:1.0", "---"]
+    for key, v in entries:
+        if isinstance(v, np.ndarray):
+            out += _matrix(key, v)
+        elif isinstance(v, str):
+            out.append(f"{key}: {v}")
+        elif isinstance(v, float):
+            out.append(f"{key}: {yaml_number(v)}")
+        else:
+            out.append(f"{key}: {int(v)}")
+    return "\n".join(out) + "\n"
 
 
 def _dist(m: CameraModel) -> np.ndarray:
@@ -184,7 +244,8 @@ def read_opencv(
         paths = [paths]
     merged: dict[str, Any] = {}
     for p in paths:
-        d = parse_opencv_text(read_text(p), str(p))
+        text = read_text(p)
+        d = _parse_xml(text, str(p)) if text.lstrip().startswith("<") else parse_opencv_text(text, str(p))
         for k, v in d.items():
             if k in merged:
                 raise FileFormatError(f"{p}: {k}: given in two of the files {[str(x) for x in paths]}")
@@ -198,6 +259,8 @@ def read_opencv(
 
 def opencv_from_dict(d: dict[str, Any], image_size: tuple[int, int] | None = None, where: str = "") -> Calibration:
     """Build a Calibration from the parsed keys of OpenCV calibration file(s)."""
+    if "camera_count" in d:
+        return opencv_cameras_from_dict(d, where)
     size = _image_size(d, image_size)
     fisheye = bool(_integer(d["fisheye_model"], "fisheye_model")) if "fisheye_model" in d else False
     cameras: dict[str, CameraResult] = {}
@@ -231,6 +294,45 @@ def opencv_from_dict(d: dict[str, Any], image_size: tuple[int, int] | None = Non
         method="import",
         cameras=cameras,
         residuals=Residuals(rms_px=float("nan") if rms is None else rms, views=frames, points=0),
+        extra={"imported_from": {"format": "opencv", "files": where}},
+    )
+
+
+def _parse_xml(text: str, source: str) -> dict[str, Any]:
+    from .opencv_xml import parse_opencv_xml
+
+    return parse_opencv_xml(text, source)
+
+
+def opencv_cameras_from_dict(d: dict[str, Any], where: str = "") -> Calibration:
+    """A Calibration from the N-camera layout (``camera_count``, ``*_i`` keys; see :func:`_n_camera_entries`)."""
+    n = _integer(d["camera_count"], "camera_count")
+    if not 1 <= n <= 1000:
+        raise FileFormatError(f"camera_count: {n}: expected 1 to 1000 cameras")
+    cameras: dict[str, CameraResult] = {}
+    for i in range(n):
+        name = F.text(d.get(f"camera_name_{i}", f"cam{i}"), f"camera_name_{i}")
+        if name in cameras:
+            raise FileFormatError(f"camera_name_{i}: {name!r} is also another camera's; camera names must differ")
+        w = _integer(F.require(d, f"image_width_{i}", ""), f"image_width_{i}")
+        h = _integer(F.require(d, f"image_height_{i}", ""), f"image_height_{i}")
+        if w < 1 or h < 1:
+            raise FileFormatError(f"image_width_{i}, image_height_{i}: must be positive, got {w}x{h}")
+        fisheye = bool(_integer(d.get(f"fisheye_model_{i}", 0), f"fisheye_model_{i}"))
+        model = _model(d, f"camera_matrix_{i}", f"distortion_coefficients_{i}", (w, h), fisheye)
+        T = np.eye(4)
+        if i > 0:
+            R = cv_matrix(F.require(d, f"R_{i}", ""), f"R_{i}", (3, 3))
+            t = cv_matrix(F.require(d, f"T_{i}", ""), f"T_{i}", (3, 1), (1, 3)).reshape(3)
+            F.check_rotation(R, f"R_{i}", F.FOREIGN_ROTATION_TOL)
+            T = invert_T(make_T(F.nearest_rotation(R), t))
+        cameras[name] = CameraResult(model=model, T_rig_cam=T)
+    rms = _cv_float(d["avg_reprojection_error"], "avg_reprojection_error") if "avg_reprojection_error" in d else None
+    return Calibration(
+        method="import",
+        cameras=cameras,
+        residuals=Residuals(rms_px=float("nan") if rms is None else rms,
+                            views=_integer(d.get("nr_of_frames", 0), "nr_of_frames"), points=0),
         extra={"imported_from": {"format": "opencv", "files": where}},
     )
 

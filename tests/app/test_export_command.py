@@ -156,3 +156,15 @@ def test_export_a_pair_to_mrcal_and_back(tmp_path, capsys):
     assert np.max(np.abs(back.cameras["right"].T_rig_cam - orig.cameras["right"].T_rig_cam)) < 1e-15
     status, out, _ = _run(capsys, src, "--format", "mrcal", "--camera", "right", "--out", tmp_path / "r.cameramodel")
     assert status == 0 and "'lensmodel':  'LENSMODEL_OPENCV5'" in (tmp_path / "r.cameramodel").read_text()
+
+
+def test_export_to_opencv_xml_reads_back_in_cv2(tmp_path, capsys):
+    src = tmp_path / "calibration.yaml"
+    write_calibration(_cal(), src)
+    status, _, _ = _run(capsys, src, "--format", "opencv", "--out", tmp_path / "stereo.xml")
+    assert status == 0
+    fs = cv2.FileStorage(str(tmp_path / "stereo.xml"), cv2.FILE_STORAGE_READ)
+    assert fs.getNode("M2").mat().tobytes() == _cal().cameras["right"].model.K().tobytes()
+    assert fs.getNode("camera_name_2").string() == "right"
+    status, out, _ = _run(capsys, tmp_path / "stereo.xml", "--format", "json", "--out", tmp_path / "c.json", "--json")
+    assert status == 0 and json.loads(out)["from"] == "opencv"

@@ -203,8 +203,8 @@ def test_stereo_intrinsics_and_extrinsics_files_are_merged(tmp_path, shared_data
 
 def test_one_camera_of_a_rig_and_too_many_cameras(make, rng):
     cal = make.calibration([make.pinhole(rng) for _ in range(3)], rng)
-    with pytest.raises(InputError, match=r"at most 2 cameras, the calibration has 3 .*--camera NAME"):
-        opencv_text(cal)
+    # three or more cameras take the N-camera layout (tests/calib/io/test_opencv_xml.py)
+    assert "camera_count: 3" in opencv_text(cal)[0]
     text, report = opencv_text(cal, ["cam2"])
     assert "camera_matrix" in text and "M1" not in text and report.held[0].camera == "cam2"
     with pytest.raises(InputError, match=r"--camera cam9: no such camera"):
