@@ -371,6 +371,21 @@ def _validate(data: Any, source: str, lines: dict[tuple, int]) -> Plan:
     except InputError as e:
         raise c.fail(("gates",), str(e)) from e
 
+    validation = data.get("validation")
+    if validation is not None:
+        if not isinstance(validation, dict):
+            raise c.fail(("validation",), "must be a mapping such as {tolerances: {step_deg: 0.05}}")
+        tolerances = validation.get("tolerances")
+        if tolerances is not None:
+            if not isinstance(tolerances, dict):
+                raise c.fail(("validation", "tolerances"), "must map tolerance names to numbers")
+            from rigcal.calib.validate import Tolerances
+
+            try:
+                Tolerances().updated(tolerances, "tolerances")
+            except InputError as e:
+                raise c.fail(("validation", "tolerances"), str(e)) from None
+
     poses = data.get("poses")
     if not isinstance(poses, list) or not poses:
         raise c.fail(("poses",), "must be a non-empty list of poses ({A: 45}) or sweeps ({sweep: {A: [0, 90, 10]}})")

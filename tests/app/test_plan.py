@@ -196,6 +196,9 @@ def test_a_billion_laughs_plan_is_refused_at_its_first_anchor():
          "p.yaml line 3, field poses[0][3]: a sweep entry takes only"),
         ("schema_version: 1\nstage: {device: sim:turntable, axes: {A: {unit: furlong, min: 0, max: 1}}}\n"
          "poses: [{A: 1}]\n", "field stage.axes.A.unit: unit 'furlong' is not known; use deg or rad"),
+        (_HEAD + "poses: [{A: 1}]\nvalidation: [1]\n", "p.yaml line 4, field validation: must be a mapping"),
+        (_HEAD + "poses: [{A: 1}]\nvalidation: {tolerances: {step_deg: -1}}\n",
+         "p.yaml line 4, field validation.tolerances: tolerances: tolerance step_deg must be a non-negative number"),
         ("schema_version: 1\nstage: {device: grbl:/dev/x, axes: {A: {unit: deg, min: 0, max: 1, scale: 0}}}\n"
          "poses: [{A: 1}]\n", "p.yaml line 2, field stage.axes.A.scale: must be greater than 0, found 0"),
         ("schema_version: 1\nstage: {device: zaber:/dev/x, axes: {A: {unit: mm, min: 0, max: 1, address: x}}}\n"
