@@ -98,10 +98,16 @@ def load_settings(path: str | os.PathLike[str] | None = None) -> Settings:
     p = Path(path) if path is not None else settings_path()
     if not p.is_file():
         return Settings()
+    from rigcal.calib.errors import FileFormatError
+    from rigcal.calib.io.yamlsafe import load_yaml
+
     try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
+        data = load_yaml(p.read_text(encoding="utf-8"), str(p))
+    except (OSError, UnicodeDecodeError) as e:
         raise SettingsError(f"{p}: cannot be read ({e}); delete it to start from the defaults") from e
+    except FileFormatError as e:
+        raise SettingsError(f"{p}: cannot be read ({str(e).removeprefix(f'{p}: ')}); "
+                            "delete it to start from the defaults") from None
     if data is None:
         return Settings()
     if not isinstance(data, dict):

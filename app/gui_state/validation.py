@@ -71,7 +71,9 @@ def _truth_check(cal: Calibration, session: Session) -> dict[str, Any] | None:
     from rigcal.drivers.sim.devices import current_world
 
     world = current_world()
-    truth = yaml.safe_load(session.truth_path.read_text(encoding="utf-8")) or {}
+    from rigcal.calib.io.yamlsafe import load_yaml, read_text
+
+    truth = load_yaml(read_text(session.truth_path), str(session.truth_path)) or {}
     import numpy as np
 
     # the truth file must describe the world the GUI's simulated devices share (same rig, same stage)
