@@ -228,7 +228,8 @@ STOP_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
 def _install_stop_signals(engines: list[Any]):
     """First stop signal (any of STOP_SIGNALS): emergency stop of the running engine (stage
     stopped at once, the run aborted, every captured pose kept); a second, or one before the
-    engine runs: KeyboardInterrupt. Returns a function that restores the previous handlers."""
+    engine runs: KeyboardInterrupt. A signal the parent set to be ignored (``nohup`` and SIGHUP)
+    stays ignored. Returns a function that restores the previous handlers."""
     import signal
     import threading
 
@@ -244,9 +245,10 @@ def _install_stop_signals(engines: list[Any]):
 
     for name in STOP_SIGNALS:
         sig = getattr(signal, name, None)
-        if sig is not None:
-            previous[sig] = signal.getsignal(sig)
-            signal.signal(sig, handler)
+        if sig is None or signal.getsignal(sig) is signal.SIG_IGN:
+            continue  # ignored by whoever started us (nohup): the capture is meant to outlive it
+        previous[sig] = signal.getsignal(sig)
+        signal.signal(sig, handler)
 
     def restore() -> None:
         for sig, old in previous.items():

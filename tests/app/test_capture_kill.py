@@ -34,10 +34,10 @@ poses:
 """
 
 
-def _start(args: list[str]) -> tuple[subprocess.Popen, list[str], threading.Condition]:
+def _start(args: list[str], preexec_fn=None) -> tuple[subprocess.Popen, list[str], threading.Condition]:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(HELPERS), os.environ.get("PYTHONPATH", "")]))
     p = subprocess.Popen([sys.executable, str(HELPERS / "run_capture.py"), *args], env=env,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=preexec_fn)
     lines: list[str] = []
     cond = threading.Condition()
 
@@ -163,3 +163,19 @@ def test_sigterm_and_sighup_hold_a_grbl_stage_and_leave_a_resumable_session(tmp_
         assert [r.commanded["A"] for r in Session.open(out).records()] == [0.0, 90.0, 45.0]
     finally:
         srv.stop()
+
+
+def test_a_capture_started_under_nohup_outlives_sighup(tmp_path):
+    plan = tmp_path / "plan.yaml"
+    plan.write_text(PLAN.replace(f"[0, {N_STEPS - 1}, 1]", "[0, 149, 1]"))
+    out = tmp_path / "s"
+
+    def nohup() -> None:
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)
+
+    p, lines, cond = _start(["--plan", str(plan), "--out", str(out), "--json"], preexec_fn=nohup)
+    _wait_lines(lines, cond, 2)
+    p.send_signal(signal.SIGHUP)
+    summary = json.loads(p.stdout.read().strip().splitlines()[-1])
+    p.wait(30)
+    assert p.returncode == 0 and summary["state"] == "done" and summary["captured"] == 150
