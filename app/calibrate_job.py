@@ -11,7 +11,7 @@ from __future__ import annotations
 import glob
 import re
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +24,8 @@ from rigcal.calib.errors import DetectionError, FileFormatError
 from rigcal.calib.io.images import read_image as read_budgeted_image
 from rigcal.calib.targets import Target
 from rigcal.calib.trace import NULL_TRACE, Trace
+
+from .frame_selection import SelectionOptions
 
 #: models with more parameters than this (generic ray tables) are summarised by their count
 MAX_LISTED_PARAMS = 40
@@ -143,6 +145,87 @@ def detect_views(
                 f"of {views.source}{hint}"
             )
     return detections, sizes
+
+
+@dataclass(frozen=True)
+class BagInputOptions:
+    """A bag as input: ``topics`` one per camera (None: the bag's one image topic), the largest
+    stamp difference within a frame set ``max_skew_s`` (seconds), and the frame ``selection``."""
+
+    topics: tuple[str, ...] | None = None
+    max_skew_s: float = 0.010
+    selection: SelectionOptions = field(default_factory=SelectionOptions)
+
+
+def detect_bag_views(
+    target: Target,
+    path: str | Path,
+    options: BagInputOptions,
+    *,
+    trace: Trace = NULL_TRACE,
+    method: str = "auto",
+) -> tuple[dict[str, dict[str, Detection]], dict[str, tuple[int, int]], dict[str, Any]]:
+    """Detect the target in the matched frame sets of a bag, keeping the views the selection
+    chooses; returns detections[camera][view] (views named by the set's position in the bag),
+    image sizes, and the record of what was read, matched and kept (for ``Calibration.extra``).
+
+    Raises BagError (a FileFormatError) for an unreadable bag or a missing topic, DetectionError
+    when no kept view shows the target.
+    """
+    from rigcal.drivers.bag import BagReader
+
+    from .frame_selection import FrameSelector
+
+    reader = BagReader(path, options.topics, max_skew_s=options.max_skew_s)
+    index = reader.open()
+    try:
+        if not index.sets:
+            raise DetectionError(f"no frames of {', '.join(index.topics)} in {path} match within "
+                                 f"{options.max_skew_s} s; give a larger --max-skew")
+        selector = FrameSelector(options.selection)
+        stamps_s = [t / 1e9 for t in index.stamps_ns]
+        detections: dict[str, dict[str, Detection]] = {c: {} for c in index.streams}
+        sizes: dict[str, tuple[int, int]] = {}
+
+        def info(pos: int) -> dict[str, Any]:
+            return {"messages": dict(zip(index.topics, index.sets[pos]))}
+
+        def detect_set(pos: int, images: list[np.ndarray]) -> dict[str, Detection]:
+            found: dict[str, Detection] = {}
+            for cam, image in zip(index.streams, images):
+                size = (image.shape[1], image.shape[0])
+                if sizes.setdefault(cam, size) != size:
+                    raise FileFormatError(f"{path}: frame set {pos} of {cam} is {size[0]}x{size[1]}, the earlier "
+                                          f"ones {sizes[cam][0]}x{sizes[cam][1]}")
+                found[cam] = detect(target, image, method=method)
+            return found
+
+        if not options.selection.motion:  # every set, or a time step: decided on the stamps alone,
+            wanted = [pos for pos in range(len(index.sets))  # so only the kept sets are decoded
+                      if not selector.too_soon(stamps_s[pos]) and selector.offer(str(pos), stamps_s[pos], {}, {},
+                                                                                 info(pos))]
+            for n, (pos, images) in enumerate(reader.frame_sets(wanted)):
+                trace.progress(n + 1, len(wanted), f"detecting {target.short_form()} in bag frame set {pos}")
+                for cam, det in detect_set(pos, images).items():
+                    detections[cam][str(pos)] = det
+        else:
+            for pos, images in reader.frame_sets():
+                trace.progress(pos + 1, len(index.sets), f"detecting {target.short_form()} in bag frame set {pos}")
+                if selector.too_soon(stamps_s[pos]):
+                    continue
+                found = detect_set(pos, images)
+                if selector.offer(str(pos), stamps_s[pos], found, sizes, info(pos)):
+                    for cam, det in found.items():
+                        detections[cam][str(pos)] = det
+    finally:
+        reader.close()
+    for cam, dets in detections.items():
+        if not any(len(d) for d in dets.values()):
+            raise DetectionError(f"the target {target.short_form()} was found in none of the {len(dets)} kept "
+                                 f"{cam} views of {path} ({index.topics[index.streams.index(cam)]})")
+    record = index.to_dict()
+    record["selection"] = selector.record()
+    return detections, sizes, record
 
 
 def model_options(model: str, distortion: list[str] | None = None) -> tuple[str, dict[str, Any]]:

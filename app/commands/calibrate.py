@@ -11,7 +11,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from rigcal.app.methods import METHODS
 
     p.add_argument("input", metavar="INPUT", nargs="?",
-                   help="a session folder, an image folder, or an image glob (not with --points)")
+                   help="a session folder, an image folder, an image glob, or a ROS bag (.bag, .db3, .mcap, a rosbag2 "
+                   "folder) (not with --points)")
     p.add_argument("--method", default="bundle", choices=list(METHODS),
                    help="; ".join(f"{n}: {h}" for n, (_, h) in METHODS.items()))
     p.add_argument("--target", "-t", help="target YAML file or short form, e.g. chessboard:10x7:0.030 "
@@ -30,6 +31,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "calibration sample, to reproduce its results)")
     p.add_argument("--left", help="glob of the left camera's images inside INPUT (stereo)")
     p.add_argument("--right", help="glob of the right camera's images inside INPUT (stereo)")
+    p.add_argument("--topics", help="a bag's image topics, one per camera, left first, e.g. "
+                   "/left/image_raw,/right/image_raw (default: the bag's one image topic)")
+    p.add_argument("--max-skew", type=float, help="a bag: largest header-stamp difference within a stereo pair, "
+                   "seconds (default 0.010); frames without a partner are dropped and counted")
+    p.add_argument("--select", help="a bag: which frame sets become views: motion[:PX] (the target moved PX pixels "
+                   "since the last kept view; default, PX 1%% of the diagonal), time:S (S seconds apart), "
+                   "motion:PX,time:S, or all")
     p.add_argument("--out", "-o", help="calibration.yaml to write (default: SESSION/results/calibration.yaml, "
                    "or ./calibration.yaml)")
     p.add_argument("--recording", help="rerun recording to write (default: SESSION/results/calibration.rrd)")
@@ -61,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
         return run_points(args)
     if not args.input:
         raise InputError("give INPUT (a session, an image folder or a glob), or --method tsai --points FILE")
-    views = find_images(args.input, args.left, args.right)
+    bag = _bag_input(args)
+    views = None if bag is not None else find_images(args.input, args.left, args.right)
     session = Path(args.input) if (Path(args.input) / "session.yaml").is_file() else None
     target_spec = args.target
     if target_spec is None and session is not None:
@@ -69,6 +78,8 @@ def run(args: argparse.Namespace) -> int:
 
         target_spec = Session.open(session).target_spec
     self_matching = args.method in SELF_MATCHING_METHODS
+    if bag is not None and self_matching:
+        raise InputError(f"--method {args.method} reads a session's image files, not a bag; give a session folder")
     if target_spec is None and not self_matching:
         raise InputError("give the target: --target FILE.yaml or a short form such as chessboard:10x7:0.030")
     target = None if target_spec is None else (
@@ -91,9 +102,17 @@ def run(args: argparse.Namespace) -> int:
         trace = recording or NULL_TRACE
         if self_matching:  # the method matches the images itself
             detections, sizes = {}, {}
+        elif bag is not None:
+            from rigcal.app.calibrate_job import detect_bag_views
+
+            detections, sizes, bag_record = detect_bag_views(target, args.input, bag, trace=trace,
+                                                             method=args.detector)
         else:
             detections, sizes = detect_views(target, views, trace=trace, method=args.detector)
-        cal = run_method(args.method, MethodInput(args, target, detections, sizes, trace, session, views.source))
+        source = f"bag {args.input}" if views is None else views.source
+        cal = run_method(args.method, MethodInput(args, target, detections, sizes, trace, session, source))
+        if bag is not None:
+            cal.extra["bag"] = bag_record
         if recording is not None:
             recording.calibration(cal, None if target is None else target.corners()[1])
     finally:
@@ -106,5 +125,47 @@ def run(args: argparse.Namespace) -> int:
     write_calibration(cal, out)
     result = summary(cal)
     result.update(ok=True, calibration=str(out), recording=rec_path)
-    emit(args, result, human_summary(cal) + f"\nwrote {out}")
+    text = human_summary(cal)
+    if bag is not None:
+        result["bag"] = _bag_summary(bag_record)
+        text += "\n" + _bag_text(bag_record)
+    emit(args, result, text + f"\nwrote {out}")
     return 0
+
+
+def _bag_input(args: argparse.Namespace):
+    """The bag options when INPUT is a bag (None otherwise); --topics/--max-skew/--select refused elsewhere."""
+    from rigcal.app.calibrate_job import BagInputOptions
+    from rigcal.app.frame_selection import parse_selection
+    from rigcal.calib.errors import InputError
+    from rigcal.drivers.bag import DEFAULT_MAX_SKEW_S, is_bag
+
+    if not is_bag(args.input):
+        given = [o for o, v in (("--topics", args.topics), ("--max-skew", args.max_skew), ("--select", args.select))
+                 if v is not None]
+        if given:
+            raise InputError(f"{', '.join(given)} go with a ROS bag INPUT (.bag, .db3, .mcap); {args.input} is not one")
+        return None
+    if args.left or args.right:
+        raise InputError("a bag's cameras are its topics: give --topics LEFT,RIGHT instead of --left/--right")
+    skew = DEFAULT_MAX_SKEW_S if args.max_skew is None else args.max_skew
+    if not skew >= 0:
+        raise InputError(f"--max-skew must be a number of seconds >= 0, got {args.max_skew}")
+    topics = tuple(t.strip() for t in args.topics.split(",") if t.strip()) if args.topics else None
+    return BagInputOptions(topics=topics, max_skew_s=skew, selection=parse_selection(args.select))
+
+
+def _bag_summary(record: dict) -> dict:
+    """The bag figures of the ``--json`` object (the kept views' list stays in the file's extra)."""
+    sel = record["selection"]
+    return {k: record[k] for k in ("file", "topics", "messages", "matched", "unmatched", "stamp_source")} | {
+        "select": sel["rule"], "kept": sel["kept"], "dropped": sel["dropped"],
+        "dropped_fraction": sel["dropped_fraction"]}
+
+
+def _bag_text(record: dict) -> str:
+    sel = record["selection"]
+    unmatched = ", ".join(f"{t} {n}" for t, n in record["unmatched"].items())
+    dropped = ", ".join(f"{n} {why.replace('_', ' ')}" for why, n in sel["dropped"].items() if n) or "none"
+    return (f"  bag: {record['matched']} frame sets matched (unmatched: {unmatched}); selection {sel['rule']} kept "
+            f"{sel['kept']} of {sel['offered']} (dropped: {dropped})")
