@@ -29,9 +29,12 @@ HOLDS: dict[str, str] = {
     "mrcal": "any number of cameras (one .cameramodel each; several in a folder): LENSMODEL_PINHOLE, "
     "LENSMODEL_OPENCV4/5/8/12 (pinhole k1..k6 s1..s4); rig poses as rt_cam_ref; no fisheye "
     "(CAHVOR, splined and other mrcal models are refused on reading)",
+    "orbslam3": "1 or 2 cameras of one type and size (ORB-SLAM3 1.0 settings YAML): PinHole (k1 k2 p1 p2 [k3]) "
+    "or KannalaBrandt8 (kannala-brandt); a pair as Stereo.T_c1_c2; ORB-SLAM3's other required keys get its "
+    "EuRoC example's values",
 }
-FORMATS_OUT = ("opencv", "ros", "kalibr", "colmap", "mrcal", "json", "rigcal")
-FORMATS_IN = ("rigcal", "json", "opencv", "ros", "kalibr", "colmap", "mrcal")
+FORMATS_OUT = ("opencv", "ros", "kalibr", "colmap", "mrcal", "orbslam3", "json", "rigcal")
+FORMATS_IN = ("rigcal", "json", "opencv", "ros", "kalibr", "colmap", "mrcal", "orbslam3")
 
 
 def formats_help() -> str:

@@ -2,7 +2,7 @@
 
 Formats: ``rigcal`` (calibration.yaml), ``json``, ``opencv`` (FileStorage YAML), ``ros``
 (camera_info per camera), ``kalibr`` (camchain), ``colmap`` (cameras.txt / cameras.bin),
-``mrcal`` (.cameramodel per camera).
+``mrcal`` (.cameramodel per camera), ``orbslam3`` (ORB-SLAM3 1.0 settings).
 Reading returns a Calibration; writing returns an :class:`ExportReport` (files written,
 which cameras were refitted and by how much).
 """
@@ -23,12 +23,13 @@ from .kalibr import looks_like_kalibr, read_kalibr, write_kalibr
 from .mrcal_model import looks_like_mrcal, read_mrcal, write_mrcal
 from .opencv_xml import looks_like_opencv_xml, parse_opencv_xml
 from .opencv_yaml import looks_like_opencv, parse_opencv_text, read_opencv, write_opencv
+from .orbslam3 import looks_like_orbslam3, read_orbslam3, write_orbslam3
 from .ros_camera_info import looks_like_ros, read_ros, write_ros
 from .yamlsafe import load_json, load_yaml, read_text
 
-FORMATS: tuple[str, ...] = ("rigcal", "json", "opencv", "ros", "kalibr", "colmap", "mrcal")
+FORMATS: tuple[str, ...] = ("rigcal", "json", "opencv", "ros", "kalibr", "colmap", "mrcal", "orbslam3")
 _SUFFIX = {"rigcal": ".yaml", "json": ".json", "opencv": ".yml", "ros": ".yaml", "kalibr": ".yaml", "colmap": ".txt",
-           "mrcal": ".cameramodel"}
+           "mrcal": ".cameramodel", "orbslam3": ".yaml"}
 #: Formats that write one file per camera: several cameras go to a folder.
 PER_CAMERA: tuple[str, ...] = ("ros", "mrcal")
 
@@ -68,6 +69,8 @@ def detect_format(path: str | os.PathLike[str]) -> str:
     if isinstance(d, dict):
         if "schema_version" in d and "cameras" in d:
             return "rigcal"
+        if looks_like_orbslam3(d):
+            return "orbslam3"
         if looks_like_ros(d):
             return "ros"
         if looks_like_kalibr(d):
@@ -98,7 +101,7 @@ def read_any(
     fmt = fmt or detect_format(ps[0])
     if fmt not in FORMATS:
         raise InputError(f"--from {fmt}: unknown format; known: {', '.join(FORMATS)}")
-    if fmt in ("rigcal", "json", "kalibr", "colmap") and len(ps) != 1:
+    if fmt in ("rigcal", "json", "kalibr", "colmap", "orbslam3") and len(ps) != 1:
         raise InputError(f"{fmt} calibrations are one file; got {len(ps)}")
     if fmt == "rigcal":
         return read_calibration(ps[0]), fmt
@@ -112,6 +115,8 @@ def read_any(
         return read_colmap(ps[0]), fmt
     if fmt == "mrcal":
         return read_mrcal(ps), fmt
+    if fmt == "orbslam3":
+        return read_orbslam3(ps[0]), fmt
     return read_kalibr(ps[0], approximate), fmt
 
 
@@ -133,6 +138,8 @@ def write_any(
         return write_colmap(cal, out, cameras, approximate)
     if fmt == "mrcal":
         return write_mrcal(cal, out, cameras, approximate)
+    if fmt == "orbslam3":
+        return write_orbslam3(cal, out, cameras, approximate)
     if fmt in ("rigcal", "json"):
         if cameras:
             cal = subset(cal, select_cameras(cal, cameras, fmt))
