@@ -550,6 +550,35 @@ def check_plan_limits(steps: Iterable[PlanStep], stage: Stage, device: str = "st
                                          f"{str(e).removeprefix(device + ': ')}") from e
 
 
+def describe_limits(stage: Stage) -> dict[str, str]:
+    """Axis -> its soft limits as the stage enforces them, with where each bound comes from when
+    the driver tells (``limit_sources()``: GRBL, Zaber), e.g. ``A [0, 300] deg = plan [-360, 360]
+    ∩ controller $130 [0, 300]``."""
+    sources = getattr(stage, "limit_sources", None)
+    given = sources() if callable(sources) else {}
+    out = {}
+    for name, ax in stage.axes.items():
+        text = f"{name} [{ax.min:g}, {ax.max:g}] {ax.unit}"
+        parts = given.get(name) if isinstance(given, dict) else None
+        if isinstance(parts, str):
+            text += f" = {parts}"
+        elif parts:
+            text += " = " + " ∩ ".join(_limit_source_text(p) for p in parts)
+        out[name] = text
+    return out
+
+
+def _limit_source_text(part: Any) -> str:
+    """One limit source: a text, a (label, min, max) triple or a mapping with those keys."""
+    if isinstance(part, dict):
+        part = (part.get("source", part.get("label", "?")), part.get("min"), part.get("max"))
+    if isinstance(part, (tuple, list)) and len(part) == 3:
+        label, lo, hi = part
+        bound = [f"{v:g}" if isinstance(v, (int, float)) else "…" for v in (lo, hi)]
+        return f"{label} [{bound[0]}, {bound[1]}]"
+    return str(part)
+
+
 def run_plan(plan: Plan, camera: Camera, stage: Stage | None, session: Session, *, target: Any = None,
              recorder: Any = None, progress: Any = None, detector: Detector | None = None,
              start: int | None = None, open_devices: bool = True, home: bool = False,

@@ -119,7 +119,7 @@ def _dry_run(args: argparse.Namespace, plan: Any, steps: list[Any], stage_spec: 
     then; nothing moves) and closed again. When it cannot be opened, the poses are checked against
     the plan's and the spec's limits only, the output says so, and the exit status is 1: a dry run
     must not pass for a check of a controller it never reached."""
-    from rigcal.app.engine import check_plan_limits
+    from rigcal.app.engine import check_plan_limits, describe_limits
     from rigcal.app.progress import format_duration
     from rigcal.calib.errors import RigcalError
 
@@ -131,12 +131,12 @@ def _dry_run(args: argparse.Namespace, plan: Any, steps: list[Any], stage_spec: 
         except (RigcalError, OSError) as e:
             reached = False
             check_plan_limits(steps, stage, stage_spec)  # the limits the driver knows unopened
-            limits = _limits_text(stage)
+            limits = describe_limits(stage)
             checked = f"plan and spec limits only ({stage_spec} not opened: {e})"
         else:
             try:
                 check_plan_limits(steps, stage, stage_spec)
-                limits = _limits_text(stage)
+                limits = describe_limits(stage)
             finally:
                 stage.close()
             checked = f"{stage_spec} soft limits"
@@ -150,35 +150,6 @@ def _dry_run(args: argparse.Namespace, plan: Any, steps: list[Any], stage_spec: 
                 "estimated_s": est, "limits_checked": checked, "stage_opened": reached, "limits": limits},
          "\n".join(lines))
     return 0 if reached else 1
-
-
-def _limits_text(stage: Any) -> dict[str, str]:
-    """Axis -> its soft limits as the stage enforces them, with where each bound comes from when
-    the driver tells (``limit_sources()``: GRBL, Zaber), e.g. ``A [0, 300] deg = plan [-360, 360]
-    ∩ controller $130 [0, 300]``."""
-    sources = getattr(stage, "limit_sources", None)
-    given = sources() if callable(sources) else {}
-    out = {}
-    for name, ax in stage.axes.items():
-        text = f"{name} [{ax.min:g}, {ax.max:g}] {ax.unit}"
-        parts = given.get(name) if isinstance(given, dict) else None
-        if isinstance(parts, str):
-            text += f" = {parts}"
-        elif parts:
-            text += " = " + " ∩ ".join(_source_text(p) for p in parts)
-        out[name] = text
-    return out
-
-
-def _source_text(part: Any) -> str:
-    """One limit source: a text, a (label, min, max) triple or a mapping with those keys."""
-    if isinstance(part, dict):
-        part = (part.get("source", part.get("label", "?")), part.get("min"), part.get("max"))
-    if isinstance(part, (tuple, list)) and len(part) == 3:
-        label, lo, hi = part
-        bound = [f"{v:g}" if isinstance(v, (int, float)) else "…" for v in (lo, hi)]
-        return f"{label} [{bound[0]}, {bound[1]}]"
-    return str(part)
 
 
 #: stage kinds whose drivers take the plan's axes (names, limits, controller mapping) as ``axes=``

@@ -178,7 +178,8 @@ class PlanPanel(QWidget):
 
         self.dry_text.setText(f"dry run: {len(d.moves)} moves, {d.captures} captures, estimated "
                               f"{format_duration(d.estimated_s)} ({d.estimated_s:.1f} s); every pose within "
-                              f"the {d.limits_checked}")
+                              f"the {d.limits_checked}"
+                              + "".join(f"\nlimits {text}" for text in getattr(d, "limits", {}).values()))
 
     def run(self, session_dir: str | None = None) -> None:
         try:

@@ -18,7 +18,7 @@ from typing import Any
 
 import yaml
 
-from rigcal.app.engine import State, check_plan_limits, run_plan
+from rigcal.app.engine import State, check_plan_limits, describe_limits, run_plan
 from rigcal.app.plan import Plan, PlanError, parse_plan_text
 from rigcal.app.progress import EtaEstimator
 from rigcal.app.session import Session
@@ -37,6 +37,8 @@ class DryRun:
     captures: int
     estimated_s: float
     limits_checked: str
+    #: axis -> the limits the connected stage enforces and where they come from (engine.describe_limits)
+    limits: dict[str, str] = field(default_factory=dict)
 
 
 class PlanState(Observable):
@@ -97,14 +99,17 @@ class PlanState(Observable):
         stage's soft limits (else the plan's own ``stage.axes``). Moves nothing."""
         plan = self.require()
         steps = plan.steps()
-        checked = "plan stage.axes"
+        checked = "plan stage.axes only (no stage connected)"
         stage = devices.stage if devices is not None else None
         start = None
+        limits: dict[str, str] = {}
         if stage is not None and any(s.position for s in steps):
+            # the connected stage is open: its axes hold the controller's limits too
             check_plan_limits(steps, stage, devices.stage_spec)
             checked = f"{devices.stage_spec} soft limits"
+            limits = describe_limits(stage)
             start = dict(stage.position())
-        return DryRun(plan.moves(), len(steps), plan.estimate_duration(start), checked)
+        return DryRun(plan.moves(), len(steps), plan.estimate_duration(start), checked, limits)
 
 
 @dataclass

@@ -73,3 +73,14 @@ def test_a_refused_continue_offers_re_homing(qtbot, window, captured_session, mo
     panel.rehome_button.click()
     wait_jobs(qtbot, window)
     assert calls == [False, True] and not panel.rehome_button.isEnabled()
+
+
+def test_dry_run_says_which_limits_it_checked(state):
+    state.plan.set_text("schema_version: 1\nstage: {device: sim:turntable, axes: {A: {unit: deg, min: -90, max: 90}}}\n"
+                        "poses:\n  - sweep: {A: [-20, 20, 10]}\n")
+    alone = state.plan.dry_run(state.devices)
+    assert alone.limits_checked == "plan stage.axes only (no stage connected)" and alone.limits == {}
+    state.devices.connect_stage("sim:turntable")
+    dry = state.plan.dry_run(state.devices)
+    assert dry.limits_checked == "sim:turntable soft limits"
+    assert dry.limits == {"A": "A [-360, 360] deg"}  # the simulated turntable's own limits
