@@ -639,6 +639,8 @@ def _run_locked(plan: Plan, camera: Camera, stage: Stage | None, session: Sessio
             if stage is not None:
                 stage.open()
                 opened.append(stage)
+                # opening read the controller's own limits (GRBL $130, Zaber limit.max): check again
+                check_plan_limits(remaining, stage, _device_name(stage, plan.stage))
         names = camera_names(camera)
         _check_session_cameras(session, camera, names)
         reference = None

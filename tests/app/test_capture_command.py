@@ -183,3 +183,23 @@ def test_dry_run_reads_the_controllers_own_soft_limits(tmp_path, capsys):
         assert not [line for line in emu.lines if line.startswith("G")]  # nothing moved
     finally:
         srv.stop()
+
+
+def test_capture_refuses_a_pose_beyond_the_controllers_limits_before_the_first_move(tmp_path):
+    from rigcal.drivers.sim.grbl_emulator import GrblEmulator
+    from rigcal.drivers.sim.pty_server import PtyServer
+
+    emu = GrblEmulator(speedup=20.0, boot_s=0.2, homing=True, settings={20: 1, 130: 300})
+    srv = PtyServer(emu, link=tmp_path / "ttygrbl").start()
+    try:
+        spec = f"grbl:{srv.path}?timeout_s=0.5&boot_timeout_s=1&poll_interval_s=0.005"
+        # pose 1 is inside the plan's limits but beyond the controller's [-300, 0]
+        f = _plan(tmp_path, f"schema_version: 1\ncamera: fake:noise\nstage: {{device: '{spec}', axes: "
+                            "{A: {unit: deg, min: -360, max: 360}}}\nposes:\n  - {A: -10}\n  - {A: 10}\n")
+        out = tmp_path / "s"
+        with pytest.raises(SoftLimitError, match=r"step 1: .*A=10 deg is beyond the soft limits \[-300, 0\]"):
+            _run("--plan", str(f), "--out", str(out), "--home", "--no-progress")
+        assert not [line for line in emu.lines if line.startswith("G")]  # not even pose 0
+        assert "$H" not in emu.lines and Session.open(out).records() == []
+    finally:
+        srv.stop()
