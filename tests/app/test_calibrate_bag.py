@@ -258,3 +258,23 @@ def test_a_damaged_bag_is_refused_by_name(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "broken.bag" in err[0] and "cannot be read" in err[0]
 
+
+
+def test_capture_plays_a_bag_as_its_camera(session, tmp_path, capsys):
+    """``rigcal capture --camera replay:BAG?topics=…``: each pose grabs the bag's next matched pair,
+    written to the session as the frames it holds."""
+    bag = write_bag(tmp_path / "rec.bag", "ros1", session["frames"])
+    plan = tmp_path / "plan.yaml"
+    plan.write_text(f"schema_version: 1\ntarget: {TARGET}\ncamera: sim:stereo\n"
+                    "stage: {device: 'sim:turntable', axes: {A: {unit: deg, min: -360, max: 360}}}\n"
+                    "settle_s: 0.0\nshots: 1\ngates: {motion_check: false}\nposes: [{A: 0}, {A: 10}, {A: 20}]\n")
+    out = tmp_path / "cap"
+    status = main(["capture", "--plan", str(plan), "--out", str(out), "--camera",
+                   f"replay:{bag}?topics={','.join(TOPICS)}", "--no-progress", "--json"])
+    captured = capsys.readouterr()
+    assert status == 0, captured.err
+    assert json.loads(captured.out.strip().splitlines()[-1])["captured"] == 3
+    for k in range(3):
+        for c, cam in enumerate(("cam0", "cam1")):
+            img = cv2.imread(str(out / "frames" / cam / f"{k:06d}.png"), cv2.IMREAD_UNCHANGED)
+            assert np.array_equal(img, session["frames"][k][c])
