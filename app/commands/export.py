@@ -32,9 +32,12 @@ HOLDS: dict[str, str] = {
     "orbslam3": "1 or 2 cameras of one type and size (ORB-SLAM3 1.0 settings YAML): PinHole (k1 k2 p1 p2 [k3]) "
     "or KannalaBrandt8 (kannala-brandt); a pair as Stereo.T_c1_c2; ORB-SLAM3's other required keys get its "
     "EuRoC example's values",
+    "vins": "1 or 2 cameras of one size (a folder: camodocal <camera>.yaml each and vins_config.yaml with "
+    "body_T_cam0/1): PINHOLE (k1 k2 p1 p2), KANNALA_BRANDT (kannala-brandt), MEI (omnidir without skew); "
+    "read: the config, or camera files",
 }
-FORMATS_OUT = ("opencv", "ros", "kalibr", "colmap", "mrcal", "orbslam3", "json", "rigcal")
-FORMATS_IN = ("rigcal", "json", "opencv", "ros", "kalibr", "colmap", "mrcal", "orbslam3")
+FORMATS_OUT = ("opencv", "ros", "kalibr", "colmap", "mrcal", "orbslam3", "vins", "json", "rigcal")
+FORMATS_IN = ("rigcal", "json", "opencv", "ros", "kalibr", "colmap", "mrcal", "orbslam3", "vins")
 
 
 def formats_help() -> str:
@@ -45,7 +48,8 @@ def formats_help() -> str:
         direction = "write, read" if name in FORMATS_OUT and name in FORMATS_IN else (
             "write" if name in FORMATS_OUT else "read")
         lines.append(textwrap.fill(f"{name} ({direction}): {HOLDS[name]}", width=96,
-                                   initial_indent="  ", subsequent_indent="      "))
+                                   initial_indent="  ", subsequent_indent="      ",
+                                   break_on_hyphens=False, break_long_words=False))
     return "\n".join(lines)
 
 
@@ -61,7 +65,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera", "-c", action="append", metavar="NAME",
                    help="camera to export (repeat for a pair; default: every camera)")
     p.add_argument("--out", "-o", metavar="FILE",
-                   help="file to write (ROS or mrcal, several cameras: a folder with one file per camera); "
+                   help="file to write (ROS or mrcal, several cameras, and VINS-Fusion: a folder); "
                    "default: beside CAL, named <stem>.<format> with the format's suffix")
     p.add_argument("--approximate", action="store_true",
                    help="refit a model the target format holds when it cannot hold the camera exactly, "
@@ -73,14 +77,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from rigcal.app.cli import emit
     from rigcal.calib.io.atomic import check_output_file, check_output_folder
-    from rigcal.calib.io.formats import PER_CAMERA, default_output, read_any, select_cameras, write_any
+    from rigcal.calib.io.formats import default_output, read_any, select_cameras, write_any, writes_folder
 
     cal, source_format = read_any(args.cal, args.source_format, args.approximate,
                                   tuple(args.image_size) if args.image_size else None)
     n = len(select_cameras(cal, args.camera, args.format))
     out = args.out or str(default_output(args.cal[0], args.format, n))
     # a path that cannot take the export is refused before anything is converted or written
-    if args.format in PER_CAMERA and n > 1:
+    if writes_folder(args.format, n):
         check_output_folder(out)
     else:
         check_output_file(out)

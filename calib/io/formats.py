@@ -2,7 +2,8 @@
 
 Formats: ``rigcal`` (calibration.yaml), ``json``, ``opencv`` (FileStorage YAML), ``ros``
 (camera_info per camera), ``kalibr`` (camchain), ``colmap`` (cameras.txt / cameras.bin),
-``mrcal`` (.cameramodel per camera), ``orbslam3`` (ORB-SLAM3 1.0 settings).
+``mrcal`` (.cameramodel per camera), ``orbslam3`` (ORB-SLAM3 1.0 settings), ``vins`` (VINS-Fusion:
+camodocal file per camera and a config with body_T_camN, in a folder).
 Reading returns a Calibration; writing returns an :class:`ExportReport` (files written,
 which cameras were refitted and by how much).
 """
@@ -25,13 +26,21 @@ from .opencv_xml import looks_like_opencv_xml, parse_opencv_xml
 from .opencv_yaml import looks_like_opencv, parse_opencv_text, read_opencv, write_opencv
 from .orbslam3 import looks_like_orbslam3, read_orbslam3, write_orbslam3
 from .ros_camera_info import looks_like_ros, read_ros, write_ros
+from .vins import looks_like_vins, read_vins, write_vins
 from .yamlsafe import load_json, load_yaml, read_text
 
-FORMATS: tuple[str, ...] = ("rigcal", "json", "opencv", "ros", "kalibr", "colmap", "mrcal", "orbslam3")
+FORMATS: tuple[str, ...] = ("rigcal", "json", "opencv", "ros", "kalibr", "colmap", "mrcal", "orbslam3", "vins")
 _SUFFIX = {"rigcal": ".yaml", "json": ".json", "opencv": ".yml", "ros": ".yaml", "kalibr": ".yaml", "colmap": ".txt",
-           "mrcal": ".cameramodel", "orbslam3": ".yaml"}
+           "mrcal": ".cameramodel", "orbslam3": ".yaml", "vins": ""}
 #: Formats that write one file per camera: several cameras go to a folder.
 PER_CAMERA: tuple[str, ...] = ("ros", "mrcal")
+#: Formats whose export is always a folder.
+FOLDER_FORMATS: tuple[str, ...] = ("vins",)
+
+
+def writes_folder(fmt: str, n_cameras: int) -> bool:
+    """True when an export of ``n_cameras`` in ``fmt`` is a folder rather than one file."""
+    return fmt in FOLDER_FORMATS or (fmt in PER_CAMERA and n_cameras > 1)
 
 Paths = str | os.PathLike[str] | Sequence[str | os.PathLike[str]]
 
@@ -71,6 +80,8 @@ def detect_format(path: str | os.PathLike[str]) -> str:
             return "rigcal"
         if looks_like_orbslam3(d):
             return "orbslam3"
+        if looks_like_vins(d):
+            return "vins"
         if looks_like_ros(d):
             return "ros"
         if looks_like_kalibr(d):
@@ -117,6 +128,8 @@ def read_any(
         return read_mrcal(ps), fmt
     if fmt == "orbslam3":
         return read_orbslam3(ps[0]), fmt
+    if fmt == "vins":
+        return read_vins(ps), fmt
     return read_kalibr(ps[0], approximate), fmt
 
 
@@ -140,6 +153,8 @@ def write_any(
         return write_mrcal(cal, out, cameras, approximate)
     if fmt == "orbslam3":
         return write_orbslam3(cal, out, cameras, approximate)
+    if fmt == "vins":
+        return write_vins(cal, out, cameras, approximate)
     if fmt in ("rigcal", "json"):
         if cameras:
             cal = subset(cal, select_cameras(cal, cameras, fmt))
@@ -172,11 +187,12 @@ def default_output(source: str | os.PathLike[str], fmt: str, n_cameras: int) -> 
     """Where an export goes when no --out is given: beside the source, named by the format.
 
     A ROS stereo pair goes to a folder ``<stem>.ros/`` with one ``<camera>.yaml`` each, several
-    mrcal cameras to ``<stem>.mrcal/`` with one ``<camera>.cameramodel`` each.
+    mrcal cameras to ``<stem>.mrcal/`` with one ``<camera>.cameramodel`` each, VINS-Fusion always
+    to ``<stem>.vins/``.
     """
     src = Path(source)
     stem = src.stem
-    if fmt in PER_CAMERA and n_cameras > 1:
+    if writes_folder(fmt, n_cameras):
         return src.with_name(f"{stem}.{fmt}")
     return src.with_name(f"{stem}.{fmt}{_SUFFIX[fmt]}")
 

@@ -168,3 +168,21 @@ def test_export_to_opencv_xml_reads_back_in_cv2(tmp_path, capsys):
     assert fs.getNode("camera_name_2").string() == "right"
     status, out, _ = _run(capsys, tmp_path / "stereo.xml", "--format", "json", "--out", tmp_path / "c.json", "--json")
     assert status == 0 and json.loads(out)["from"] == "opencv"
+
+
+def test_export_to_orbslam3_and_vins_and_back(tmp_path, capsys):
+    src = tmp_path / "calibration.yaml"
+    write_calibration(_cal(distortion=("k1", "k2", "p1", "p2")), src)
+    status, out, _ = _run(capsys, src, "--format", "orbslam3", "--json")
+    assert status == 0 and json.loads(out)["written"] == [str(tmp_path / "calibration.orbslam3.yaml")]
+    fs = cv2.FileStorage(str(tmp_path / "calibration.orbslam3.yaml"), cv2.FILE_STORAGE_READ)
+    assert fs.getNode("Camera.type").string() == "PinHole" and fs.getNode("Camera2.cx").real() == 322.4
+    status, out, _ = _run(capsys, src, "--format", "vins", "--json")
+    folder = tmp_path / "calibration.vins"
+    assert status == 0 and sorted(p.name for p in folder.iterdir()) == ["left.yaml", "right.yaml", "vins_config.yaml"]
+    status, out, _ = _run(capsys, folder / "vins_config.yaml", "--format", "rigcal", "--out", tmp_path / "b.yaml",
+                          "--json")
+    assert status == 0 and json.loads(out)["from"] == "vins"
+    back, orig = read_calibration(tmp_path / "b.yaml"), _cal(distortion=("k1", "k2", "p1", "p2"))
+    assert back.cameras["right"].T_rig_cam.tobytes() == orig.cameras["right"].T_rig_cam.tobytes()
+    assert back.cameras["right"].model.params.tobytes() == orig.cameras["right"].model.params.tobytes()
