@@ -4,6 +4,8 @@ detect the target, solve, write the result.
 Inputs are a session folder (``frames/<camera>/<pose>.png``), a folder of images, a glob, or
 left/right globs for a stereo pair (``--left 'left*.jpg' --right 'right*.jpg'``). Views of the
 two cameras are paired by the digits in their file names (``left07.jpg`` ↔ ``right07.jpg``).
+A ROS bag (``.bag``, ``.db3``, ``.mcap``) gives one camera per topic, its frames paired by stamp
+and thinned by ``app/frame_selection`` (:func:`detect_bag_views`).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from rigcal.calib.errors import DetectionError, FileFormatError
 from rigcal.calib.io.images import read_image as read_budgeted_image
 from rigcal.calib.targets import Target
 from rigcal.calib.trace import NULL_TRACE, Trace
+from rigcal.drivers.bag import DEFAULT_MAX_SKEW_S
 
 from .frame_selection import SelectionOptions
 
@@ -153,7 +156,7 @@ class BagInputOptions:
     stamp difference within a frame set ``max_skew_s`` (seconds), and the frame ``selection``."""
 
     topics: tuple[str, ...] | None = None
-    max_skew_s: float = 0.010
+    max_skew_s: float = DEFAULT_MAX_SKEW_S
     selection: SelectionOptions = field(default_factory=SelectionOptions)
 
 
