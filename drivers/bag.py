@@ -258,6 +258,9 @@ class BagReader:
 
     def open(self) -> BagIndex:
         """Open the bag, check the topics, match the frames; returns the :class:`BagIndex`."""
+        # the two type stores rosbags imports by name are named here too, so that a bundle carries them
+        import rosbags.typesys.stores.empty  # noqa: F401
+        import rosbags.typesys.stores.ros2_humble  # noqa: F401
         from rosbags.highlevel import AnyReader
         from rosbags.typesys import Stores, get_typestore
 
