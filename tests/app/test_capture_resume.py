@@ -277,6 +277,33 @@ def test_zaber_stall_between_capture_and_resume(tmp_path, capsys):
         srv.stop()
 
 
+def test_grbl_hard_limit_alarm_then_resume_with_unlock(tmp_path, monkeypatch):
+    from rigcal.drivers.grbl import GrblAlarmError
+
+    emu, srv, spec, plan = _grbl(tmp_path)
+
+    class AlarmAfterPoseZero:  # the recorder hook: the limit switch trips during the next move
+        def capture_pose(self, index, *rest):
+            if index == 0:
+                emu.inject_alarm(1, 0.5)
+
+    try:
+        out = tmp_path / "s"
+        monkeypatch.setattr(capture, "_recorder", lambda session: AlarmAfterPoseZero())
+        with pytest.raises(GrblAlarmError) as e:
+            _run("--plan", str(plan), "--out", str(out), "--no-progress")
+        assert "ALARM:1 (Hard limit)" in str(e.value) and "rigcal capture --resume SESSION --unlock" in str(e.value)
+        assert [r.index for r in Session.open(out).records()] == [0]
+        monkeypatch.setattr(capture, "_recorder", lambda session: None)
+        with pytest.raises(GrblAlarmError, match="--unlock"):  # still locked: the operator must say so
+            _run("--resume", str(out), "--no-progress")
+        assert "$X" not in emu.lines
+        assert _run("--resume", str(out), "--unlock", "--no-progress") == 0
+        assert emu.lines.count("$X") == 1 and len(Session.open(out).records()) == 3
+    finally:
+        srv.stop()
+
+
 # ---- damaged poses are captured again ---------------------------------------------------------
 def test_resume_recaptures_missing_truncated_and_empty_frames(tmp_path, capsys):
     from rigcal.app.cli import main
