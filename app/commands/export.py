@@ -24,7 +24,8 @@ HOLDS: dict[str, str] = {
     "kalibr": "any number of cameras (camchain): pinhole radtan (k1 k2 p1 p2) or equidistant (kannala-brandt); "
     "rig poses as T_cn_cnm1; reads omni (Mei) cameras with --approximate",
     "colmap": "any number of cameras (cameras.txt, or binary when FILE ends in .bin): PINHOLE, OPENCV "
-    "(k1 k2 p1 p2), FULL_OPENCV (k1..k6), OPENCV_FISHEYE (kannala-brandt); intrinsics only, "
+    "(k1 k2 p1 p2), FULL_OPENCV (k1..k6), OPENCV_FISHEYE (kannala-brandt, rays in front of the camera "
+    "only); intrinsics only, "
     "principal point +0.5 px (COLMAP's pixel origin is the top-left corner)",
     "mrcal": "any number of cameras (one .cameramodel each; several in a folder): LENSMODEL_PINHOLE, "
     "LENSMODEL_OPENCV4/5/8/12 (pinhole k1..k6 s1..s4); rig poses as rt_cam_ref; no fisheye "

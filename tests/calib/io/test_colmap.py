@@ -36,11 +36,13 @@ def _pycolmap_cameras(path: Path, tmp_path: Path) -> dict:
 
 
 def _points_in_view(model, rng, n=1000):
-    """``n`` points in front of the camera whose pixels lie inside the image (metres)."""
+    """``n`` points whose pixels lie inside the image, in front of the camera (z > 0: COLMAP
+    projects no others, a fisheye's rays beyond 90° included), metres."""
     w, h = model.image_size
-    q = np.stack([rng.uniform(0, w - 1, n), rng.uniform(0, h - 1, n)], axis=1)
+    q = np.stack([rng.uniform(0, w - 1, 4 * n), rng.uniform(0, h - 1, 4 * n)], axis=1)
     _, d = model.unproject(q)
-    assert np.all(np.isfinite(d))
+    d = d[np.all(np.isfinite(d), axis=1) & (d[:, 2] > 0.05)][:n]
+    assert d.shape == (n, 3)
     return d * rng.uniform(0.5, 5.0, (n, 1))
 
 
@@ -76,6 +78,7 @@ def test_pycolmap_projects_1000_points_within_1e9_px_of_our_models(tmp_path, mak
         assert theirs.principal_point_y == ours.param("cy") + 0.5
         p = _points_in_view(ours, rng)
         diff = theirs.img_from_cam(p) - (ours.project(p) + PIXEL_SHIFT)
+        assert np.all(np.isfinite(diff)), name
         worst = max(worst, float(np.abs(diff).max()))
     assert worst < 1e-9
 
@@ -130,7 +133,8 @@ def test_reads_the_documentation_example_with_pycolmap_and_ourselves(tmp_path):
     for cid, c in enumerate(cal.cameras.values(), start=1):
         m = c.model
         p = _points_in_view(m, rng, 200)
-        assert np.abs(cams[cid].img_from_cam(p) - (m.project(p) + 0.5)).max() < 1e-9
+        diff = cams[cid].img_from_cam(p) - (m.project(p) + 0.5)
+        assert np.all(np.isfinite(diff)) and np.abs(diff).max() < 1e-9
 
 
 def test_a_camera_colmap_cannot_hold_is_refused_then_approximated(tmp_path, rng):
