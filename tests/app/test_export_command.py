@@ -116,7 +116,7 @@ def test_help_lists_every_format_with_what_it_holds(capsys):
     out = " ".join(capsys.readouterr().out.split())
     for name in dict.fromkeys(FORMATS_OUT + FORMATS_IN):
         assert f" {name} (" in out and " ".join(HOLDS[name].split()) in out
-    assert "FULL_OPENCV (k1..k6), OPENCV_FISHEYE (kannala-brandt)" in out
+    assert "FULL_OPENCV (k1..k6), OPENCV_FISHEYE (kannala-brandt, rays in front of the camera only)" in out
 
 
 def test_export_to_colmap_text_and_binary_and_back(tmp_path, capsys):
