@@ -52,7 +52,7 @@ def stored(meta: dict[str, Any]) -> tuple[StageReference | None, dict[str, float
         ref = StageReference.from_dict(raw)
         target = meta.get(TARGET_KEY)
         tgt = None if target is None else {str(k): float(v) for k, v in dict(target).items()}
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError, OverflowError) as e:  # OverflowError: an integer beyond a float
         raise StageReferenceError(f"session.yaml: {REFERENCE_KEY}/{TARGET_KEY} is damaged ({e}); "
                                   "resume with --home to re-reference the stage") from None
     return ref, tgt
