@@ -83,7 +83,7 @@ PIXEL_SHIFT = 0.5
 MAX_BYTES = MAX_YAML_BYTES
 
 _NAMES_PREFIX = "# Camera names:"
-_LINE = re.compile(r"\A\s*(\d+)\s+([A-Z_]+)\s+(\d+)\s+(\d+)((?:\s+\S+)+)\s*\Z")
+_LINE = re.compile(r"\A\s*(\d{1,10})\s+([A-Z_]+)\s+(\d{1,10})\s+(\d{1,10})((?:\s+\S+)+)\s*\Z")
 _ID_NAMES = {v: k for k, v in MODEL_IDS.items()}
 
 

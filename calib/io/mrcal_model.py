@@ -319,6 +319,8 @@ def parse_literal(text: str, source: str) -> Any:
             raise FileFormatError(f"{source}: line {peek()[2]}: nested more than {MAX_DEPTH} levels deep")
         kind, s, tline = take()
         if kind == "num":
+            if len(s) > 100:
+                raise FileFormatError(f"{source}: line {tline}: a number of {len(s)} characters; not a camera model")
             return float(s) if any(c in s for c in ".eE") else int(s)
         if kind == "str":
             if s[0] in "bB":

@@ -152,6 +152,9 @@ def test_malformed_files_name_the_line(tmp_path):
     bad.write_text("1 PINHOLE 640 480 500 500 320\n")
     with pytest.raises(FileFormatError, match="line 1: PINHOLE takes 4 parameters, got 3"):
         read_colmap(bad)
+    bad.write_text("1" * 5000 + " PINHOLE 640 480 500 500 320 240\n")
+    with pytest.raises(FileFormatError, match="line 1: expected CAMERA_ID MODEL WIDTH HEIGHT PARAMS"):
+        read_colmap(bad)
     bad.write_text("1 FOV 640 480 500 500 320 240 0.9\n")
     with pytest.raises(FileFormatError, match="line 1: COLMAP model 'FOV'"):
         read_colmap(bad)

@@ -113,5 +113,7 @@ def test_parser_refuses_code_deep_nesting_and_names_the_line(tmp_path):
         parse_literal("[" * 50 + "]" * 50, "m")
     with pytest.raises(FileFormatError, match="line 3: key 'a' given twice"):
         parse_literal("{'a': 1,\n\n'a': 2}", "m")
+    with pytest.raises(FileFormatError, match="a number of 5000 characters"):
+        parse_literal("{'a': " + "1" * 5000 + "}", "m")
     assert parse_literal("{'a': [1, 2.5e-3,], # note\n 'b': b'x'}", "m") == {"a": [1, 2.5e-3], "b": b"x"}
     assert looks_like_mrcal(OPENCV8.read_text()) and not looks_like_mrcal("{\"lens\": 1}")
