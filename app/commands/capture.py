@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     recorder = _recorder(session)
     progress = None if args.no_progress else ProgressBar()
     engines: list[Any] = []
-    restore = _install_stop_signals(engines)
+    restore = _install_stop_signals(engines, stage)
     try:
         summary = run_plan(plan, camera, stage, session, target=plan.target, recorder=recorder,
                            progress=progress, home=args.home, on_engine=engines.append)
@@ -196,11 +196,13 @@ def _recorder(session: Any) -> Any:
 STOP_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
 
 
-def _install_stop_signals(engines: list[Any]):
+def _install_stop_signals(engines: list[Any], stage: Any = None):
     """First stop signal (any of STOP_SIGNALS): emergency stop of the running engine (stage
-    stopped at once, the run aborted, every captured pose kept); a second, or one before the
-    engine runs: KeyboardInterrupt. A signal the parent set to be ignored (``nohup`` and SIGHUP)
-    stays ignored. Returns a function that restores the previous handlers."""
+    stopped at once, the run aborted, every captured pose kept); a second: KeyboardInterrupt.
+    One that comes before the engine runs (opening, homing) stops ``stage`` and raises
+    KeyboardInterrupt. A signal the parent set to be ignored (``nohup`` and SIGHUP) stays
+    ignored. Returns a function that restores the previous handlers."""
+    import logging
     import signal
     import threading
 
@@ -212,6 +214,12 @@ def _install_stop_signals(engines: list[Any]):
         if engines and not engines[-1].abort_requested:
             engines[-1].emergency_stop(f"stopped by {signal.Signals(signum).name}")
             return
+        if not engines and stage is not None:  # homing or opening: no engine to stop it yet
+            try:
+                stage.stop()
+            except Exception as e:
+                logging.getLogger(__name__).error("the stage did not accept the stop command (%s: %s); it "
+                                                  "may still be moving", type(e).__name__, e)
         raise KeyboardInterrupt
 
     for name in STOP_SIGNALS:

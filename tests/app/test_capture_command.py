@@ -203,3 +203,23 @@ def test_capture_refuses_a_pose_beyond_the_controllers_limits_before_the_first_m
         assert "$H" not in emu.lines and Session.open(out).records() == []
     finally:
         srv.stop()
+
+
+def test_a_stop_signal_before_the_engine_runs_stops_the_stage():
+    import os
+    import signal
+    import time
+
+    from capture_fakes import FakeStage
+
+    stage = FakeStage({"A": ("deg", -10, 10)})
+    engines: list = []
+    restore = capture._install_stop_signals(engines, stage)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGTERM)  # e.g. while the stage homes
+            time.sleep(1.0)  # the handler runs at once and interrupts this
+        assert stage.stops == 1
+    finally:
+        restore()
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
