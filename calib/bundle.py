@@ -4,8 +4,19 @@ One rigid rig of cameras ``cam0 … camN`` (``rig`` is the first camera's frame)
 3-D target in views ``v``. The unknowns are each camera's model parameters (those left free),
 the camera-to-rig transforms (the first camera's is the identity) and one board pose
 ``T_rig_board`` per view. Residuals are ``project(T_cam_rig T_rig_board p_board) − q`` in pixels.
-The Jacobian is analytic and sparse (model Jacobians chained with the pose Jacobians of
-``calib/geometry.py``); the step control is :func:`rigcal.calib.lsq.solve_least_squares`.
+The Jacobian is analytic (model Jacobians chained with the pose Jacobians of
+``calib/geometry.py``), computed for all views of a camera at once.
+
+Two solvers reach the same optimum by the same Levenberg–Marquardt step control:
+
+- ``solver="schur"`` (default): the corners of each camera are stacked view by view into a
+  padded (views, corners) box, and the normal equations are formed in blocks — intrinsics and
+  rig transforms dense, board poses as 6×6 blocks — and the poses eliminated by a batched
+  Schur complement (:func:`rigcal.calib.schur.solve_least_squares_schur`). The covariance of
+  the intrinsics and rig transforms is the inverse of the reduced system at the optimum.
+- ``solver="sparse"``: the previous path, one scipy.sparse Jacobian of every corner and a
+  general sparse LU of the normal equations (:func:`rigcal.calib.lsq.solve_least_squares`);
+  kept to check the structured one against it.
 
 Outlier rejection (``outliers="reject"``) re-solves after removing every corner whose residual
 norm exceeds ``k`` robust standard deviations, until the set of outliers no longer changes.
@@ -18,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.spatial.transform import Rotation
 
 from .errors import DegenerateInputError, InputError
 from .geometry import (
@@ -31,6 +43,7 @@ from .geometry import (
 )
 from .lsq import LeastSquaresResult, solve_least_squares
 from .models.base import CameraModel
+from .schur import Linearization, ResidualFamily, SchurLayout, solve_least_squares_schur
 from .trace import NULL_TRACE, Trace
 
 __all__ = [
@@ -154,6 +167,142 @@ class _Layout:
         self.size = col
 
 
+def _cross_rows(v: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """v × a_k for each row k of a: v (N, 3), a (N, 2, 3) -> (N, 2, 3); equals −a_k [v]×, so that
+    ``a (−[v]× J_l) = (v × a) J_l``."""
+    out = np.empty_like(a)
+    v0, v1, v2 = (v[:, None, i] for i in range(3))
+    a0, a1, a2 = a[:, :, 0], a[:, :, 1], a[:, :, 2]
+    out[:, :, 0] = v1 * a2 - v2 * a1
+    out[:, :, 1] = v2 * a0 - v0 * a2
+    out[:, :, 2] = v0 * a1 - v1 * a0
+    return out
+
+
+class _Boxes:
+    """The corners of each camera stacked observation by observation into a padded box.
+
+    Camera c's O_c observations of up to L_c corners give board points ``p`` (O_c, L_c, 3),
+    pixels ``q`` (O_c, L_c, 2) and ``valid`` (O_c, L_c); padding repeats an observation's first
+    corner (so that it projects like a real one) and is never active. With every view's pose
+    ``T_rig_board = (R_v, t_v)`` and the camera's ``T_cam_rig = (R_c, t_c)``:
+
+        p_rig = R_v p + t_v,   p_cam = R_c p_rig + t_c,   r = project(p_cam) − q,
+
+        ∂r/∂(rv_v, t_v) = Jp R_c [−[R_v p]× J_l(rv_v), I],   ∂r/∂(rv_c, t_c) = Jp [−[R_c p_rig]× J_l(rv_c), I],
+
+    with Jp = ∂project/∂p_cam (2, 3) and J_l the left Jacobian of SO(3); the row products
+    ``−a [v]×`` are evaluated as cross products ``v × a``.
+    """
+
+    def __init__(self, observations: list[BoardObservation], cams: list[str], view_pos: dict[int, int],
+                 layout: _Layout, pz: dict[str, IntrinsicsParameterization],
+                 T_cam_rig0: dict[str, np.ndarray]) -> None:
+        self.cams, self.layout, self.T_cam_rig0, self.ref = cams, layout, T_cam_rig0, cams[0]
+        self.sizes = [o.ids.size for o in observations]
+        self.v0 = min((s.start for s in layout.view.values()), default=layout.size)
+        self.index: list[list[int]] = []
+        self.views: list[np.ndarray] = []
+        self.p: list[np.ndarray] = []
+        self.q: list[np.ndarray] = []
+        self.valid: list[np.ndarray] = []
+        for c in cams:
+            idx = [i for i, o in enumerate(observations) if o.camera == c]
+            O, L = len(idx), max((self.sizes[i] for i in idx), default=0)
+            p, q, valid = np.zeros((O, L, 3)), np.zeros((O, L, 2)), np.zeros((O, L), dtype=bool)
+            for k, i in enumerate(idx):
+                o, n = observations[i], self.sizes[i]
+                p[k, :n], q[k, :n], valid[k, :n] = o.p_board, o.q, True
+                if 0 < n < L:
+                    p[k, n:], q[k, n:] = o.p_board[0], o.q[0]
+            self.index.append(idx)
+            self.views.append(np.array([view_pos[observations[i].view] for i in idx], dtype=int))
+            self.p.append(p)
+            self.q.append(q)
+            self.valid.append(valid)
+        # the free-intrinsics map of each camera, skipped when it is the identity
+        self.A = {c: (None if pz[c].A.shape[0] == pz[c].A.shape[1] and np.array_equal(pz[c].A, np.eye(pz[c].A.shape[0]))
+                      else pz[c].A) for c in cams}
+
+    def families(self, masks: list[np.ndarray]) -> list[ResidualFamily]:
+        """One family per camera: its global columns (free intrinsics, then its rig transform)."""
+        layout = self.layout
+        out = []
+        for ci, c in enumerate(self.cams):
+            active = self.valid[ci].copy()
+            for k, i in enumerate(self.index[ci]):
+                active[k, : self.sizes[i]] &= masks[i]
+            cols = np.arange(layout.intr[c].start, layout.intr[c].stop)
+            if c in layout.rig:
+                cols = np.r_[cols, np.arange(layout.rig[c].start, layout.rig[c].stop)]
+            out.append(ResidualFamily(cols=cols, blocks=self.views[ci], active=active))
+        return out
+
+    def _points(self, x: np.ndarray, ci: int):
+        """p_rig's rotated part R_v p (O, L, 3), p_cam (O, L, 3), R_c (or None), R_c p_rig, poses (O, 6)."""
+        c = self.cams[ci]
+        pose = x[self.v0:].reshape(-1, 6)[self.views[ci]]
+        Rv = rotations_from_rvecs(pose[:, :3])
+        Rp = np.matmul(self.p[ci], Rv.transpose(0, 2, 1))
+        p_rig = Rp + pose[:, None, 3:]
+        if c == self.ref:
+            return Rp, p_rig, None, None, pose
+        if c not in self.layout.rig:
+            Tcr = self.T_cam_rig0[c]
+            Rcp = p_rig @ Tcr[:3, :3].T
+            return Rp, Rcp + Tcr[:3, 3], Tcr[:3, :3], Rcp, pose
+        rs = x[self.layout.rig[c]]
+        Rc = rotations_from_rvecs(rs[:3])[0]
+        Rcp = p_rig @ Rc.T
+        return Rp, Rcp + rs[3:], Rc, Rcp, pose
+
+    def residuals(self, x: np.ndarray, models: dict[str, CameraModel]) -> list[np.ndarray]:
+        """Residuals r (O_c, L_c, 2) px of every camera's box."""
+        out = []
+        for ci, c in enumerate(self.cams):
+            O, L = self.valid[ci].shape
+            _, p_cam, _, _, _ = self._points(x, ci)
+            out.append(models[c].project(p_cam.reshape(-1, 3)).reshape(O, L, 2) - self.q[ci])
+        return out
+
+    def linearize(self, x: np.ndarray, models: dict[str, CameraModel]) -> list[Linearization]:
+        """Residuals and Jacobians of every camera's box (see the class text for the chain rule)."""
+        layout = self.layout
+        out = []
+        for ci, c in enumerate(self.cams):
+            O, L = self.valid[ci].shape
+            Rp, p_cam, Rc, Rcp, pose = self._points(x, ci)
+            q, Jp, Jk = models[c].project_jacobians(p_cam.reshape(-1, 3))
+            r = q.reshape(O, L, 2) - self.q[ci]
+            JpM = Jp if Rc is None else Jp @ Rc  # d q / d p_rig (O L, 2, 3)
+            A = self.A[c]
+            F = Jk.shape[2] if A is None else A.shape[1]
+            Gf = F + (6 if c in layout.rig else 0)
+            J = np.empty((O * L, 2, Gf + 6))  # [free intrinsics, rig rv, rig t, view rv, view t]
+            if A is None:
+                J[:, :, :F] = Jk
+            else:
+                np.matmul(Jk, A, out=J[:, :, :F])
+            if c in layout.rig:
+                rs = x[layout.rig[c]]
+                Cr = _cross_rows(Rcp.reshape(-1, 3), Jp)
+                np.matmul(Cr, left_jacobians_so3(rs[:3])[0], out=J[:, :, F:F + 3])
+                J[:, :, F + 3:Gf] = Jp
+            C = _cross_rows(Rp.reshape(-1, 3), JpM).reshape(O, 2 * L, 3)
+            J[:, :, Gf:Gf + 3] = np.matmul(C, left_jacobians_so3(pose[:, :3])).reshape(O * L, 2, 3)
+            J[:, :, Gf + 3:] = JpM
+            out.append(Linearization(r=r, J=J.reshape(O, L, 2, Gf + 6)))
+        return out
+
+    def flat(self, rs: list[np.ndarray]) -> np.ndarray:
+        """The boxes' residuals back in observation order, padding dropped: (2N,)."""
+        parts: list[np.ndarray] = [np.zeros((0, 2))] * len(self.sizes)
+        for ci in range(len(self.cams)):
+            for k, i in enumerate(self.index[ci]):
+                parts[i] = rs[ci][k, : self.sizes[i]]
+        return np.concatenate(parts).reshape(-1) if parts else np.zeros(0)
+
+
 def bundle_adjust(
     models: dict[str, CameraModel],
     T_rig_cam: dict[str, np.ndarray],
@@ -168,6 +317,7 @@ def bundle_adjust(
     loss: str = "linear",
     loss_scale_px: float = 1.0,
     max_iterations: int = 200,
+    solver: str = "schur",
     trace: Trace = NULL_TRACE,
 ) -> BundleResult:
     """Refine models, camera-to-rig transforms and board poses jointly.
@@ -175,10 +325,14 @@ def bundle_adjust(
     ``models`` / ``T_rig_cam`` (4, 4) per camera name, the first camera being the rig frame;
     ``T_rig_board`` (4, 4) per view; ``free[cam]`` the parameters that move (default all);
     ``ties[cam]`` parameters tied to others (see :class:`IntrinsicsParameterization`);
-    ``outliers``: ``keep`` (plain least squares, as OpenCV) or ``reject``.
+    ``outliers``: ``keep`` (plain least squares, as OpenCV) or ``reject``; ``solver``:
+    ``schur`` (poses eliminated block by block) or ``sparse`` (the general sparse solver, slower,
+    same optimum; see the module text).
     """
     if outliers not in ("keep", "reject"):
         raise InputError(f"outliers must be 'keep' or 'reject', got {outliers!r}")
+    if solver not in ("schur", "sparse"):
+        raise InputError(f"solver must be 'schur' or 'sparse', got {solver!r}")
     cams = list(models)
     if not cams:
         raise InputError("bundle_adjust needs at least one camera")
@@ -198,15 +352,18 @@ def bundle_adjust(
     ref = cams[0]
     T_cam_rig0 = {c: invert_T(T_rig_cam[c]) for c in cams}
 
+    view_pos = {v: i for i, v in enumerate(views)}
+    view_cols = np.array([layout.view[v].start for v in views], dtype=int)
     x0 = np.zeros(layout.size)
     for c in cams:
         x0[layout.intr[c]] = pz[c].z0()
     for c, s in layout.rig.items():
         rv, tv = rvec_tvec_from_T(T_cam_rig0[c])
         x0[s] = np.r_[rv, tv]
-    for v in views:
-        rv, tv = rvec_tvec_from_T(T_rig_board[v])
-        x0[layout.view[v]] = np.r_[rv, tv]
+    if views:  # every pose at once: (rvec, tvec) of T_rig_board, rvec's angle in [0, π]
+        T0 = np.array([np.asarray(T_rig_board[v], dtype=float) for v in views])
+        rv0 = Rotation.from_matrix(T0[:, :3, :3]).as_rotvec().reshape(-1, 3)
+        x0[view_cols[:, None] + np.arange(6)] = np.concatenate([rv0, T0[:, :3, 3]], axis=1)
 
     masks = [np.ones(o.ids.shape[0], dtype=bool) for o in observations]
 
@@ -217,9 +374,7 @@ def bundle_adjust(
     P_all = np.concatenate([o.p_board for o in observations]) if observations else np.zeros((0, 3))
     q_all = np.concatenate([o.q for o in observations]) if observations else np.zeros((0, 2))
     cam_of_pt = np.concatenate([np.full(o.ids.size, cams.index(o.camera)) for o in observations])
-    view_pos = {v: i for i, v in enumerate(views)}
     view_of_pt = np.concatenate([np.full(o.ids.size, view_pos[o.view]) for o in observations])
-    view_cols = np.array([layout.view[v].start for v in views])
     eye3 = np.eye(3)
 
     def build(x: np.ndarray, active: list[np.ndarray]):
@@ -275,13 +430,17 @@ def bundle_adjust(
         )
         return res.ravel(), J
 
+    obs_cam = np.array([cams.index(o.camera) for o in observations], dtype=int)
+    obs_view = np.array([view_pos[o.view] for o in observations], dtype=int)
+
     def check_views(active: list[np.ndarray]) -> None:
-        for c in cams:
-            n = sum(int(m.sum()) for o, m in zip(observations, active) if o.camera == c)
+        kept = np.array([int(m.sum()) for m in active], dtype=float)
+        per_cam = np.bincount(obs_cam, kept, minlength=len(cams))
+        per_view = np.bincount(obs_view, kept, minlength=len(views))
+        for c, n in zip(cams, per_cam.astype(int)):
             if n < 4:
                 raise DegenerateInputError(f"camera {c} has {n} usable corners; it needs views of the board")
-        for v in views:
-            n = sum(int(m.sum()) for o, m in zip(observations, active) if o.view == v)
+        for v, n in zip(views, per_view.astype(int)):
             if n < 4:
                 raise DegenerateInputError(
                     f"view {v} keeps {n} corners after outlier rejection; drop the view or recapture it"
@@ -293,20 +452,38 @@ def bundle_adjust(
     rounds = 0
     outlier_list: list[tuple[str, int, int, float]] = []
     trace.stage("bundle/start", cameras=cams, views=len(views), points=sum(o.ids.size for o in observations))
+    boxes = _Boxes(observations, cams, view_pos, layout, pz, T_cam_rig0) if solver == "schur" else None
+
+    def residuals_all(x: np.ndarray) -> np.ndarray:
+        """Residuals (2N,) of every corner, outliers included, in observation order."""
+        if boxes is None:
+            return build(x, [np.ones_like(m) for m in masks])[0]
+        return boxes.flat(boxes.residuals(x, unpack_models(x)))
+
     while True:
         rounds += 1
         check_views(masks)
-        result = solve_least_squares(
-            lambda xx: build(xx, masks), x, loss=loss, f_scale=loss_scale_px,
-            max_iterations=max_iterations, covariance=cov_idx, trace=trace,
-            trace_name=f"bundle/round{rounds}",
-        )
+        if boxes is None:
+            result = solve_least_squares(
+                lambda xx: build(xx, masks), x, loss=loss, f_scale=loss_scale_px,
+                max_iterations=max_iterations, covariance=cov_idx, trace=trace,
+                trace_name=f"bundle/round{rounds}",
+            )
+        else:
+            fams = boxes.families(masks)
+            G = layout.view[views[0]].start if views else layout.size
+            result = solve_least_squares_schur(
+                lambda xx: boxes.residuals(xx, unpack_models(xx)),
+                lambda xx: boxes.linearize(xx, unpack_models(xx)),
+                x, SchurLayout(G, len(views), 6, fams), loss=loss, f_scale=loss_scale_px,
+                max_iterations=max_iterations, covariance=True, trace=trace,
+                trace_name=f"bundle/round{rounds}",
+            )
         x = result.x
         if outliers == "keep" or rounds >= 20:
             break
         # robust scale: per-coordinate sigma from the current inliers
-        all_mask = [np.ones_like(m) for m in masks]
-        r_all, _ = build(x, all_mask)
+        r_all = residuals_all(x)
         norms = np.linalg.norm(r_all.reshape(-1, 2), axis=1)
         inl = np.concatenate(masks)
         sigma1 = np.sqrt(np.mean(norms[inl] ** 2) / 2.0)
@@ -327,11 +504,17 @@ def bundle_adjust(
             T_rig_cam_out[c] = invert_T(T_from_rvec_tvec(x[s][:3], x[s][3:]))
         else:
             T_rig_cam_out[c] = np.asarray(T_rig_cam[c], dtype=float).copy()
-    T_rig_board_out = {v: T_from_rvec_tvec(x[layout.view[v]][:3], x[layout.view[v]][3:]) for v in views}
+    pose_out = x[view_cols[:, None] + np.arange(6)] if views else np.zeros((0, 6))
+    R_out = rotations_from_rvecs(pose_out[:, :3])
+    T_rig_board_out = {}
+    for i, v in enumerate(views):
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R_out[i], pose_out[i, 3:]
+        T_rig_board_out[v] = T
 
     residuals, rms, view_rms, view_points = [], {}, {}, {}
     sq = {c: [0.0, 0] for c in cams}
-    all_r, _ = build(x, [np.ones_like(m) for m in masks])
+    all_r = residuals_all(x)
     start = 0
     for o, m in zip(observations, masks):
         n = o.ids.shape[0]

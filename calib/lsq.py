@@ -29,14 +29,15 @@ LOSSES = ("linear", "huber", "cauchy")
 
 @dataclass
 class LeastSquaresResult:
-    """The optimum: ``x`` (K,), ``residuals`` (M,) and ``jacobian`` (M, K) there, ``cost`` = ½Σr²
+    """The optimum: ``x`` (K,), ``residuals`` (M,) and ``jacobian`` (M, K) there (None from the
+    structured solver of ``calib/schur.py``, which never assembles it), ``cost`` = ½Σr²
     (unweighted), ``covariance`` (K, K) of the free parameters (None when not asked for),
     ``sigma`` (K,) its square-rooted diagonal, and how the iteration went."""
 
     x: np.ndarray
     cost: float
     residuals: np.ndarray
-    jacobian: sp.csr_matrix
+    jacobian: sp.csr_matrix | None
     sigma: np.ndarray
     covariance: np.ndarray | None
     iterations: int
@@ -46,16 +47,32 @@ class LeastSquaresResult:
     residual_variance: float = float("nan")
 
 
+def loss_weights(e: np.ndarray, loss: str) -> np.ndarray:
+    """IRLS weights ρ'(e²) (N,) of groups whose residual norms, divided by the loss scale, are e (N,):
+    1 (linear), min(1, 1/e) (huber), 1/(1 + e²) (cauchy)."""
+    if loss == "linear":
+        return np.ones_like(e)
+    if loss == "huber":
+        return np.where(e <= 1.0, 1.0, 1.0 / np.maximum(e, 1e-300))
+    return 1.0 / (1.0 + e * e)  # cauchy
+
+
+def loss_cost(sq: np.ndarray, loss: str, f_scale: float) -> float:
+    """½ f² Σ ρ(sq / f²) over groups of squared residual norms ``sq`` (N,) px²: ρ(s) = s (linear),
+    s for s ≤ 1 else 2√s − 1 (huber), log(1 + s) (cauchy)."""
+    if loss == "linear":
+        return 0.5 * float(sq.sum())
+    e2 = sq / f_scale**2
+    rho = np.where(e2 <= 1, e2, 2 * np.sqrt(e2) - 1) if loss == "huber" else np.log1p(e2)
+    return 0.5 * f_scale**2 * float(rho.sum())
+
+
 def _robust_weights(r: np.ndarray, loss: str, f_scale: float, group: int) -> np.ndarray:
     """IRLS weights (M,) for the loss on residual groups of ``group`` rows (a corner's u, v)."""
     if loss == "linear":
         return np.ones_like(r)
     e = np.sqrt(np.add.reduceat(r * r, np.arange(0, r.size, group))) / f_scale
-    if loss == "huber":
-        w = np.where(e <= 1.0, 1.0, 1.0 / np.maximum(e, 1e-300))
-    else:  # cauchy
-        w = 1.0 / (1.0 + e * e)
-    return np.repeat(np.sqrt(w), group)
+    return np.repeat(np.sqrt(loss_weights(e, loss)), group)
 
 
 def block_jacobian(blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]], shape: tuple[int, int]) -> sp.csr_matrix:
@@ -123,9 +140,7 @@ def solve_least_squares(
     def weighted_cost(r: np.ndarray) -> float:
         if loss == "linear":
             return 0.5 * float(r @ r)
-        e2 = np.add.reduceat(r * r, np.arange(0, r.size, residual_group)) / f_scale**2
-        rho = np.where(e2 <= 1, e2, 2 * np.sqrt(e2) - 1) if loss == "huber" else np.log1p(e2)
-        return 0.5 * f_scale**2 * float(rho.sum())
+        return loss_cost(np.add.reduceat(r * r, np.arange(0, r.size, residual_group)), loss, f_scale)
 
     cost = weighted_cost(r)
     history = [0.5 * float(r @ r)]
