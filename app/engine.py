@@ -58,7 +58,6 @@ from .stage_reference import (
     REFERENCE_KEY,
     TARGET_KEY,
     changes,
-    machine_target,
     read_reference,
     refusal,
     rehomed_note,
@@ -455,7 +454,7 @@ class HardwareExecutor:
         if self.reference is not None:
             # before the move, so that a capture killed during it leaves where the stage was going
             self.session.update_meta(**{REFERENCE_KEY: self.reference.to_dict(),
-                                        TARGET_KEY: machine_target(self.reference, targets)})
+                                        TARGET_KEY: dict(targets)})
         self.stage.move_to(**targets)
         self.reported = {k: float(v) for k, v in self.stage.position().items()}
         if self.reference is not None:

@@ -440,8 +440,9 @@ class Session:
 
     # ---- reading -------------------------------------------------------------------------
     def records(self) -> list[PoseRecord]:
-        """All complete pose records in file order. A torn last line is ignored; a bad line elsewhere
-        raises :class:`SessionError` naming the line."""
+        """All complete pose records, one per pose index (the last line written for it), in file
+        order. A torn last line is ignored; a bad line elsewhere raises :class:`SessionError` naming
+        the line."""
         f = self.path / POSES_FILE
         if not f.exists():
             return []
@@ -462,7 +463,12 @@ class Session:
             except FileFormatError as e:
                 raise SessionError(f"{f} line {no}: not a pose record ({str(e).lstrip(': ')})") from None
         del torn  # a line without its newline was being written when the process died: not a pose
-        return out
+        # a pose captured again on resume (its frames were missing or damaged) appends a new line:
+        # the last line of an index is the pose, in the order the poses were first captured
+        latest: dict[int, PoseRecord] = {}
+        for r in out:
+            latest[r.index] = r
+        return list(latest.values())
 
     def completed_indices(self) -> set[int]:
         """Step indices with a record whose frames are all whole (see :meth:`frame_problem`): a

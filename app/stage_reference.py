@@ -8,8 +8,10 @@ different zero, and the soft limits shift physically with it. The session theref
 - ``stage_reference``: the stage's :class:`~rigcal.drivers.protocols.StageReference` as last read
   (when the run started, before every move, when it ended);
 - ``stage_target``: axis -> machine position (axis unit) the move in flight was going to, or
-  absent between moves. A capture killed during a move leaves a controller that finishes the move
-  on its own (GRBL, Zaber), so a resume accepts the stage there too.
+  absent between moves (``Stage.move_to`` targets are machine positions in every driver: GRBL
+  moves with ``G53``, so a work offset never shifts them). A capture killed during a move leaves
+  a controller that finishes the move on its own (GRBL, Zaber), so a resume accepts the stage
+  there too.
 
 A resume reads ``stage.reference()`` and refuses (:class:`StageReferenceError`) when it differs
 from both; ``rigcal capture --resume SESSION --home`` re-references the stage instead and records
@@ -69,13 +71,6 @@ def changes(before: StageReference, now: StageReference, target: dict[str, float
         if not there.differences(now, TOLERANCE):
             return []
     return found
-
-
-def machine_target(ref: StageReference | None, targets: dict[str, float]) -> dict[str, float]:
-    """Machine position (axis unit) of commanded ``targets`` in work coordinates:
-    machine = work + work offset."""
-    offset = ref.work_offset if ref is not None else {}
-    return {k: float(v) + float(offset.get(k, 0.0)) for k, v in targets.items()}
 
 
 def refusal(session_path: Any, device: str, found: list[str]) -> StageReferenceError:

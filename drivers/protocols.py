@@ -113,7 +113,7 @@ class StageReference:
         try:
             mp = {str(k): float(v) for k, v in dict(d.get("machine_position") or {}).items()}
             wo = {str(k): float(v) for k, v in dict(d.get("work_offset") or {}).items()}
-        except (TypeError, ValueError) as e:
+        except (TypeError, ValueError, OverflowError) as e:  # OverflowError: an integer beyond a float
             raise ValueError(f"a stage reference has a non-numeric position or offset ({e})") from None
         return cls(str(d.get("controller", "")), bool(d.get("homed", False)), mp, wo)
 

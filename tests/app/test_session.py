@@ -242,3 +242,16 @@ def test_session_yaml_that_is_hostile_or_of_wrong_types_is_refused_in_one_line(t
             Session.open(s.path)
         assert str(e.value).startswith(expected), (content, str(e.value))
         assert "\n" not in str(e.value)
+
+
+def test_a_pose_captured_again_is_read_once_from_its_last_line_in_first_capture_order(tmp_path):
+    rng = np.random.default_rng(4)
+    s = Session.create(tmp_path / "s", meta={})
+    for i in range(3):
+        s.append_record(_record(s, i, rng)[0])
+    again, _ = _record(s, 1, rng)  # a resume captured pose 1 again (its frame was damaged)
+    again.reported = {"A": 10.5}
+    s.append_record(again)
+    recs = Session.open(tmp_path / "s").records()
+    assert [r.index for r in recs] == [0, 1, 2]
+    assert recs[1].reported == {"A": 10.5}

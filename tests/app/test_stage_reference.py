@@ -7,7 +7,7 @@ import math
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rigcal.app.stage_reference import StageReferenceError, changes, machine_target, stored
+from rigcal.app.stage_reference import StageReferenceError, changes, stored
 from rigcal.drivers.protocols import StageReference
 
 REF = StageReference("Grbl 1.1h", False, {"A": 60.0}, {"A": 0.0})
@@ -60,7 +60,10 @@ def test_a_nan_position_is_a_difference_not_a_match():
     assert changes(REF, now) == ["machine position of A was 60, is now nan"]
 
 
-def test_machine_target_adds_the_work_offset():
-    ref = StageReference("Grbl 1.1h", False, {"A": 60.0}, {"A": 300.0})
-    assert machine_target(ref, {"A": 30.0}) == {"A": 330.0}
-    assert machine_target(None, {"A": 30.0}) == {"A": 30.0}
+def test_the_move_in_flight_is_compared_in_machine_coordinates_whatever_the_work_offset():
+    # move targets are machine positions (GRBL moves with G53): a stage that finished the move to
+    # machine 30 under a work offset of 300 is where the session left it, one at 330 is not
+    before = StageReference("Grbl 1.1h", False, {"A": 60.0}, {"A": 300.0})
+    assert changes(before, StageReference("Grbl 1.1h", False, {"A": 30.0}, {"A": 300.0}), {"A": 30.0}) == []
+    assert changes(before, StageReference("Grbl 1.1h", False, {"A": 330.0}, {"A": 300.0}), {"A": 30.0}) == [
+        "machine position of A was 60, is now 330"]
