@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from rigcal.calib.errors import FileFormatError
-from rigcal.calib.io.images import MAX_PIXELS, ImageReadError, header_of
+from rigcal.calib.io.images import MAX_PIXELS, ImageReadError, decode_image_bytes
 
 from .errors import CameraError, DeviceSpecError
 from .protocols import CameraInfo, Frame, FrameSet, StreamInfo
@@ -109,8 +109,9 @@ def decode_raw_image(msg: Any, name: str, *, max_pixels: int = MAX_PIXELS) -> np
 def decode_compressed_image(msg: Any, name: str, *, max_pixels: int = MAX_PIXELS) -> np.ndarray:
     """A ``sensor_msgs/CompressedImage`` (JPEG or PNG) as (H, W) or (H, W, 3) BGR.
 
-    Checked as the product's image reader checks a file: the header first (size within
-    ``max_pixels``), then completeness (PNG ``IEND``, JPEG end-of-image), then the decode. A
+    Checked as the product's image reader checks a file (``decode_image_bytes``): the header
+    first (size within ``max_pixels``), then completeness (PNG ``IEND``, JPEG end-of-image), then
+    the decode. A
     Bayer mosaic compressed losslessly (format ``bayer_rggb8; png compressed …``) is demosaiced.
     """
     import cv2
@@ -120,22 +121,9 @@ def decode_compressed_image(msg: Any, name: str, *, max_pixels: int = MAX_PIXELS
         raise BagError(f"{name}: compressedDepth images are not read; record the camera's image topic")
     data = bytes(np.asarray(msg.data, np.uint8).reshape(-1))
     try:
-        header = header_of(data, name)
+        img = decode_image_bytes(data, name, max_pixels=max_pixels)
     except ImageReadError as e:
-        raise BagError(f"{name}: a CompressedImage ({fmt!r}) that is not an image ({e})") from None
-    if header.width <= 0 or header.height <= 0 or header.pixels > max_pixels:
-        raise BagError(f"{name}: its {header.format.upper()} header gives {header.width}×{header.height} pixels, "
-                       f"outside 1..{max_pixels}")
-    tail = data.rstrip(b"\x00")
-    if (header.format == "png" and not tail.endswith(b"IEND\xaeB`\x82")) or (
-            header.format == "jpeg" and not tail.endswith(b"\xff\xd9")):
-        raise BagError(f"{name}: a truncated {header.format.upper()} image; record the topic again")
-    try:
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    except cv2.error:
-        img = None
-    if img is None or img.shape[:2] != (header.height, header.width):
-        raise BagError(f"{name}: a damaged {header.format.upper()} image")
+        raise BagError(f"a CompressedImage ({fmt!r}): {e}; record the topic again") from None
     original = fmt.split(";", 1)[0].strip().lower()
     if img.ndim == 2 and original.startswith("bayer_") and original in _RAW_ENCODINGS:
         img = cv2.cvtColor(img, getattr(cv2, _RAW_ENCODINGS[original][2]))

@@ -179,29 +179,37 @@ def check_image(path: str | os.PathLike[str], *, max_pixels: int = MAX_PIXELS) -
     return header
 
 
+def decode_image_bytes(data: bytes, name: str | os.PathLike[str] = "<image>", *,
+                       max_pixels: int = MAX_PIXELS) -> np.ndarray:
+    """Decode an encoded image held in memory (a file's bytes, a message's payload) as stored:
+    (H, W) or (H, W, 3|4) BGR(A), uint8 or uint16. The header is checked first (size within
+    ``max_pixels``), then completeness (PNG IEND, JPEG EOI), then the decode; ImageReadError names
+    ``name`` when any of them fails."""
+    import cv2
+
+    header = header_of(data, name)
+    _check_budget(header, name, max_pixels)
+    _check_whole(data, header, name)
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error as e:
+        raise ImageReadError(f"image {name} cannot be decoded ({' '.join(str(e).split())[-120:]})") from None
+    if img is None:
+        raise ImageReadError(f"image {name} cannot be decoded (a damaged {header.format.upper()} file)")
+    if img.shape[0] != header.height or img.shape[1] != header.width:
+        raise ImageReadError(f"image {name}: decoded as {img.shape[1]}×{img.shape[0]} where its header "
+                             f"gives {header.width}×{header.height}")
+    return img
+
+
 def read_image(path: str | os.PathLike[str], *, max_pixels: int = MAX_PIXELS) -> np.ndarray:
     """Decode the image file ``path`` as stored: (H, W) or (H, W, 3|4) BGR(A), uint8 or uint16.
 
     The header is checked first (see :func:`check_image`); ImageReadError names the file when the
     image is missing, truncated, not decodable, or over ``max_pixels``.
     """
-    import cv2
-
     p = Path(path)
-    data = _read_bytes(p)
-    header = header_of(data, p)
-    _check_budget(header, p, max_pixels)
-    _check_whole(data, header, p)
-    try:
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    except cv2.error as e:
-        raise ImageReadError(f"image {p} cannot be decoded ({' '.join(str(e).split())[-120:]})") from None
-    if img is None:
-        raise ImageReadError(f"image {p} cannot be decoded (a damaged {header.format.upper()} file)")
-    if img.shape[0] != header.height or img.shape[1] != header.width:
-        raise ImageReadError(f"image {p}: decoded as {img.shape[1]}×{img.shape[0]} where its header "
-                             f"gives {header.width}×{header.height}")
-    return img
+    return decode_image_bytes(_read_bytes(p), p, max_pixels=max_pixels)
 
 
 def read_image_or_none(path: str | os.PathLike[str], *, max_pixels: int = MAX_PIXELS) -> np.ndarray | None:
@@ -212,5 +220,5 @@ def read_image_or_none(path: str | os.PathLike[str], *, max_pixels: int = MAX_PI
         return None
 
 
-__all__ = ["MAX_PIXELS", "ImageHeader", "ImageReadError", "check_image", "header_of", "read_image",
-           "read_image_or_none"]
+__all__ = ["MAX_PIXELS", "ImageHeader", "ImageReadError", "check_image", "decode_image_bytes", "header_of",
+           "read_image", "read_image_or_none"]

@@ -209,11 +209,11 @@ def test_compressed_images_pass_the_product_image_budget():
     png = cv2.imencode(".png", np.zeros((8, 8), np.uint8))[1].tobytes()
     huge = bytearray(png)
     huge[16:24] = (100_000).to_bytes(4, "big") * 2
-    with pytest.raises(BagError, match=r"100000×100000 pixels, outside 1\.\.100000000"):
+    with pytest.raises(BagError, match=r"100000×100000 = 10000000000 pixels, more than the 100000000 allowed"):
         decode_compressed_image(_msg(format="png", data=np.frombuffer(bytes(huge), np.uint8)), "m")
     with pytest.raises(BagError, match="truncated PNG"):
         decode_compressed_image(_msg(format="png", data=np.frombuffer(png[:-20], np.uint8)), "m")
-    with pytest.raises(BagError, match="not an image"):
+    with pytest.raises(BagError, match="is not a PNG, JPEG"):
         decode_compressed_image(_msg(format="jpeg", data=np.frombuffer(b"hello world", np.uint8)), "m")
     with pytest.raises(BagError, match="compressedDepth"):
         decode_compressed_image(_msg(format="16UC1; compressedDepth", data=np.frombuffer(png, np.uint8)), "m")
