@@ -274,7 +274,9 @@ class _Boxes:
             Rp, p_cam, Rc, Rcp, pose = self._points(x, ci)
             q, Jp, Jk = models[c].project_jacobians(p_cam.reshape(-1, 3))
             r = q.reshape(O, L, 2) - self.q[ci]
-            JpM = Jp if Rc is None else Jp @ Rc  # d q / d p_rig (O L, 2, 3)
+            # d q / d p_rig (O L, 2, 3); products with one 3×3 matrix go observation by
+            # observation, (2L, 3) @ (3, 3), not as O L tiny (2, 3) @ (3, 3) products
+            JpM = Jp if Rc is None else (Jp.reshape(O, 2 * L, 3) @ Rc).reshape(O * L, 2, 3)
             A = self.A[c]
             F = Jk.shape[2] if A is None else A.shape[1]
             Gf = F + (6 if c in layout.rig else 0)
@@ -282,11 +284,11 @@ class _Boxes:
             if A is None:
                 J[:, :, :F] = Jk
             else:
-                np.matmul(Jk, A, out=J[:, :, :F])
+                J[:, :, :F] = (Jk.reshape(O, 2 * L, -1) @ A).reshape(O * L, 2, F)
             if c in layout.rig:
                 rs = x[layout.rig[c]]
-                Cr = _cross_rows(Rcp.reshape(-1, 3), Jp)
-                np.matmul(Cr, left_jacobians_so3(rs[:3])[0], out=J[:, :, F:F + 3])
+                Cr = _cross_rows(Rcp.reshape(-1, 3), Jp).reshape(O, 2 * L, 3)
+                J[:, :, F:F + 3] = (Cr @ left_jacobians_so3(rs[:3])[0]).reshape(O * L, 2, 3)
                 J[:, :, F + 3:Gf] = Jp
             C = _cross_rows(Rp.reshape(-1, 3), JpM).reshape(O, 2 * L, 3)
             J[:, :, Gf:Gf + 3] = np.matmul(C, left_jacobians_so3(pose[:, :3])).reshape(O * L, 2, 3)

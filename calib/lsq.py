@@ -1,10 +1,13 @@
 """Sparse nonlinear least squares (Levenberg–Marquardt on the normal equations).
 
-Every refinement in rigcal goes through :func:`solve_least_squares`: the board bundle
-adjustment (``calib/bundle.py``), Tsai's refinements (seed 000 §10.2, eq. 10.34), the nonlinear
-method of seed 000 §10.4 and the generic bundle adjustments of seed 002 §2.3. The caller gives
-residuals and an analytic Jacobian (dense or scipy.sparse); this module gives the step control,
-robust weighting, convergence test and the parameter covariance at the optimum.
+Every refinement in rigcal goes through :func:`solve_least_squares`: Tsai's refinements
+(seed 000 §10.2, eq. 10.34), the nonlinear method of seed 000 §10.4, the generic bundle
+adjustments of seed 002 §2.3, and the board bundle adjustment (``calib/bundle.py``) when asked
+for ``solver="sparse"``. The caller gives residuals and an analytic Jacobian (dense or
+scipy.sparse); this module gives the step control, robust weighting, convergence test and the
+parameter covariance at the optimum. The board bundle's default, ``calib/schur.py``, reproduces
+this step control on the arrow-shaped normal equations of intrinsics and board poses, with the
+losses of :func:`loss_weights` and :func:`loss_cost`.
 
 The covariance is the Gauss–Newton one, ``s² (JᵀJ)⁻¹`` with ``s² = Σ r² / (M − K)`` (the
 residual variance estimated from the fit), as OpenCV and Bouguet's toolbox report it.
