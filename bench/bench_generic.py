@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from rigcal.app.demo_generic import SETUPS, simulate
+from rigcal.app.demos.generic import SETUPS, simulate
 from rigcal.calib.generic.calibrate import calibrate_auto, calibrate_central, calibrate_noncentral, relax_to_noncentral
 from rigcal.calib.generic.matches import Lattice
 from rigcal.calib.generic.validation import turntable_circles
@@ -101,7 +101,7 @@ def selection(seeds: int = 10) -> list[dict[str, Any]]:
         # non-centrality in the noise (one seed in ten at 0.1 px)
         "spherical": (24, {"size_rad": (1.5, 2.2), "distance_m": (0.3, 0.6)}, 16.0), "multicam": (3, {}, 12.0),
     }
-    from rigcal.app.demo_generic import simulated_camera
+    from rigcal.app.demos.generic import simulated_camera
     from rigcal.drivers.sim.generic_scenes import rig_scene
 
     rows = []

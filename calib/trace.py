@@ -1,6 +1,6 @@
 """The trace protocol: how solvers make every stage visible without knowing who watches.
 
-``app/recording.py`` implements it on rerun, the GUI for progress; the default does nothing.
+``app/output/recording.py`` implements it on rerun, the GUI for progress; the default does nothing.
 Conventions for ``stage`` payloads (all optional, arrays as numpy):
 
 - ``camera``: camera name (``"cam0"``); ``view``: view index or name;

@@ -6,7 +6,7 @@
 # Qt). packaging/build.sh runs this; packaging/smoke_test.sh runs the result away from the source.
 #
 # Why each list below holds what it holds:
-# - HIDDEN: the command line imports its subcommand modules by name (app/commands COMMANDS), the
+# - HIDDEN: the command line imports its subcommand modules by name (app/cli/commands.py COMMANDS), the
 #   method and scenario tables name "module:function" strings, camera models register themselves
 #   when their module is imported, device specs map to factories by module name, and the GUI's
 #   device host unpickles state objects by module name. None of that is visible to the import

@@ -1,6 +1,6 @@
 """Entry point of the crash test: ``rigcal capture`` on the fast fake devices (``fake:`` specs).
 
-Usage: python run_capture.py --plan PLAN --out DIR   or   python run_capture.py --resume DIR
+Usage: python -m rigcal.testing.run_capture --plan PLAN --out DIR   or   python run_capture.py --resume DIR
 (any ``rigcal capture`` arguments). The recording is left out: this test is about the session.
 """
 
@@ -9,11 +9,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from rigcal.app.commands import capture
+from rigcal.app.cli import capture
 from rigcal.drivers import specs
 
-specs.CAMERA_KINDS["fake"] = "capture_fakes:open_noise_camera"
-specs.STAGE_KINDS["fake"] = "capture_fakes:open_fast_stage"
+specs.CAMERA_KINDS["fake"] = "rigcal.testing.capture_fakes:open_noise_camera"
+specs.STAGE_KINDS["fake"] = "rigcal.testing.capture_fakes:open_fast_stage"
 capture._recorder = lambda session: None
 
 parser = argparse.ArgumentParser()

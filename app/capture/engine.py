@@ -28,10 +28,10 @@ stage's ``stop()`` first, without taking any lock, then aborts (a stop the stage
 at error level: the stage may still be moving). Safety rules: every target of the steps still to
 run is checked against the stage's soft limits before the first move; a resume whose stage has
 another reference than the session stored (power cycle, new zero, another controller) is refused
-before anything moves, unless ``home`` re-references it (app/stage_reference.py); the reference is
+before anything moves, unless ``home`` re-references it (app/capture/stage_reference.py); the reference is
 stored before every move, with the move's target, and after the run; after a pause the current
 pose is commanded again (someone may have touched the stage); a pose's record is appended only
-after its frames are on disk (see app/session.py), and a pose listed with a frame missing,
+after its frames are on disk (see app/capture/session.py), and a pose listed with a frame missing,
 truncated or empty is captured again.
 """
 
@@ -47,14 +47,10 @@ from typing import Any
 
 import numpy as np
 
-from rigcal.calib.errors import InputError, RigcalError
-from rigcal.drivers.errors import CameraError, SoftLimitError
-from rigcal.drivers.protocols import Camera, FrameSet, Stage, StageReference, check_soft_limits
-
-from .gates import GateConfig, evaluate_shot
-from .plan import Plan, PlanStep
-from .session import PoseRecord, Session
-from .stage_reference import (
+from rigcal.app.capture.gates import GateConfig, evaluate_shot
+from rigcal.app.capture.plan import Plan, PlanStep
+from rigcal.app.capture.session import PoseRecord, Session
+from rigcal.app.capture.stage_reference import (
     REFERENCE_KEY,
     TARGET_KEY,
     changes,
@@ -62,6 +58,9 @@ from .stage_reference import (
     refusal,
     rehomed_note,
 )
+from rigcal.calib.errors import InputError, RigcalError
+from rigcal.drivers.errors import CameraError, SoftLimitError
+from rigcal.drivers.protocols import Camera, FrameSet, Stage, StageReference, check_soft_limits
 
 #: the last coverage report of a run, in the session's results/ (what a report or the GUI shows)
 COVERAGE_FILE = "coverage.yaml"
@@ -588,10 +587,10 @@ def run_plan(plan: Plan, camera: Camera, stage: Stage | None, session: Session, 
     ``target`` a Target, or what ``load_target`` reads (defaults to the plan's target); ``start``
     the first step index (default: the session's first missing pose, so this also resumes);
     ``open_devices`` opens the devices first and closes them at the end; ``coverage`` True for a
-    :class:`rigcal.app.coverage.Coverage` per camera, False for none, or an object with
+    :class:`rigcal.app.capture.coverage.Coverage` per camera, False for none, or an object with
     ``add_view`` and ``report``; ``on_engine`` receives the RunEngine before it starts (for pause,
     abort and emergency stop from another thread); ``home`` homes the stage after opening it and,
-    on a resume, accepts a stage whose reference changed (see app/stage_reference.py; without it
+    on a resume, accepts a stage whose reference changed (see app/capture/stage_reference.py; without it
     such a resume raises StageReferenceError before anything moves). Errors stop the stage and are
     raised with the summary as ``error.run_summary``. The session is locked for the run
     (SessionBusyError when another process captures into it).
@@ -694,7 +693,7 @@ def _reference_at_start(session: Session, stage: Stage, device: str, home: bool,
     """Compare the stage's reference with the one the session stored (a resume), home when asked,
     store the reference the run starts from; returns it (None: the stage cannot report one).
     StageReferenceError, before anything moves, when the origin changed and ``home`` is False."""
-    from .stage_reference import stored
+    from rigcal.app.capture.stage_reference import stored
 
     before, target = stored(session.meta)
     now = read_reference(stage)
@@ -751,7 +750,7 @@ def _make_coverage(coverage: Any, plan: Plan, stage: Stage | None, session: Sess
         return None
     if coverage is not True:
         return coverage
-    from .coverage import Coverage
+    from rigcal.app.capture.coverage import Coverage
 
     axes = dict(stage.axes) if stage is not None else {}
     cov = Coverage(axes=axes)

@@ -13,7 +13,7 @@ Format (DESIGN.md, extended)::
     repeats: 1                          # run the whole pose list this many times
     exposures: [0.004, 0.008]           # exposure bracket (camera exposure control, seconds)
     retries: 2                          # re-grabs of a shot that fails its gates
-    gates: {min_corners: 12, min_sharpness: 20, ...}   # see app/gates.py GateConfig
+    gates: {min_corners: 12, min_sharpness: 20, ...}   # see app/capture/gates.py GateConfig
     poses:
       - sweep: {A: [0, 350, 10]}        # start, stop (inclusive), step; several axes = a grid
       - {A: 45}                         # one pose
@@ -364,7 +364,7 @@ def _validate(data: Any, source: str, lines: dict[tuple, int]) -> Plan:
     gates = data.get("gates") or {}
     if not isinstance(gates, dict):
         raise c.fail(("gates",), "must be a mapping of gate settings (min_corners, min_sharpness, …)")
-    from .gates import GateConfig
+    from rigcal.app.capture.gates import GateConfig
 
     try:
         GateConfig.from_dict(gates)

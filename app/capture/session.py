@@ -6,7 +6,7 @@ Layout (DESIGN.md)::
       session.yaml     rig, target, plan, devices, software version, schema_version
       poses.jsonl      append-only, one JSON line per pose, written and fsynced after its frames
       frames/<camera>/<pose:06d>.png
-      recording.rrd    rerun recording (written by app/recording.py)
+      recording.rrd    rerun recording (written by app/output/recording.py)
       results/         calibration.yaml, exports, report
       truth.yaml       simulated sessions only
 

@@ -7,8 +7,8 @@ from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from rigcal.app.commands._points_args import add_point_arguments
-    from rigcal.app.methods import METHODS
+    from rigcal.app.cli.points_args import add_point_arguments
+    from rigcal.app.methods.registry import METHODS
 
     p.add_argument("input", metavar="INPUT", nargs="?",
                    help="a session folder, an image folder, an image glob, or a ROS bag (.bag, .db3, .mcap, a rosbag2 "
@@ -44,15 +44,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lattice-step", type=float,
                    help="generic methods: pixel lattice step of the calibrated rays (default: 1/40 of the width)")
     add_point_arguments(p)
-    from rigcal.app.methods_selfcal import add_selfcal_arguments
+    from rigcal.app.methods.selfcal import add_selfcal_arguments
 
     add_selfcal_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
-    from rigcal.app.calibrate_job import detect_views, find_images, human_summary, summary
     from rigcal.app.cli import emit
-    from rigcal.app.methods import POINT_FILE_METHODS, SELF_MATCHING_METHODS, MethodInput, run_method
+    from rigcal.app.methods.registry import POINT_FILE_METHODS, SELF_MATCHING_METHODS, MethodInput, run_method
+    from rigcal.app.services.inputs import detect_views, find_images, human_summary, summary
     from rigcal.calib.errors import InputError
     from rigcal.calib.io.atomic import check_output_file, output_error
     from rigcal.calib.io.calibration_yaml import write_calibration
@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
             raise InputError("give either INPUT (images or a session) or --points FILE, not both")
         if args.method not in POINT_FILE_METHODS:
             raise InputError(f"--points goes with --method {'|'.join(POINT_FILE_METHODS)}")
-        from rigcal.app.commands._points_args import run_points
+        from rigcal.app.cli.points_args import run_points
 
         return run_points(args)
     if not args.input:
@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     session = Path(args.input) if (Path(args.input) / "session.yaml").is_file() else None
     target_spec = args.target
     if target_spec is None and session is not None:
-        from rigcal.app.session import Session
+        from rigcal.app.capture.session import Session
 
         target_spec = Session.open(session).target_spec
     self_matching = args.method in SELF_MATCHING_METHODS
@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
         check_output_file(rec_path, "--recording")
     recording = None
     if rec_path:
-        from rigcal.app.recording import Recording
+        from rigcal.app.output.recording import Recording
 
         recording = Recording(rec_path)
     try:
@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
         if self_matching:  # the method matches the images itself
             detections, sizes = {}, {}
         elif bag is not None:
-            from rigcal.app.calibrate_job import detect_bag_views
+            from rigcal.app.services.inputs import detect_bag_views
 
             detections, sizes, bag_record = detect_bag_views(target, args.input, bag, trace=trace,
                                                              method=args.detector)
@@ -135,8 +135,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _bag_input(args: argparse.Namespace):
     """The bag options when INPUT is a bag (None otherwise); --topics/--max-skew/--select refused elsewhere."""
-    from rigcal.app.calibrate_job import BagInputOptions
-    from rigcal.app.frame_selection import parse_selection
+    from rigcal.app.capture.frame_selection import parse_selection
+    from rigcal.app.services.inputs import BagInputOptions
     from rigcal.calib.errors import InputError
     from rigcal.drivers.bag import DEFAULT_MAX_SKEW_S, is_bag
 

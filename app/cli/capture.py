@@ -30,9 +30,9 @@ def run(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
+    from rigcal.app.capture.plan import PlanError, load_plan
+    from rigcal.app.capture.session import Session
     from rigcal.app.cli import emit
-    from rigcal.app.plan import PlanError, load_plan
-    from rigcal.app.session import Session
 
     session: Session | None = None
     if args.resume:
@@ -77,8 +77,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         session.clean_temporaries()
 
-    from rigcal.app.engine import State, run_plan
-    from rigcal.app.progress import ProgressBar
+    from rigcal.app.capture.engine import State, run_plan
+    from rigcal.app.output.progress import ProgressBar
 
     recorder = _recorder(session)
     progress = None if args.no_progress else ProgressBar()
@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
     lines += [f"  note: {n}" for n in summary.notes]
     lines += [f"  step {r['index']} rejected: {'; '.join(r['failed'])}" for r in summary.rejected]
     if cov:
-        from rigcal.app.coverage import coverage_text
+        from rigcal.app.capture.coverage import coverage_text
 
         lines += ["  " + line for line in coverage_text(cov).splitlines()]
     if summary.error:
@@ -119,8 +119,8 @@ def _dry_run(args: argparse.Namespace, plan: Any, steps: list[Any], stage_spec: 
     then; nothing moves) and closed again. When it cannot be opened, the poses are checked against
     the plan's and the spec's limits only, the output says so, and the exit status is 1: a dry run
     must not pass for a check of a controller it never reached."""
-    from rigcal.app.engine import check_plan_limits, describe_limits
-    from rigcal.app.progress import format_duration
+    from rigcal.app.capture.engine import check_plan_limits, describe_limits
+    from rigcal.app.output.progress import format_duration
     from rigcal.calib.errors import RigcalError
 
     checked, reached, limits = "plan stage.axes (no stage moves)", True, {}
@@ -184,8 +184,8 @@ def _step_keys(plan: Any) -> list[tuple]:
 
 def _recorder(session: Any) -> Any:
     """The rerun recording of the session: its one ``recording.rrd``, continued on a resume
-    (app/session_recording.py)."""
-    from rigcal.app.session_recording import open_session_recording
+    (app/output/session_recording.py)."""
+    from rigcal.app.output.session_recording import open_session_recording
 
     return open_session_recording(session)
 

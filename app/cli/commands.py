@@ -6,14 +6,14 @@ heavy imports happen inside ``run``.
 
 #: subcommand -> (module, one-line help), in the order ``rigcal --help`` lists them
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("rigcal.app.commands.demo", "capture, calibrate and validate a simulated session"),
-    "calibrate": ("rigcal.app.commands.calibrate", "calibrate from a session or image folders"),
-    "capture": ("rigcal.app.commands.capture", "run a capture plan into a session, or resume one"),
-    "devices": ("rigcal.app.commands.devices", "list cameras (V4L2) and serial ports"),
-    "target": ("rigcal.app.commands.target", "write a printable calibration board (PDF, SVG, PNG) and its target YAML"),
-    "validate": ("rigcal.app.commands.validate",
+    "demo": ("rigcal.app.cli.demo", "capture, calibrate and validate a simulated session"),
+    "calibrate": ("rigcal.app.cli.calibrate", "calibrate from a session or image folders"),
+    "capture": ("rigcal.app.cli.capture", "run a capture plan into a session, or resume one"),
+    "devices": ("rigcal.app.cli.devices", "list cameras (V4L2) and serial ports"),
+    "target": ("rigcal.app.cli.target", "write a printable calibration board (PDF, SVG, PNG) and its target YAML"),
+    "validate": ("rigcal.app.cli.validate",
                  "validate a calibration against the stage motion (turntable circles, linear-stage straightness)"),
-    "report": ("rigcal.app.commands.report", "write a self-contained report.html of a session's calibration"),
-    "gui": ("rigcal.app.commands.gui", "open the desktop application"),
-    "export": ("rigcal.app.commands.export", "write a calibration in other systems' formats, or convert between them"),
+    "report": ("rigcal.app.cli.report", "write a self-contained report.html of a session's calibration"),
+    "gui": ("rigcal.app.cli.gui", "open the desktop application"),
+    "export": ("rigcal.app.cli.export", "write a calibration in other systems' formats, or convert between them"),
 }

@@ -19,7 +19,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from rigcal.app.cli import emit
-    from rigcal.app.scenarios import SCENARIOS, DemoRequest
+    from rigcal.app.demos.scenarios import SCENARIOS, DemoRequest
     from rigcal.calib.errors import InputError
 
     if args.list:

@@ -74,7 +74,7 @@ def run_points(args: argparse.Namespace) -> int:
     rec_path = getattr(args, "recording", None)
     recording = None
     if rec_path:
-        from rigcal.app.recording import Recording
+        from rigcal.app.output.recording import Recording
 
         recording = Recording(rec_path)
     try:

@@ -28,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from rigcal.app.cli import emit
-    from rigcal.app.report import build_inputs, write_report
+    from rigcal.app.output.report import build_inputs, write_report
     from rigcal.calib.errors import FileFormatError, InputError
     from rigcal.calib.io.atomic import check_output_file
 

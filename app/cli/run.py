@@ -15,8 +15,8 @@ from typing import Any
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
-    from .commands import COMMANDS
+    from rigcal.app import __version__
+    from rigcal.app.cli.commands import COMMANDS
 
     parser = argparse.ArgumentParser(
         prog="rigcal", description="Calibrate camera rigs on the bench."
@@ -52,13 +52,13 @@ def _json_default(o: Any) -> Any:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one command; every failure ends as one line on stderr and an exit status (see
-    :mod:`rigcal.app.failures`), and as ``{"ok": false, ...}`` on stdout under ``--json``."""
+    :mod:`rigcal.app.cli.failures`), and as ``{"ok": false, ...}`` on stdout under ``--json``."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if not args.command:
         parser.print_help()
         return 2
-    from rigcal.app.failures import describe, let_through
+    from rigcal.app.cli.failures import describe, let_through
 
     try:
         mod = importlib.import_module(args._module)

@@ -87,11 +87,10 @@ def session_validation(
 ) -> SessionValidation:
     """Validate ``calibration_path`` (default the session's results/calibration.yaml) on the
     session's stage motion. Raises InputError subclasses on bad input."""
+    from rigcal.app.capture.session import Session
     from rigcal.calib.errors import FileFormatError, InputError
     from rigcal.calib.io.calibration_yaml import read_calibration
     from rigcal.calib.validate import Tolerances, validate_linear_calibration, validate_turntable_calibration
-
-    from ..session import Session
 
     session = Session.open(Path(session_dir))
     cal_path = Path(calibration_path) if calibration_path else session.results_dir / "calibration.yaml"

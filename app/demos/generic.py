@@ -17,10 +17,9 @@ from typing import Any
 import numpy as np
 import yaml
 
+from rigcal.app.demos.scenarios import DemoRequest
 from rigcal.calib.errors import InputError
 from rigcal.calib.io.atomic import atomic_write_text
-
-from .scenarios import DemoRequest
 
 #: kind -> (grids, grids_around options, lattice step px, expected model)
 SETUPS: dict[str, tuple[int, dict[str, Any], float, str]] = {
@@ -106,13 +105,12 @@ def grid_pose_errors(scene: Any, matches: Any, cal: Any) -> dict[str, Any]:
 
 
 def run_generic_demo(req: DemoRequest, kind: str) -> dict[str, Any]:
+    from rigcal.app.methods.generic import GenericStages
+    from rigcal.app.output.recording import Recording
     from rigcal.calib.generic.calibrate import calibrate_auto
     from rigcal.calib.generic.clusters import cluster_rays
     from rigcal.calib.generic.result import camera_model, to_calibration, write_generic_model
     from rigcal.calib.io.calibration_yaml import write_calibration
-
-    from .methods_generic import GenericStages
-    from .recording import Recording
 
     out = Path(req.out)
     if out.exists() and any(out.iterdir()):

@@ -29,32 +29,32 @@ class Scenario:
 
 
 def _turntable_stereo(req: DemoRequest) -> dict[str, Any]:
-    from .demo_turntable import run_turntable_demo
+    from rigcal.app.demos.turntable import run_turntable_demo
 
     return run_turntable_demo(req)
 
 
 def _turntable_step_error(req: DemoRequest) -> dict[str, Any]:
-    from .demo_turntable import run_turntable_demo
+    from rigcal.app.demos.turntable import run_turntable_demo
 
     return run_turntable_demo(req, step_error_deg=0.1, scenario="turntable-step-error")
 
 
 def _selfcal_general(req: DemoRequest) -> dict[str, Any]:
-    from .demo_selfcal import run_selfcal_demo
+    from rigcal.app.demos.selfcal import run_selfcal_demo
 
     return run_selfcal_demo(req, "general")
 
 
 def _selfcal_planar(req: DemoRequest) -> dict[str, Any]:
-    from .demo_selfcal import run_selfcal_demo
+    from rigcal.app.demos.selfcal import run_selfcal_demo
 
     return run_selfcal_demo(req, "planar")
 
 
 def _generic(kind: str) -> Callable[[DemoRequest], dict[str, Any]]:
     def run(req: DemoRequest) -> dict[str, Any]:
-        from .demo_generic import run_generic_demo
+        from rigcal.app.demos.generic import run_generic_demo
 
         return run_generic_demo(req, kind)
 

@@ -21,12 +21,11 @@ from typing import Any
 import numpy as np
 import yaml
 
+from rigcal.app.demos.scenarios import DemoRequest
 from rigcal.calib.errors import InputError
 from rigcal.calib.geometry import rotation_angle
 from rigcal.calib.io.atomic import atomic_write_text
 from rigcal.calib.io.calibration_yaml import write_calibration
-
-from .scenarios import DemoRequest
 
 #: pass when the self-calibrated α, kα, u0, v0 lie within this fraction of α of the truth
 K_TOLERANCE = 0.02
@@ -65,10 +64,9 @@ def capture(out: Path, kind: str, n_motions: int, seed: int, progress: bool = Fa
 
     ``textured``: the faces carry a random texture instead of ChArUco boards (no target; for
     ``--features orb|sift|klt``); ``angle_deg``: the range of the motions' rotation angles."""
+    from rigcal.app.capture.session import PoseRecord, Session
     from rigcal.drivers.sim import scenes as sc
     from rigcal.drivers.sim.render import RayTable
-
-    from .session import PoseRecord, Session
 
     out = Path(out)
     if out.exists() and any(out.iterdir()):
@@ -110,11 +108,11 @@ def _rel(K: np.ndarray, model: Any) -> dict[str, float]:
 
 def run_selfcal_demo(req: DemoRequest, kind: str) -> dict[str, Any]:
     """Capture, self-calibrate, compare with the target-based calibration and the truth."""
-    from .calibrate_job import calibrate_detections, detect_views, find_images, model_options, summary
-    from .methods import MethodInput
-    from .methods_selfcal import corner_tracks, selfcal
-    from .recording import Recording
-    from .session import Session
+    from rigcal.app.capture.session import Session
+    from rigcal.app.methods.registry import MethodInput
+    from rigcal.app.methods.selfcal import corner_tracks, selfcal
+    from rigcal.app.output.recording import Recording
+    from rigcal.app.services.inputs import calibrate_detections, detect_views, find_images, model_options, summary
 
     n = {"general": 5, "planar": 6}[kind] if req.poses is None else max(2, req.poses - 1)
     out = capture(req.out, kind, n, req.seed, progress=req.progress)

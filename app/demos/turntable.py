@@ -15,6 +15,9 @@ from typing import Any
 import numpy as np
 import yaml
 
+from rigcal.app.demos.scenarios import DemoRequest
+from rigcal.app.output.recording import Recording
+from rigcal.app.services.inputs import calibrate_detections, detect_views, find_images, model_options, summary
 from rigcal.calib.calibrate import CalibrationOptions
 from rigcal.calib.errors import InputError
 from rigcal.calib.geometry import rotation_angle
@@ -22,10 +25,6 @@ from rigcal.calib.io.atomic import atomic_write_text
 from rigcal.calib.io.calibration_yaml import write_calibration
 from rigcal.calib.turntable import axis_angle_error_rad, axis_distance_m
 from rigcal.calib.validate import validate_turntable_calibration
-
-from .calibrate_job import calibrate_detections, detect_views, find_images, model_options, summary
-from .recording import Recording
-from .scenarios import DemoRequest
 
 #: validation tolerances of the demo (the simulated truth is exact, so these are tight)
 AXIS_TOLERANCE_DEG = 0.1
@@ -59,14 +58,13 @@ def demo_plan(world: Any, poses: int | None) -> dict[str, Any]:
 def run_turntable_demo(
     req: DemoRequest, *, step_error_deg: float = 0.0, scenario: str = "turntable-stereo"
 ) -> dict[str, Any]:
+    from rigcal.app.capture.engine import run_plan
+    from rigcal.app.capture.plan import load_plan
+    from rigcal.app.capture.session import Session
+    from rigcal.app.output.progress import ProgressBar
     from rigcal.drivers.sim.devices import set_world
     from rigcal.drivers.sim.world import turntable_stereo_world
     from rigcal.drivers.specs import open_camera, open_stage
-
-    from .engine import run_plan
-    from .plan import load_plan
-    from .progress import ProgressBar
-    from .session import Session
 
     out = Path(req.out)
     if out.exists() and any(out.iterdir()):

@@ -23,7 +23,7 @@ from PySide6.QtWidgets import (
 
 from rigcal.app.gui_state.calibration import CalibrationOutcome, open_rerun_viewer
 from rigcal.app.gui_state.paths import display_path
-from rigcal.app.methods import METHODS
+from rigcal.app.methods.registry import METHODS
 
 from .plots import ResidualPlot
 
@@ -129,7 +129,7 @@ class CalibratePanel(QWidget):
         o = self.cal.outcome
         if o is not None:
             return o.recording
-        from rigcal.app.session import Session
+        from rigcal.app.capture.session import Session
 
         return Session.open(self.window_.state.session).recording_path
 

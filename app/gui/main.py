@@ -9,11 +9,12 @@ from typing import Any
 
 from rigcal.app.gui_state.app_state import AppState
 from rigcal.app.gui_state.errors import log, log_exception, setup_logging
-from rigcal.app.settings import Settings, SettingsError, load_settings, log_path, settings_path
+from rigcal.app.gui_state.settings import Settings, SettingsError, load_settings, log_path, settings_path
 
 #: modules the window's process uses, imported before it shows: an import holds the interpreter
 #: for its whole duration, which would freeze the window the first time a panel needs one
-WARM_IMPORTS = ("rigcal.app.demo_turntable", "rigcal.app.plan", "rigcal.app.progress", "rigcal.drivers.sim.devices")
+WARM_IMPORTS = ("rigcal.app.demos.turntable", "rigcal.app.capture.plan", "rigcal.app.output.progress",
+                "rigcal.drivers.sim.devices")
 
 
 def warm_imports() -> None:

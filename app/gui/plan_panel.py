@@ -162,7 +162,7 @@ class PlanPanel(QWidget):
         """A turntable sweep over the simulated world's visible range (``poses`` evenly spaced)."""
         import yaml
 
-        from rigcal.app.demo_turntable import demo_plan
+        from rigcal.app.demos.turntable import demo_plan
         from rigcal.drivers.sim.devices import current_world
 
         self.set_text(yaml.safe_dump(demo_plan(current_world(), poses or None), sort_keys=False))
@@ -174,7 +174,7 @@ class PlanPanel(QWidget):
                                 on_done=self.show_dry_run, on_fail=lambda e: self.dry_text.setText(""))
 
     def show_dry_run(self, d: Any) -> None:
-        from rigcal.app.progress import format_duration
+        from rigcal.app.output.progress import format_duration
 
         self.dry_text.setText(f"dry run: {len(d.moves)} moves, {d.captures} captures, estimated "
                               f"{format_duration(d.estimated_s)} ({d.estimated_s:.1f} s); every pose within "
@@ -202,8 +202,8 @@ class PlanPanel(QWidget):
         """Resume the current session at its first missing pose, with the plan stored in it;
         ``home`` re-references the stage first (offered after a refusal because the stage's
         reference changed: ``rigcal capture --resume SESSION --home``)."""
-        from rigcal.app.plan import PlanError, load_plan
-        from rigcal.app.session import Session
+        from rigcal.app.capture.plan import PlanError, load_plan
+        from rigcal.app.capture.session import Session
 
         path = self.window_.state.session
         try:
@@ -227,7 +227,7 @@ class PlanPanel(QWidget):
         self.update_enabled()
 
     def _offer_rehome(self, error: BaseException) -> None:
-        from rigcal.app.stage_reference import StageReferenceError
+        from rigcal.app.capture.stage_reference import StageReferenceError
 
         self.rehome_offered = isinstance(error, StageReferenceError)
 

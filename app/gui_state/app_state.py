@@ -7,8 +7,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from rigcal.app.session import Session
-from rigcal.app.settings import Settings, load_settings, save_settings, settings_path
+from rigcal.app.capture.session import Session
+from rigcal.app.gui_state.settings import Settings, load_settings, save_settings, settings_path
 
 from .calibration import CalibrationState
 from .devices import DevicesState

@@ -1,6 +1,6 @@
 """Calibration as the application runs and shows it.
 
-:class:`CalibrationState` solves a session with a method of ``app/methods.py`` (the same registry
+:class:`CalibrationState` solves a session with a method of ``app/methods/registry.py`` (the same registry
 as ``rigcal calibrate --method``) in the calling thread, reporting progress and honouring cancel
 through :class:`GuiTrace`, logs every stage to ``results/calibration.rrd`` and writes
 ``results/calibration.yaml``. It keeps what the calibrate panel shows: the parameter table
@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from rigcal.app.calibrate_job import MODEL_ALIASES, detect_views, find_images, summary
-from rigcal.app.methods import METHODS, MethodInput, run_method
-from rigcal.app.session import Session
+from rigcal.app.capture.session import Session
+from rigcal.app.methods.registry import METHODS, MethodInput, run_method
+from rigcal.app.services.inputs import MODEL_ALIASES, detect_views, find_images, summary
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.errors import Cancelled, InputError
 from rigcal.calib.geometry import invert_T, transform_points
@@ -100,7 +100,7 @@ class CalibrationOutcome:
 
 
 def method_namespace(method: str, model: str, **overrides: Any) -> argparse.Namespace:
-    """The arguments a method of ``app/methods.py`` reads, with the command line's defaults."""
+    """The arguments a method of ``app/methods/registry.py`` reads, with the command line's defaults."""
     d = {"method": method, "model": model, "distortion": None, "fix": "", "fix_aspect_ratio": False,
          "outliers": "reject", "fix_center": False, "detector": "auto"}
     d.update(overrides)
@@ -164,7 +164,7 @@ class CalibrationState(Observable):
         views = find_images(str(session.path))
         results = session.results_dir
         results.mkdir(parents=True, exist_ok=True)
-        from rigcal.app.recording import Recording
+        from rigcal.app.output.recording import Recording
 
         rec_path = results / "calibration.rrd"
         recording = Recording(rec_path)

@@ -148,7 +148,7 @@ class Host:
             ps.set_text(args[0])
             return ps.dry_run(d)
         if command == "run":
-            from rigcal.app.plan import load_plan
+            from rigcal.app.capture.plan import load_plan
 
             raw, session_dir = args
             return self.run.run(load_plan(raw), session_dir, **kwargs)
@@ -167,7 +167,7 @@ class Host:
 
     def _live_target(self, spec: Any) -> Any:
         if spec is not None:
-            from rigcal.app.engine import resolve_target
+            from rigcal.app.capture.engine import resolve_target
 
             return resolve_target(spec)
         if self.devices.camera_spec.startswith("sim:"):

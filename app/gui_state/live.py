@@ -1,7 +1,7 @@
 """Live view: frames grabbed in a worker thread, the target detected there, quality measured.
 
 Per stream: the image, the detection (``ids``, ``q`` (N, 2) px), the sharpness as the edge blur
-σ (px, app/gates.py ``edge_sigma_px``: smaller is sharper), and the exposure as white level,
+σ (px, app/capture/gates.py ``edge_sigma_px``: smaller is sharper), and the exposure as white level,
 contrast (grey levels) and saturated fraction (``exposure_measures``); per grab, the stereo skew (s).
 """
 
@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from rigcal.app.engine import camera_names, frame_skew_s
-from rigcal.app.gates import edge_sigma_px, exposure_measures, to_gray
+from rigcal.app.capture.engine import camera_names, frame_skew_s
+from rigcal.app.capture.gates import edge_sigma_px, exposure_measures, to_gray
 
 from .errors import log, log_exception
 from .observable import Observable

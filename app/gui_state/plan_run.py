@@ -1,8 +1,8 @@
 """The plan as the application edits it, and a run of it as the application follows it.
 
-:class:`PlanState` holds the plan's YAML text, validates it (``app/plan.py``), loads and saves
+:class:`PlanState` holds the plan's YAML text, validates it (``app/capture/plan.py``), loads and saves
 it, and gives the dry run (moves, captures, estimated duration, soft-limit check).
-:class:`RunState` runs it through ``app/engine.py`` ``run_plan`` into a new or resumed session
+:class:`RunState` runs it through ``app/capture/engine.py`` ``run_plan`` into a new or resumed session
 and keeps what the plan panel shows as poses land: progress, ETA, the gate results of each
 pose, the coverage report (heatmaps and what is missing), and the final summary.
 """
@@ -18,10 +18,10 @@ from typing import Any
 
 import yaml
 
-from rigcal.app.engine import State, check_plan_limits, describe_limits, run_plan
-from rigcal.app.plan import Plan, PlanError, parse_plan_text
-from rigcal.app.progress import EtaEstimator
-from rigcal.app.session import Session
+from rigcal.app.capture.engine import State, check_plan_limits, describe_limits, run_plan
+from rigcal.app.capture.plan import Plan, PlanError, parse_plan_text
+from rigcal.app.capture.session import Session
+from rigcal.app.output.progress import EtaEstimator
 from rigcal.calib.io.atomic import atomic_write_text
 
 from .devices import DevicesState
@@ -207,7 +207,7 @@ class RunState(Observable):
         """Run ``plan`` on the connected devices into ``session_dir`` (a new session, or with
         ``resume`` an existing one from its first missing pose); returns the RunSummary as a dict.
         ``home`` homes the stage first; on a resume it also accepts a stage whose reference changed
-        since the session was captured (app/stage_reference.py) and records the new one.
+        since the session was captured (app/capture/stage_reference.py) and records the new one.
 
         For simulated devices (``sim:`` specs) the world's truth is written to ``truth.yaml``.
         """
@@ -227,7 +227,7 @@ class RunState(Observable):
         sim = dev.camera_spec.startswith("sim:")
         if sim and simulated_truth:
             self._write_truth(session)
-        from rigcal.app.session_recording import open_session_recording
+        from rigcal.app.output.session_recording import open_session_recording
 
         recording = open_session_recording(session)  # a resume continues the session's one recording
         self.progress = RunProgress(state=State.RUNNING.value, total=len(steps), session=str(session.path))
@@ -304,6 +304,6 @@ class RunState(Observable):
 
 
 def eta_text(seconds: float) -> str:
-    from rigcal.app.progress import format_duration
+    from rigcal.app.output.progress import format_duration
 
     return "--:--" if not math.isfinite(seconds) else format_duration(seconds)

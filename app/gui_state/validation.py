@@ -16,7 +16,7 @@ from typing import Any
 
 import yaml
 
-from rigcal.app.session import Session
+from rigcal.app.capture.session import Session
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.errors import DegenerateInputError, InputError
 from rigcal.calib.io.atomic import atomic_write_text
@@ -67,7 +67,7 @@ def _truth_check(cal: Calibration, session: Session) -> dict[str, Any] | None:
     """The demo's comparison with the simulated truth, when the session is the current simulated world's."""
     if not session.truth_path.is_file():
         return None
-    from rigcal.app.demo_turntable import validate_against_truth
+    from rigcal.app.demos.turntable import validate_against_truth
     from rigcal.drivers.sim.devices import current_world
 
     world = current_world()

@@ -12,10 +12,9 @@ from typing import Any
 
 import numpy as np
 
+from rigcal.app.methods.registry import MethodInput
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.trace import Trace
-
-from .methods import MethodInput
 
 #: lattice spacing: this fraction of the image width, at least 4 px
 LATTICE_FRACTION = 1.0 / 40.0

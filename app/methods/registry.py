@@ -2,7 +2,7 @@
 
 A method is ``module:function`` taking a :class:`MethodInput` and returning a
 :class:`~rigcal.calib.calibration.Calibration`; it is imported only when chosen. Every solver
-issue adds its entry here (and a demo scenario in ``app/scenarios.py``).
+issue adds its entry here (and a demo scenario in ``app/demos/scenarios.py``).
 """
 
 from __future__ import annotations
@@ -34,23 +34,24 @@ class MethodInput:
 
 #: name -> ("module:function", one-line help)
 METHODS: dict[str, tuple[str, str]] = {
-    "bundle": ("rigcal.app.methods:board_bundle",
+    "bundle": ("rigcal.app.methods.registry:board_bundle",
                "bundle adjustment of every camera and board pose (one camera or a rig; the default)"),
-    "tsai": ("rigcal.app.methods:point_method", "Tsai's method, seed 000 §10.2 (first camera)"),
-    "affine": ("rigcal.app.methods:point_method", "the affine method, seed 000 §10.3 (one view, no distortion)"),
-    "nonlinear": ("rigcal.app.methods:point_method", "the nonlinear method, seed 000 §10.4 (first camera)"),
-    "generic-central": ("rigcal.app.methods_generic:generic_central",
+    "tsai": ("rigcal.app.methods.registry:point_method", "Tsai's method, seed 000 §10.2 (first camera)"),
+    "affine": ("rigcal.app.methods.registry:point_method",
+               "the affine method, seed 000 §10.3 (one view, no distortion)"),
+    "nonlinear": ("rigcal.app.methods.registry:point_method", "the nonlinear method, seed 000 §10.4 (first camera)"),
+    "generic-central": ("rigcal.app.methods.generic:generic_central",
                         "generic central calibration, a ray per pixel, seed 002 §2 (first camera)"),
-    "generic-noncentral": ("rigcal.app.methods_generic:generic_noncentral",
+    "generic-noncentral": ("rigcal.app.methods.generic:generic_noncentral",
                            "generic non-central calibration, a line per pixel, seed 002 §3.1 (first camera)"),
-    "generic-auto": ("rigcal.app.methods_generic:generic_auto",
+    "generic-auto": ("rigcal.app.methods.generic:generic_auto",
                      "generic calibration, central or non-central by model selection, seed 002 §3.3"),
-    "selfcal": ("rigcal.app.methods_selfcal:selfcal",
+    "selfcal": ("rigcal.app.methods.selfcal:selfcal",
                 "stereo self-calibration from rigid motions, seed 001 (no target geometry; a scene of several planes)"),
-    "stereo": ("rigcal.app.methods_stereo:stereo",
+    "stereo": ("rigcal.app.methods.stereo:stereo",
                "stereo pair, seed 000 §10.5: joint rig refinement, rectification, epipolar and length figures, "
                "the three approaches compared"),
-    "handeye": ("rigcal.app.methods_stereo:handeye",
+    "handeye": ("rigcal.app.methods.stereo:handeye",
                 "stage to rig from a session's commanded positions: turntable axis or linear stage axes, with σ"),
 }
 
@@ -68,9 +69,8 @@ def run_method(name: str, inp: MethodInput) -> Calibration:
 
 def board_bundle(inp: MethodInput) -> Calibration:
     """Zhang's start, then the bundle adjustment of ``calib/bundle.py`` over every camera."""
+    from rigcal.app.services.inputs import calibrate_detections, model_options
     from rigcal.calib.calibrate import CalibrationOptions
-
-    from .calibrate_job import calibrate_detections, model_options
 
     a = inp.args
     name, opts = model_options(a.model, a.distortion.split(",") if a.distortion else None)

@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from rigcal.app.methods.klt_tracks import klt_tracks
+from rigcal.app.methods.registry import MethodInput
 from rigcal.calib.calibration import Calibration, CameraResult, Residuals, ViewResult
 from rigcal.calib.detect import as_gray
 from rigcal.calib.errors import DegenerateInputError, InputError
@@ -30,9 +32,6 @@ from rigcal.calib.geometry import invert_T
 from rigcal.calib.models.pinhole import PinholeOpenCV
 from rigcal.calib.selfcal import SelfCalibration, SelfCalOptions, StereoView, self_calibrate
 from rigcal.calib.selfcal.bundle import INTRINSIC_NAMES
-
-from .klt_tracks import klt_tracks
-from .methods import MethodInput
 
 #: Fewest KLT tracks carried from one position to the next below which the motions are too large.
 MIN_KLT_CARRIED = 50
@@ -75,7 +74,7 @@ def parse_known_length(text: str | None) -> tuple[int, int, float] | None:
 def _scene_faces(session: Path | None) -> list[dict[str, Any]] | None:
     if session is None:
         return None
-    from .session import Session
+    from rigcal.app.capture.session import Session
 
     scene = Session.open(session).meta.get("scene")
     if not isinstance(scene, dict) or not scene.get("faces"):
@@ -85,10 +84,9 @@ def _scene_faces(session: Path | None) -> list[dict[str, Any]] | None:
 
 def corner_tracks(inp: MethodInput) -> tuple[list[str], list[StereoView]]:
     """Stereo views (track ids = face id offset + corner id) of every pose, in pose order."""
+    from rigcal.app.services.inputs import find_images, read_image
     from rigcal.calib.detect import detect
     from rigcal.calib.targets import Target
-
-    from .calibrate_job import find_images, read_image
 
     faces = _scene_faces(inp.session)
     if faces is None:
@@ -131,7 +129,7 @@ def feature_tracks(inp: MethodInput, kind: str) -> tuple[list[str], list[StereoV
     or (klt) Lucas–Kanade tracks (:func:`klt_tracks.klt_tracks`)."""
     import cv2
 
-    from .calibrate_job import find_images, read_image
+    from rigcal.app.services.inputs import find_images, read_image
 
     if inp.session is None:
         raise InputError("--features needs a stereo session as INPUT")
@@ -240,7 +238,7 @@ def selfcal(inp: MethodInput) -> Calibration:
     names, views = feature_tracks(inp, features) if features in ("orb", "sift", "klt") else corner_tracks(inp)
     cams = list(inp.sizes) if inp.sizes else ["cam0", "cam1"]
     if len(cams) < 2:
-        from .calibrate_job import find_images, read_image
+        from rigcal.app.services.inputs import find_images, read_image
 
         files = find_images(str(inp.session)).files
         cams = list(files)[:2]

@@ -1,5 +1,5 @@
 """``rigcal calibrate --method stereo`` and ``--method handeye``: the runners of ``calib/stereo.py``
-and ``calib/handeye.py`` for the method registry (``app/methods.py``).
+and ``calib/handeye.py`` for the method registry (``app/methods/registry.py``).
 
 ``stereo`` calibrates the first two cameras (a session, or ``--left``/``--right`` image folders),
 writes the §10.5 figures into ``extra.stereo`` and logs the rectified pair and its disparity
@@ -14,10 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from rigcal.app.methods.registry import MethodInput
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.errors import InputError
-
-from .methods import MethodInput
 
 #: metres per unit of a linear stage axis, as plans give them
 LINEAR_UNITS = {"mm": 1e-3, "m": 1.0, "um": 1e-6, "in": 0.0254}
@@ -25,9 +24,8 @@ ROTARY_UNITS = {"deg": np.pi / 180.0, "rad": 1.0}
 
 
 def _options(inp: MethodInput) -> Any:
+    from rigcal.app.services.inputs import model_options
     from rigcal.calib.calibrate import CalibrationOptions
-
-    from .calibrate_job import model_options
 
     a = inp.args
     name, opts = model_options(getattr(a, "model", "pinhole"),
@@ -58,10 +56,9 @@ def stereo(inp: MethodInput) -> Calibration:
 def _rectified_views(inp: MethodInput, res: Any) -> dict[str, float]:
     """Rectify the first shared view's images, match them along rows (SGBM), log both and the
     disparity image, and compare SGBM's disparity at the corners with the corners' own."""
+    from rigcal.app.services.inputs import find_images, read_image
     from rigcal.calib.rectify import rectification_maps, rectify_image, rectify_points
     from rigcal.calib.stereo import conjugate_pairs, corner_disparity_check, disparity
-
-    from .calibrate_job import find_images, read_image
 
     a = inp.args
     if not getattr(a, "input", None):
@@ -101,11 +98,10 @@ def _rectified_views(inp: MethodInput, res: Any) -> dict[str, float]:
 
 def handeye(inp: MethodInput) -> Calibration:
     """The stage in rig coordinates from a session's commanded positions and its board poses."""
+    from rigcal.app.capture.session import Session
     from rigcal.calib.bundle import BoardObservation
     from rigcal.calib.calibrate import calibrate_rig
     from rigcal.calib.handeye import fit_linear_axes, fit_stage_axis
-
-    from .session import Session
 
     if inp.session is None:
         raise InputError(

@@ -657,12 +657,11 @@ def build_inputs(
     frames (unless ``detections`` are given), validate the stage motion, cross-validate by
     halves, compute the uncertainty and (with ``compare_path``) the difference to another
     calibration. Parts that cannot be computed are stated as such in the report."""
+    from rigcal.app import __version__
+    from rigcal.app.capture.session import Session
+    from rigcal.app.cli.validate import session_target, session_validation
+    from rigcal.app.services.inputs import detect_views, find_images
     from rigcal.calib.io.calibration_yaml import read_calibration
-
-    from . import __version__
-    from .calibrate_job import detect_views, find_images
-    from .commands.validate import session_target, session_validation
-    from .session import Session
 
     cal_path = Path(calibration_path)
     cal = read_calibration(cal_path)
@@ -754,7 +753,7 @@ def log_figures(path: Path | str, figures: Sequence[Figure], inp: ReportInputs) 
     """The report's figures as images and its per-step and per-view figures as scalars, in rerun."""
     import rerun as rr
 
-    from .recording import Recording
+    from rigcal.app.output.recording import Recording
 
     rec = Recording(path)
     try:

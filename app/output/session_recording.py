@@ -17,8 +17,8 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from .recording import Recording
-from .session import Session, fsync_dir
+from rigcal.app.capture.session import Session, fsync_dir
+from rigcal.app.output.recording import Recording
 
 TORN_NAME = "recording-torn-{time}.rrd"
 

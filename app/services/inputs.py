@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from rigcal.app.capture.frame_selection import SelectionOptions
 from rigcal.calib.calibrate import CalibrationOptions, calibrate_rig
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.detect import Detection, detect
@@ -27,8 +28,6 @@ from rigcal.calib.io.images import read_image as read_budgeted_image
 from rigcal.calib.targets import Target
 from rigcal.calib.trace import NULL_TRACE, Trace
 from rigcal.drivers.bag import DEFAULT_MAX_SKEW_S
-
-from .frame_selection import SelectionOptions
 
 #: models with more parameters than this (generic ray tables) are summarised by their count
 MAX_LISTED_PARAMS = 40
@@ -78,7 +77,7 @@ def find_images(input_path: str, left: str | None = None, right: str | None = No
             files[cam] = {_view_key(p): p for p in found}
         return ImageViews(files, f"{input_path} ({left} | {right})")
     if (base / "session.yaml").is_file():
-        from .session import Session
+        from rigcal.app.capture.session import Session
 
         session = Session.open(base)
         files: dict[str, dict[str, Path]] = {c: {} for c in session.camera_names}
@@ -175,9 +174,8 @@ def detect_bag_views(
     Raises BagError (a FileFormatError) for an unreadable bag or a missing topic, DetectionError
     when no kept view shows the target.
     """
+    from rigcal.app.capture.frame_selection import FrameSelector
     from rigcal.drivers.bag import BagReader
-
-    from .frame_selection import FrameSelector
 
     reader = BagReader(path, options.topics, max_skew_s=options.max_skew_s)
     index = reader.open()

@@ -299,8 +299,8 @@ class V4L2Device:
     def read(self, timeout_s: float) -> RawFrame:
         """The next frame, copied out of its buffer (which goes back to the kernel)."""
         deadline = time.monotonic() + timeout_s
+        remaining = timeout_s  # the first wait is the whole timeout, not less the time to get here
         while True:
-            remaining = deadline - time.monotonic()
             try:
                 ready = self.file.select(max(0.0, remaining))
             except OSError as e:
@@ -311,7 +311,8 @@ class V4L2Device:
             try:
                 self._ioctl(abi.VIDIOC_DQBUF, b, "dequeue a frame")
             except OSError as e:
-                if e.errno == errno.EAGAIN and time.monotonic() < deadline:
+                remaining = deadline - time.monotonic()
+                if e.errno == errno.EAGAIN and remaining > 0:
                     continue
                 if e.errno == errno.EAGAIN:
                     raise CameraTimeoutError(self.device, f"no frame within {timeout_s:g} s") from e

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -13,9 +10,7 @@ from rigcal.calib.compare import PixelGrid, coverage_mask, projection_difference
 from rigcal.calib.errors import InputError
 from rigcal.calib.uncertainty import calibration_uncertainty, camera_covariance
 from rigcal.calib.validate import observed_pixels
-
-sys.path.insert(0, str(Path(__file__).parent))
-from test_validate_synthetic import PINHOLE, synthetic_sweep  # noqa: E402
+from rigcal.testing.synthetic_sweeps import PINHOLE, synthetic_sweep
 
 OPTIONS = CalibrationOptions(model=PINHOLE[0], model_options=PINHOLE[1])
 STEP = 40.0

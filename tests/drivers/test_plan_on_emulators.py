@@ -7,9 +7,9 @@ import json
 
 import pytest
 
-from rigcal.app.engine import run_plan
-from rigcal.app.plan import load_plan
-from rigcal.app.session import Session
+from rigcal.app.capture.engine import run_plan
+from rigcal.app.capture.plan import load_plan
+from rigcal.app.capture.session import Session
 from rigcal.drivers.sim.grbl_emulator import GrblEmulator
 from rigcal.drivers.sim.pty_server import PtyServer
 from rigcal.drivers.sim.zaber_emulator import ZaberEmulator

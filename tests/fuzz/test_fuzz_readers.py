@@ -326,7 +326,7 @@ def test_image_reader_survives_mutated_images(tmp_path):
 
 # ---- the app's readers: plans, session.yaml, poses.jsonl --------------------------------------------
 def test_plan_reader_survives_mutated_plans(tmp_path):
-    from rigcal.app.plan import load_plan
+    from rigcal.app.capture.plan import load_plan
 
     path = tmp_path / "plan.yaml"
 
@@ -346,7 +346,7 @@ def test_plan_reader_survives_mutated_plans(tmp_path):
 
 
 def _session(tmp: Path) -> Path:
-    from rigcal.app.session import PoseRecord, Session
+    from rigcal.app.capture.session import PoseRecord, Session
 
     s = Session.create(tmp / "s", meta={"cameras": ["cam0", "cam1"], "target": "chessboard:9x6:0.03",
                                         "plan": json.loads(json.dumps({"schema_version": 1, "poses": [{"A": 1}]})),
@@ -360,7 +360,7 @@ def _session(tmp: Path) -> Path:
 
 
 def test_session_readers_survive_mutated_session_yaml_and_poses_jsonl(tmp_path):
-    from rigcal.app.session import Session
+    from rigcal.app.capture.session import Session
 
     root = _session(tmp_path)
     meta_seed = (root / "session.yaml").read_bytes()
@@ -455,7 +455,7 @@ def plan_dicts(draw: st.DrawFn) -> dict[str, Any]:
 
 
 def test_plan_validation_survives_arbitrary_values_and_keeps_every_move_within_the_limits():
-    from rigcal.app.plan import MAX_STEPS, load_plan
+    from rigcal.app.capture.plan import MAX_STEPS, load_plan
 
     @settings(FUZZ, max_examples=2 * EXAMPLES)
     @given(plan_dicts())

@@ -48,7 +48,7 @@ def test_desktop_entry_starts_the_gui_of_the_rigcal_command():
     argv = shlex.split(e["Exec"])
     assert argv[:2] == ["rigcal", "gui"]
     # the arguments after "gui" parse with the gui subcommand's own parser
-    from rigcal.app.commands import gui
+    from rigcal.app.cli import gui
 
     p = argparse.ArgumentParser(prog="rigcal gui")
     gui.add_arguments(p)

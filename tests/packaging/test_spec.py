@@ -119,15 +119,15 @@ def test_every_source_module_is_a_hidden_import():
     missing = source_modules() - hidden
     assert not missing, f"modules the bundle would not carry: {sorted(missing)}"
     # the tables that name modules by string point into those packages
-    from rigcal.app.commands import COMMANDS
-    from rigcal.app.methods import METHODS
+    from rigcal.app.cli.commands import COMMANDS
+    from rigcal.app.methods.registry import METHODS
     from rigcal.drivers.specs import CAMERA_KINDS, STAGE_KINDS
 
     named = {m for m, _ in COMMANDS.values()} | {v[0].partition(":")[0] for v in METHODS.values()}
     named |= {v.partition(":")[0] for v in (*CAMERA_KINDS.values(), *STAGE_KINDS.values())}
     assert named <= hidden, f"named in a table but not collected: {sorted(named - hidden)}"
     assert {"rigcal.calib.models.pinhole", "rigcal.calib.models.kannala_brandt", "rigcal.calib.models.tsai",
-            "rigcal.app.commands.gui", "rigcal.app.gui.main", "rigcal.app.gui_state.host"} <= hidden
+            "rigcal.app.cli.gui", "rigcal.app.gui.main", "rigcal.app.gui_state.host"} <= hidden
 
 
 def test_nothing_that_rigcal_imports_is_excluded():

@@ -36,7 +36,7 @@ def sim_world():
 @pytest.fixture
 def gui_log(user_dirs: dict[str, Path]) -> Path:
     from rigcal.app.gui_state.errors import setup_logging
-    from rigcal.app.settings import log_path
+    from rigcal.app.gui_state.settings import log_path
 
     return setup_logging(log_path())
 
@@ -44,7 +44,7 @@ def gui_log(user_dirs: dict[str, Path]) -> Path:
 @pytest.fixture
 def window(qtbot, user_dirs, gui_log, sim_world):
     from rigcal.app.gui.main import make_window
-    from rigcal.app.settings import settings_path
+    from rigcal.app.gui_state.settings import settings_path
 
     w = make_window(settings_path(), reopen=False)
     qtbot.addWidget(w)
@@ -61,9 +61,9 @@ def wait_jobs(qtbot, window, timeout_s: float = 120.0) -> None:
 @pytest.fixture(scope="session")
 def captured_session(tmp_path_factory) -> Path:
     """A simulated turntable sweep of POSES poses captured through the state objects (no Qt)."""
-    from rigcal.app.demo_turntable import demo_plan
+    from rigcal.app.demos.turntable import demo_plan
     from rigcal.app.gui_state.app_state import AppState
-    from rigcal.app.settings import Settings
+    from rigcal.app.gui_state.settings import Settings
     from rigcal.drivers.sim.devices import set_world
     from rigcal.drivers.sim.world import turntable_stereo_world
 

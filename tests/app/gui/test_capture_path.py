@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import pytest
 
+from rigcal.app.capture.session import Session
+from rigcal.app.capture.stage_reference import StageReferenceError
 from rigcal.app.gui_state.app_state import AppState
-from rigcal.app.session import Session
-from rigcal.app.settings import Settings
-from rigcal.app.stage_reference import StageReferenceError
+from rigcal.app.gui_state.settings import Settings
 
 from .conftest import CAMERA_SPEC
 
@@ -27,7 +27,7 @@ def _stage_rows(path) -> int:
 
 
 def test_resume_from_the_desktop_program(state, tmp_path, sim_world):
-    from rigcal.app.demo_turntable import demo_plan
+    from rigcal.app.demos.turntable import demo_plan
 
     state.devices.connect_camera(CAMERA_SPEC)
     state.devices.connect_stage("sim:turntable?time_scale=0")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from rigcal.app.settings import (
+from rigcal.app.gui_state.settings import (
     Settings,
     SettingsError,
     config_dir,

@@ -11,15 +11,15 @@ import numpy as np
 import pytest
 import yaml
 
+from rigcal.app.capture.plan import PlanError
+from rigcal.app.capture.session import Session
 from rigcal.app.gui_state.app_state import AppState
 from rigcal.app.gui_state.calibration import CalibrationState, rerun_viewer_command
 from rigcal.app.gui_state.errors import log_exception, setup_logging, user_message
 from rigcal.app.gui_state.jobs import Job
 from rigcal.app.gui_state.live import measure
+from rigcal.app.gui_state.settings import Settings
 from rigcal.app.gui_state.validation import ValidationState
-from rigcal.app.plan import PlanError
-from rigcal.app.session import Session
-from rigcal.app.settings import Settings
 from rigcal.calib.errors import Cancelled, InputError
 from rigcal.calib.io.calibration_yaml import read_calibration
 from rigcal.calib.targets import load_target
@@ -142,7 +142,7 @@ def test_dry_run_checks_the_connected_stage_limits(state):
 
 
 def test_pause_and_resume_a_run(state, tmp_path, sim_world):
-    from rigcal.app.demo_turntable import demo_plan
+    from rigcal.app.demos.turntable import demo_plan
 
     state.devices.connect_camera(CAMERA_SPEC)
     state.devices.connect_stage("sim:turntable?time_scale=0.1")
@@ -326,7 +326,7 @@ def test_errors_cross_the_process_boundary_with_class_and_message():
 
 
 def test_stop_pressed_while_a_run_starts_aborts_it(state, tmp_path, sim_world):
-    from rigcal.app.demo_turntable import demo_plan
+    from rigcal.app.demos.turntable import demo_plan
 
     state.devices.connect_camera(CAMERA_SPEC)
     state.devices.connect_stage("sim:turntable")

@@ -12,7 +12,7 @@ import pytest
 import yaml
 from PySide6.QtCore import QTimer
 
-from rigcal.app.session import Session
+from rigcal.app.capture.session import Session
 from rigcal.calib.io.calibration_yaml import read_calibration
 
 from .conftest import CAMERA_SPEC, POSES, wait_jobs
@@ -295,7 +295,7 @@ def test_calibration_cancel_and_rerun_button(qtbot, window, captured_session, tm
 
 def test_settings_persist_and_the_last_session_reopens(qtbot, user_dirs, gui_log, sim_world, captured_session):
     from rigcal.app.gui.main import make_window
-    from rigcal.app.settings import load_settings, settings_path
+    from rigcal.app.gui_state.settings import load_settings, settings_path
 
     w = make_window(settings_path(), reopen=False)
     qtbot.addWidget(w)
@@ -324,7 +324,7 @@ def test_settings_persist_and_the_last_session_reopens(qtbot, user_dirs, gui_log
 
 def test_unreadable_settings_are_reported_and_defaults_used(qtbot, user_dirs, gui_log, sim_world):
     from rigcal.app.gui.main import make_window
-    from rigcal.app.settings import settings_path
+    from rigcal.app.gui_state.settings import settings_path
 
     p = settings_path()
     p.parent.mkdir(parents=True)
@@ -341,7 +341,7 @@ def test_rigcal_gui_opens_the_window(qtbot, user_dirs, sim_world, tmp_path):
 
     from PySide6.QtWidgets import QApplication
 
-    from rigcal.app.commands import gui
+    from rigcal.app.cli import gui
 
     p = argparse.ArgumentParser()
     gui.add_arguments(p)

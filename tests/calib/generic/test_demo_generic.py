@@ -8,8 +8,8 @@ import json
 import numpy as np
 import yaml
 
-from rigcal.app.recording import recorded_entities
-from rigcal.app.scenarios import SCENARIOS, DemoRequest
+from rigcal.app.demos.scenarios import SCENARIOS, DemoRequest
+from rigcal.app.output.recording import recorded_entities
 from rigcal.calib.generic.result import read_generic_model
 from rigcal.calib.io.calibration_yaml import read_calibration
 

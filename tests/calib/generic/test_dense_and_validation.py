@@ -62,7 +62,7 @@ def test_dense_matching_is_exact_for_a_pinhole():
 
 def test_generic_method_from_detections():
     """``rigcal calibrate --method generic-central`` on detections of a chessboard in 4 views."""
-    from rigcal.app.methods import MethodInput, run_method
+    from rigcal.app.methods.registry import MethodInput, run_method
     from rigcal.calib.models import PinholeOpenCV
 
     cam = PinholeOpenCV.example()

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rigcal.app.capture.session import PoseRecord, Session
 from rigcal.app.cli import main
-from rigcal.app.session import PoseRecord, Session
 from rigcal.calib.io.calibration_yaml import read_calibration
 from rigcal.calib.turntable import axis_angle_error_rad, axis_distance_m
 from rigcal.drivers.sim.world import turntable_stereo_world

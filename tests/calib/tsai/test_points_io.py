@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from rigcal.app.commands._points_args import add_point_arguments, run_points
+from rigcal.app.cli.points_args import add_point_arguments, run_points
 from rigcal.calib.errors import FileFormatError, InputError
 from rigcal.calib.io.calibration_yaml import read_calibration
 from rigcal.calib.io.points import guess_format, read_points, read_sensor

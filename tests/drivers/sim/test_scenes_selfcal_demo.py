@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import yaml
 
-from rigcal.app.demo_selfcal import capture, run_selfcal_demo
-from rigcal.app.methods import METHODS, MethodInput
-from rigcal.app.methods_selfcal import corner_tracks, parse_known_length, selfcal
-from rigcal.app.scenarios import SCENARIOS, DemoRequest
+from rigcal.app.demos.scenarios import SCENARIOS, DemoRequest
+from rigcal.app.demos.selfcal import capture, run_selfcal_demo
+from rigcal.app.methods.registry import METHODS, MethodInput
+from rigcal.app.methods.selfcal import corner_tracks, parse_known_length, selfcal
 from rigcal.calib.errors import DegenerateInputError, InputError
 from rigcal.calib.io.calibration_yaml import read_calibration
 from rigcal.calib.targets import load_target

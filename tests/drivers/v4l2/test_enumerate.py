@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from rigcal.app.commands import devices
+from rigcal.app.cli import devices
 from rigcal.drivers.v4l2 import abi
 from rigcal.drivers.v4l2.enumerate import list_cameras
 from rigcal.drivers.v4l2.fake_kernel import FakeKernel

@@ -5,20 +5,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import pytest
 
-from rigcal.app.commands import capture
-from rigcal.app.session import Session
-from rigcal.app.stage_reference import StageReferenceError
+from rigcal.app.capture.session import Session
+from rigcal.app.capture.stage_reference import StageReferenceError
+from rigcal.app.cli import capture
 from rigcal.drivers import specs
-
-HELPERS = Path(__file__).parent / "capture_helpers"
-sys.path.insert(0, str(HELPERS))
-import capture_fakes  # noqa: E402
-from capture_fakes import FakeStage  # noqa: E402
+from rigcal.testing import capture_fakes
+from rigcal.testing.capture_fakes import FakeStage  # noqa: E402
 
 PLAN = """\
 schema_version: 1
@@ -31,9 +27,9 @@ poses:
 
 @pytest.fixture(autouse=True)
 def fake_devices(monkeypatch):
-    monkeypatch.setitem(specs.CAMERA_KINDS, "fake", "capture_fakes:open_noise_camera")
-    monkeypatch.setitem(specs.STAGE_KINDS, "fake", "capture_fakes:open_fast_stage")
-    monkeypatch.setitem(specs.STAGE_KINDS, "fake-bench", "capture_fakes:open_bench_stage")
+    monkeypatch.setitem(specs.CAMERA_KINDS, "fake", "rigcal.testing.capture_fakes:open_noise_camera")
+    monkeypatch.setitem(specs.STAGE_KINDS, "fake", "rigcal.testing.capture_fakes:open_fast_stage")
+    monkeypatch.setitem(specs.STAGE_KINDS, "fake-bench", "rigcal.testing.capture_fakes:open_bench_stage")
     capture_fakes.BENCH[0] = FakeStage({"A": ("deg", -1000, 1000)})
     capture_fakes.OPENED_WITH.clear()
 
@@ -325,7 +321,8 @@ def test_resume_recaptures_missing_truncated_and_empty_frames(tmp_path, capsys):
     assert again["captured"] == 0 and again["recaptured"] == 0 and again["skipped"] == 6
     import cv2
     import numpy as np
-    from capture_fakes import noise_image
+
+    from rigcal.testing.capture_fakes import noise_image
 
     for i in (1, 2, 4):  # whole frames of the right pose
         for k, cam in enumerate(("cam0", "cam1")):

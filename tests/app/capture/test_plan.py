@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from rigcal.app.plan import PlanError, load_plan, parse_plan_text
+from rigcal.app.capture.plan import PlanError, load_plan, parse_plan_text
 
 PLAN = """\
 schema_version: 1
@@ -122,7 +122,7 @@ def test_sweep_values_property():
     from hypothesis import given, settings
     from hypothesis import strategies as st
 
-    from rigcal.app.plan import _sweep_values
+    from rigcal.app.capture.plan import _sweep_values
 
     @settings(max_examples=200, deadline=None)
     @given(st.floats(-500, 500), st.floats(0.01, 400), st.floats(0.05, 50), st.booleans())

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from rigcal.app.session import PoseRecord, Session, SessionError
+from rigcal.app.capture.session import PoseRecord, Session, SessionError
 
 
 def _record(s: Session, i: int, rng: np.random.Generator) -> tuple[PoseRecord, dict]:
@@ -103,7 +103,7 @@ def test_a_session_takes_one_capture_at_a_time_and_a_killed_holder_frees_it(tmp_
     import subprocess
     import sys
 
-    from rigcal.app.session import SessionBusyError
+    from rigcal.app.capture.session import SessionBusyError
 
     s = Session.create(tmp_path / "s", meta={})
     with s.lock():
@@ -113,7 +113,7 @@ def test_a_session_takes_one_capture_at_a_time_and_a_killed_holder_frees_it(tmp_
     with s.lock():  # released on exit
         pass
     # a holder killed with SIGKILL leaves no stale lock
-    code = ("import sys, time; from rigcal.app.session import Session; l = Session.open(sys.argv[1]).lock(); "
+    code = ("import sys, time; from rigcal.app.capture.session import Session; l = Session.open(sys.argv[1]).lock(); "
             "l.__enter__(); print('locked', flush=True); time.sleep(60)")
     p = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "s")], stdout=subprocess.PIPE, text=True)
     assert p.stdout.readline().strip() == "locked"

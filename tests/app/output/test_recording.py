@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rigcal.app.recording import Recording, recorded_entities
+from rigcal.app.output.recording import Recording, recorded_entities
 from rigcal.drivers.protocols import Frame, FrameSet
 
 
@@ -53,7 +53,7 @@ def test_a_recording_that_cannot_be_created_is_a_recording_error_with_the_reason
 
     import pytest
 
-    from rigcal.app.recording import RecordingError
+    from rigcal.app.output.recording import RecordingError
 
     (tmp_path / "file").write_text("x\n")
     with pytest.raises(RecordingError) as e:

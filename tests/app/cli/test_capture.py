@@ -4,20 +4,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import pytest
 
-from rigcal.app.commands import capture
-from rigcal.app.plan import load_plan
-from rigcal.app.session import Session
+from rigcal.app.capture.plan import load_plan
+from rigcal.app.capture.session import Session
+from rigcal.app.cli import capture
 from rigcal.drivers import specs
 from rigcal.drivers.errors import SoftLimitError
-
-HELPERS = Path(__file__).parent / "capture_helpers"
-sys.path.insert(0, str(HELPERS))
-import capture_fakes  # noqa: E402
+from rigcal.testing import capture_fakes
 
 PLAN = """\
 schema_version: 1
@@ -32,10 +28,10 @@ poses:
 
 @pytest.fixture(autouse=True)
 def fake_devices(monkeypatch):
-    monkeypatch.setitem(specs.CAMERA_KINDS, "fake", "capture_fakes:open_noise_camera")
-    monkeypatch.setitem(specs.STAGE_KINDS, "fake", "capture_fakes:open_fast_stage")
-    monkeypatch.setitem(specs.STAGE_KINDS, "fake-bench", "capture_fakes:open_bench_stage")
-    monkeypatch.setitem(specs.STAGE_KINDS, "fake-unplugged", "capture_fakes:open_unreachable_stage")
+    monkeypatch.setitem(specs.CAMERA_KINDS, "fake", "rigcal.testing.capture_fakes:open_noise_camera")
+    monkeypatch.setitem(specs.STAGE_KINDS, "fake", "rigcal.testing.capture_fakes:open_fast_stage")
+    monkeypatch.setitem(specs.STAGE_KINDS, "fake-bench", "rigcal.testing.capture_fakes:open_bench_stage")
+    monkeypatch.setitem(specs.STAGE_KINDS, "fake-unplugged", "rigcal.testing.capture_fakes:open_unreachable_stage")
 
 
 def _run(*argv: str) -> int:
@@ -108,7 +104,7 @@ def test_capture_then_resume_a_finished_session(tmp_path, capsys):
     assert s.meta["devices"] == {"camera": "fake:noise", "stage": "fake:fast"}
     assert [st.position for st in load_plan(s.meta["plan"]).steps()] == [st.position for st in load_plan(f).steps()]
     assert (out / "recording.rrd").is_file()
-    from rigcal.app.recording import recorded_entities
+    from rigcal.app.output.recording import recorded_entities
 
     assert {"/capture/cam0/image", "/capture/cam1/image", "/stage/A"} <= recorded_entities(out / "recording.rrd")
     assert _run("--resume", str(out), "--json", "--no-progress") == 0
@@ -124,7 +120,7 @@ def test_resume_with_another_plan_is_refused(tmp_path):
     assert _run("--plan", str(f), "--out", str(out), "--no-progress") == 0
     g = tmp_path / "other.yaml"
     g.write_text(PLAN.replace("[0, 30, 10]", "[0, 40, 10]"))
-    from rigcal.app.plan import PlanError
+    from rigcal.app.capture.plan import PlanError
 
     with pytest.raises(PlanError, match="differs from the plan stored"):
         _run("--resume", str(out), "--plan", str(g))
@@ -210,7 +206,7 @@ def test_a_stop_signal_before_the_engine_runs_stops_the_stage():
     import signal
     import time
 
-    from capture_fakes import FakeStage
+    from rigcal.testing.capture_fakes import FakeStage
 
     stage = FakeStage({"A": ("deg", -10, 10)})
     engines: list = []

@@ -3,17 +3,13 @@
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from rigcal.app.gates import GateConfig, edge_sigma_px, evaluate_shot, exposure_measures, motion_px, to_gray
+from rigcal.app.capture.gates import GateConfig, edge_sigma_px, evaluate_shot, exposure_measures, motion_px, to_gray
 from rigcal.calib.errors import InputError
-
-sys.path.insert(0, str(Path(__file__).parent / "capture_helpers"))
-from capture_fakes import Board, Detection, board_pose, project, render  # noqa: E402
+from rigcal.testing.capture_fakes import Board, Detection, board_pose, project, render  # noqa: E402
 
 BOARD = Board()
 R, T = board_pose({"A": 20}, BOARD)

@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from rigcal.app.cli import main
-from rigcal.app.recording import recorded_entities
+from rigcal.app.output.recording import recorded_entities
 from rigcal.calib.io.calibration_yaml import read_calibration
 
 

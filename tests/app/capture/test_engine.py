@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import re
-import sys
 import threading
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from rigcal.app.engine import (
+from rigcal.app.capture.engine import (
     MESSAGE_KINDS,
     TRANSITIONS,
     EngineMessageError,
@@ -24,12 +22,10 @@ from rigcal.app.engine import (
     plan_messages,
     run_plan,
 )
-from rigcal.app.plan import load_plan
-from rigcal.app.session import Session
+from rigcal.app.capture.plan import load_plan
+from rigcal.app.capture.session import Session
 from rigcal.drivers.errors import SoftLimitError
-
-sys.path.insert(0, str(Path(__file__).parent / "capture_helpers"))
-from capture_fakes import Board, FakeStage, FakeStereo, board_pose, detect_chessboard, project  # noqa: E402
+from rigcal.testing.capture_fakes import Board, FakeStage, FakeStereo, board_pose, detect_chessboard, project  # noqa: E402
 
 
 def _plan(poses, **kw):
@@ -140,8 +136,8 @@ def test_unknown_messages_are_refused():
 def test_the_capture_executor_refuses_a_message_it_does_not_know(tmp_path):
     from types import SimpleNamespace
 
-    from rigcal.app.engine import RunSummary
-    from rigcal.app.gates import GateConfig
+    from rigcal.app.capture.engine import RunSummary
+    from rigcal.app.capture.gates import GateConfig
 
     stage = FakeStage({"A": ("deg", -60, 60)})
     ex = HardwareExecutor(_plan([{"A": 0}]).steps(), FakeStereo(stage), stage, Session.create(tmp_path / "s", meta={}),
@@ -157,7 +153,7 @@ def test_a_failed_emergency_stop_is_logged_as_an_error(caplog):
     stage = FakeStage({"A": ("deg", -60, 60)})
     stage.stop_fails = True
     eng = RunEngine(plan_messages(_plan([{"A": 0}]).steps()), NullExecutor(), stage=stage)
-    with caplog.at_level("ERROR", logger="rigcal.app.engine"):
+    with caplog.at_level("ERROR", logger="rigcal.app.capture.engine"):
         eng.emergency_stop()  # never raises: it runs in signal handlers and the STOP button
     assert eng.abort_requested and stage.stops == 2  # the stop, then again on abort
     errors = [r for r in caplog.records if r.levelname == "ERROR"]
@@ -309,7 +305,7 @@ def test_pause_and_resume_with_devices_commands_the_pose_again(tmp_path, rig):
 
 
 def test_skew_comes_from_the_camera_or_from_the_frame_timestamps():
-    from rigcal.app.engine import frame_skew_s
+    from rigcal.app.capture.engine import frame_skew_s
     from rigcal.drivers.protocols import Frame, FrameSet
 
     img = np.zeros((2, 2), np.uint8)

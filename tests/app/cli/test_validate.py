@@ -4,17 +4,13 @@ from __future__ import annotations
 
 import json
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import yaml
 
-from rigcal.app.commands import validate as validate_command
+from rigcal.app.cli import validate as validate_command
 from rigcal.calib.turntable import axis_angle_error_rad
-
-sys.path.insert(0, str(Path(__file__).parent))
-from test_report_session import command, shared_session  # noqa: E402
+from rigcal.testing.report_sessions import command, shared_session
 
 
 def _json(capsys) -> dict:
@@ -66,7 +62,7 @@ def test_bad_input_exits_2(capsys, tmp_path):
 def test_tolerances_written_in_the_session_apply(capsys, tmp_path):
     import shutil
 
-    from rigcal.app.session import Session
+    from rigcal.app.capture.session import Session
 
     s = shared_session(0.1)
     copy = tmp_path / "copy"

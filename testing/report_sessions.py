@@ -1,4 +1,4 @@
-"""A small rendered turntable session for the report and validate tests, and its own checks.
+"""A small rendered turntable session shared by the report and validate tests.
 
 ``build_session`` runs what ``rigcal demo`` runs — the simulated stereo head and turntable
 through the capture engine into a session, detection on the written frames, calibration —
@@ -9,23 +9,20 @@ from __future__ import annotations
 
 import argparse
 import functools
-import math
 import tempfile
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
-from rigcal.app.calibrate_job import calibrate_detections, detect_views, find_images, model_options
-from rigcal.app.demo_turntable import demo_plan
-from rigcal.app.engine import run_plan
-from rigcal.app.plan import load_plan
-from rigcal.app.session import Session
+from rigcal.app.capture.engine import run_plan
+from rigcal.app.capture.plan import load_plan
+from rigcal.app.capture.session import Session
+from rigcal.app.demos.turntable import demo_plan
+from rigcal.app.services.inputs import calibrate_detections, detect_views, find_images, model_options
 from rigcal.calib.calibrate import CalibrationOptions
 from rigcal.calib.io.atomic import atomic_write_text
 from rigcal.calib.io.calibration_yaml import write_calibration
-from rigcal.calib.turntable import axis_angle_error_rad
 from rigcal.drivers.sim.devices import set_world
 from rigcal.drivers.sim.world import RenderOptions, turntable_stereo_world
 from rigcal.drivers.specs import open_camera, open_stage
@@ -75,14 +72,3 @@ def command(module: Any, argv: list[str]) -> int:
     except RigcalError as e:
         print(f"error: {e}")
         return e.exit_status
-
-
-def test_small_session_calibrates_and_its_axis_is_the_true_one():
-    from rigcal.app.commands.validate import session_validation
-
-    s = shared_session(0.0)
-    v = session_validation(s["session"]).report
-    true_axis = s["world"].T_rig_stage[:3, 2]
-    assert math.degrees(axis_angle_error_rad(v.turntable.axis.direction, true_axis)) < 0.1
-    assert np.max(np.abs(v.turntable.step_error_deg)) < 0.05
-    assert v.passed, [c.to_dict() for c in v.failed]

@@ -9,7 +9,7 @@ import os
 import numpy as np
 import pytest
 
-from rigcal.app.session import PoseRecord, Session
+from rigcal.app.capture.session import PoseRecord, Session
 from rigcal.calib.io.atomic import OutputError
 
 _REAL_FSYNC = os.fsync

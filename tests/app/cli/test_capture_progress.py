@@ -6,7 +6,7 @@ import io
 
 import pytest
 
-from rigcal.app.progress import EtaEstimator, ProgressBar, format_duration
+from rigcal.app.output.progress import EtaEstimator, ProgressBar, format_duration
 
 
 def test_format_duration():

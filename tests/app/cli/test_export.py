@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from rigcal.app import cli
-from rigcal.app.commands import COMMANDS
+from rigcal.app.cli.commands import COMMANDS
 from rigcal.calib.calibration import Calibration, CameraResult, Residuals
 from rigcal.calib.geometry import T_from_rvec_tvec
 from rigcal.calib.io.calibration_yaml import read_calibration, write_calibration
@@ -20,7 +20,7 @@ from rigcal.calib.models.pinhole import PinholeOpenCV
 @pytest.fixture(autouse=True)
 def _export_command(monkeypatch):
     # The command is reached through the real CLI, whether or not the registry lists it yet.
-    monkeypatch.setitem(COMMANDS, "export", ("rigcal.app.commands.export", "write a calibration for other systems"))
+    monkeypatch.setitem(COMMANDS, "export", ("rigcal.app.cli.export", "write a calibration for other systems"))
 
 
 def _cal(distortion=("k1", "k2", "p1", "p2", "k3"), k3=-0.013) -> Calibration:
@@ -108,7 +108,7 @@ def test_malformed_input_exits_2_with_the_key(tmp_path, capsys):
 
 
 def test_help_lists_every_format_with_what_it_holds(capsys):
-    from rigcal.app.commands.export import FORMATS_IN, FORMATS_OUT, HOLDS
+    from rigcal.app.cli.export import FORMATS_IN, FORMATS_OUT, HOLDS
 
     with pytest.raises(SystemExit) as e:
         cli.main(["export", "--help"])

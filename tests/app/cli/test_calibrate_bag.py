@@ -61,10 +61,10 @@ def write_bag(path: Path, kind: str, frames: list[list[np.ndarray]], *, compress
 @pytest.fixture(scope="module")
 def session(tmp_path_factory) -> dict:
     """A simulated stereo session (6 turntable poses) and its frames, read back from the PNGs."""
-    from rigcal.app.demo_turntable import demo_plan
-    from rigcal.app.engine import run_plan
-    from rigcal.app.plan import load_plan
-    from rigcal.app.session import Session
+    from rigcal.app.capture.engine import run_plan
+    from rigcal.app.capture.plan import load_plan
+    from rigcal.app.capture.session import Session
+    from rigcal.app.demos.turntable import demo_plan
     from rigcal.drivers.sim.devices import set_world
     from rigcal.drivers.sim.world import RenderOptions, turntable_stereo_world
     from rigcal.drivers.specs import open_camera, open_stage

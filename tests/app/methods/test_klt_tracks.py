@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from rigcal.app.klt_tracks import klt_tracks, new_corners, track_checked
+from rigcal.app.methods.klt_tracks import klt_tracks, new_corners, track_checked
 from rigcal.drivers.sim.scenes import random_texture
 
 

@@ -4,14 +4,12 @@ claim that capturing the suggested poses lowers the calibrated parameters' σ.""
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from rigcal.app.coverage import (
+from rigcal.app.capture.coverage import (
     Coverage,
     board_homography,
     estimate_focal,
@@ -19,13 +17,23 @@ from rigcal.app.coverage import (
     ros_parameters,
     tilt_angles,
 )
-from rigcal.app.engine import run_plan
-from rigcal.app.plan import load_plan
-from rigcal.app.session import Session
+from rigcal.app.capture.engine import run_plan
+from rigcal.app.capture.plan import load_plan
+from rigcal.app.capture.session import Session
 from rigcal.drivers.protocols import Axis
-
-sys.path.insert(0, str(Path(__file__).parent / "capture_helpers"))
-from capture_fakes import K0, Board, Detection, FakeStage, FakeStereo, H, W, board_pose, project, rot_x, rot_y  # noqa: E402,I001
+from rigcal.testing.capture_fakes import (  # noqa: E402,I001
+    K0,
+    Board,
+    Detection,
+    FakeStage,
+    FakeStereo,
+    H,
+    W,
+    board_pose,
+    project,
+    rot_x,
+    rot_y,
+)
 
 BOARD = Board()
 
@@ -157,7 +165,7 @@ def test_centre_only_plan_is_under_covered_and_the_suggestions_lower_sigma(tmp_p
     suggestions = [s["position"] for s in cov["suggestions"]]
     assert 2 <= len(suggestions) <= 8 and cov["unreachable"] == []
     assert all(s["summary"].endswith("(cam0)") for s in cov["suggestions"])
-    from rigcal.app.coverage import coverage_text
+    from rigcal.app.capture.coverage import coverage_text
 
     text = coverage_text(cov)
     assert "cam0: 12 views" in text and "cam0 still needs: corners in the left 20 %, corners in the right 20 %" in text

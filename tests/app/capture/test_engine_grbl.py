@@ -5,23 +5,19 @@ operator re-homes. A work offset on the controller never moves the stage past a 
 
 from __future__ import annotations
 
-import sys
 import threading
 import time
-from pathlib import Path
 
 import pytest
 
-from rigcal.app.engine import run_plan
-from rigcal.app.plan import load_plan
-from rigcal.app.session import Session
+from rigcal.app.capture.engine import run_plan
+from rigcal.app.capture.plan import load_plan
+from rigcal.app.capture.session import Session
 from rigcal.drivers.grbl import GrblTimeoutError
 from rigcal.drivers.sim.grbl_emulator import GrblEmulator
 from rigcal.drivers.sim.pty_server import PtyServer
 from rigcal.drivers.specs import open_stage
-
-sys.path.insert(0, str(Path(__file__).parent / "capture_helpers"))
-from capture_fakes import NoiseCamera  # noqa: E402
+from rigcal.testing.capture_fakes import NoiseCamera  # noqa: E402
 
 SPEEDUP = 5.0  # 500 deg/min max rate: a 90 deg move takes about 2.2 s of wall time
 

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from rigcal.app import cli
-from rigcal.app.commands import COMMANDS
-from rigcal.app.session import Session
+from rigcal.app.capture.session import Session
+from rigcal.app.cli.commands import COMMANDS
 from rigcal.calib.calibration import Calibration, CameraResult, Residuals
 from rigcal.calib.geometry import T_from_rvec_tvec
 from rigcal.calib.io.calibration_yaml import write_calibration
@@ -33,8 +33,8 @@ _REAL_FSYNC = os.fsync
 @pytest.fixture(autouse=True)
 def _commands(monkeypatch):
     # The commands are reached through the real CLI, whether or not the registry lists them yet.
-    monkeypatch.setitem(COMMANDS, "export", ("rigcal.app.commands.export", "write a calibration for other systems"))
-    monkeypatch.setitem(COMMANDS, "target", ("rigcal.app.commands.target", "write a printable calibration board"))
+    monkeypatch.setitem(COMMANDS, "export", ("rigcal.app.cli.export", "write a calibration for other systems"))
+    monkeypatch.setitem(COMMANDS, "target", ("rigcal.app.cli.target", "write a printable calibration board"))
 
 
 @pytest.fixture
@@ -300,7 +300,7 @@ def test_capture_into_a_read_only_folder_leaves_no_session_behind(tmp_path, caps
 
 # --- what is not a rigcal error ----------------------------------------------------------------
 def test_not_utf8_input_is_exit_2_in_one_line(tmp_path, capsys, monkeypatch):
-    from rigcal.app.commands import export
+    from rigcal.app.cli import export
 
     def run(args):
         return b"\xff\xfe plan".decode("utf-8")
@@ -312,7 +312,7 @@ def test_not_utf8_input_is_exit_2_in_one_line(tmp_path, capsys, monkeypatch):
 
 
 def test_an_unexpected_exception_is_one_line_naming_the_file_with_its_traceback(tmp_path, capsys, monkeypatch):
-    from rigcal.app.commands import export
+    from rigcal.app.cli import export
 
     def run(args):
         raise KeyError("cam9")
@@ -350,7 +350,7 @@ def test_validate_and_report_refuse_an_out_folder_before_their_work(tmp_path, ca
 
 # --- the mapping itself --------------------------------------------------------------------------
 def test_describe_maps_each_kind_of_failure_to_its_status():
-    from rigcal.app.failures import describe
+    from rigcal.app.cli.failures import describe
     from rigcal.calib.errors import FileFormatError, SolverError
 
     cases = {
@@ -372,7 +372,7 @@ def test_describe_maps_each_kind_of_failure_to_its_status():
 
 
 def test_a_several_line_message_is_folded_into_one():
-    from rigcal.app.failures import describe
+    from rigcal.app.cli.failures import describe
     from rigcal.calib.errors import FileFormatError
 
     text = ('plan.yaml: not valid YAML: while parsing a flow mapping\n  in "plan.yaml", line 1, column 1\n'

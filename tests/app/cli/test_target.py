@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from rigcal.app import cli
-from rigcal.app.commands import COMMANDS
+from rigcal.app.cli.commands import COMMANDS
 from rigcal.calib.board_print import read_pdf
 from rigcal.calib.detect import detect
 from rigcal.calib.targets import AprilGridTarget, CharucoTarget, load_target
@@ -20,7 +20,7 @@ from rigcal.calib.targets import AprilGridTarget, CharucoTarget, load_target
 @pytest.fixture(autouse=True)
 def _target_command(monkeypatch):
     # The command is reached through the real CLI, whether or not the registry lists it yet.
-    monkeypatch.setitem(COMMANDS, "target", ("rigcal.app.commands.target", "write a printable calibration board"))
+    monkeypatch.setitem(COMMANDS, "target", ("rigcal.app.cli.target", "write a printable calibration board"))
 
 
 def _run(capsys, *argv):

@@ -8,18 +8,15 @@ import json
 import re
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from rigcal.app.commands import report as report_command
-from rigcal.app.recording import recorded_entities
-
-sys.path.insert(0, str(Path(__file__).parent))
-from test_report_session import command, shared_session  # noqa: E402
+from rigcal.app.cli import report as report_command
+from rigcal.app.output.recording import recorded_entities
+from rigcal.testing.report_sessions import command, shared_session
 
 CHROMIUM_INSTALL = "apt-get update && apt-get install -y chromium"
 SECTIONS = ["summary", "rig", "target", "coverage", "residuals", "parameters", "validation", "uncertainty",
@@ -119,7 +116,7 @@ def test_report_renders_in_headless_chromium(report, tmp_path):
 def test_report_compares_two_sessions_of_the_same_rig(tmp_path):
     """The two test sessions see the same simulated cameras: their calibrations differ by
     little over the calibrated area, and the report shows that difference per camera."""
-    from rigcal.app.report import build_inputs, render_html
+    from rigcal.app.output.report import build_inputs, render_html
 
     a, b = shared_session(0.1), shared_session(0.0)
     inp = build_inputs(a["session"], a["calibration"], compare_path=b["calibration"], cross_validation=False,

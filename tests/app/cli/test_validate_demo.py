@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from rigcal.app.scenarios import SCENARIOS, DemoRequest
+from rigcal.app.demos.scenarios import SCENARIOS, DemoRequest
 
 
 @pytest.mark.slow

@@ -4,7 +4,6 @@ SIGTERM and SIGHUP stop the stage as Ctrl-C does."""
 from __future__ import annotations
 
 import json
-import os
 import re
 import signal
 import subprocess
@@ -17,11 +16,8 @@ import cv2
 import numpy as np
 import pytest
 
-from rigcal.app.session import Session
-
-HELPERS = Path(__file__).parent / "capture_helpers"
-sys.path.insert(0, str(HELPERS))
-from capture_fakes import noise_image  # noqa: E402
+from rigcal.app.capture.session import Session
+from rigcal.testing.capture_fakes import noise_image  # noqa: E402
 
 N_STEPS = 300
 KILLS = 20
@@ -35,8 +31,7 @@ poses:
 
 
 def _start(args: list[str], preexec_fn=None) -> tuple[subprocess.Popen, list[str], threading.Condition]:
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(HELPERS), os.environ.get("PYTHONPATH", "")]))
-    p = subprocess.Popen([sys.executable, str(HELPERS / "run_capture.py"), *args], env=env,
+    p = subprocess.Popen([sys.executable, "-m", "rigcal.testing.run_capture", *args],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=preexec_fn)
     lines: list[str] = []
     cond = threading.Condition()

@@ -7,7 +7,7 @@ import math
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rigcal.app.stage_reference import StageReferenceError, changes, stored
+from rigcal.app.capture.stage_reference import StageReferenceError, changes, stored
 from rigcal.drivers.protocols import StageReference
 
 REF = StageReference("Grbl 1.1h", False, {"A": 60.0}, {"A": 0.0})
