@@ -370,9 +370,9 @@ Detector = Callable[[Any, np.ndarray], Any]
 
 
 def default_detector() -> Detector:
-    from rigcal.calib.detect import detect
+    from rigcal.app.capture.detections import run_detection
 
-    return detect
+    return run_detection
 
 
 def resolve_target(target: Any) -> Any:
@@ -471,6 +471,15 @@ class HardwareExecutor:
             return {}
         return {c: self.detector(self.target, img) for c, img in images.items()}
 
+    def _store_detections(self, index: int, dets: dict[str, Any]) -> None:
+        """Keep the corners the gates needed beside the frames (``detections/``), so that calibrate,
+        report and a resume read them instead of detecting again; only the product's own detector
+        says which method found them."""
+        from rigcal.app.capture.detections import detector_info, run_detection, store_detections
+
+        if dets and self.detector is run_detection:
+            store_detections(self.session, index, dets, detector_info(self.target))
+
     def _capture(self, step: PlanStep, engine: RunEngine) -> None:
         attempts: list[list[str]] = []
         for _attempt in range(self.retries + 1):
@@ -487,6 +496,7 @@ class HardwareExecutor:
                 break
         self.summary.retries += len(attempts) - 1
         frames = {cam: self.session.write_frame(cam, step.index, img) for cam, img in images.items()}
+        self._store_detections(step.index, dets)
         gates = result.to_dict()
         gates["attempts"] = attempts
         rec = PoseRecord(
