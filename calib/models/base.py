@@ -10,7 +10,7 @@ through parameter space with :meth:`CameraModel.with_params`.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Self
 
 import numpy as np
 
@@ -27,6 +27,21 @@ def as_points(p: Any, dim: int, what: str) -> np.ndarray:
     if not np.all(np.isfinite(a)):
         raise ModelInputError(f"{what} contains NaN or infinity")
     return a
+
+
+def exact_values(
+    what: str, names: tuple[str, ...], values: dict[str, float], extra: str = "unknown"
+) -> np.ndarray:
+    """The values named ``names``, in that order, as a float vector.
+
+    Raises ModelInputError, naming ``what`` (the model), when a name is missing or a value is
+    named that is not among ``names`` (listed after the word ``extra``).
+    """
+    missing = [n for n in names if n not in values]
+    unknown = sorted(set(values) - set(names))
+    if missing or unknown:
+        raise ModelInputError(f"{what} needs exactly {' '.join(names)}; missing {missing}, {extra} {unknown}")
+    return np.array([float(values[n]) for n in names])
 
 
 class CameraModel(ABC):
@@ -138,6 +153,45 @@ class CameraModel(ABC):
     def __repr__(self) -> str:
         ps = ", ".join(f"{n}={v:.6g}" for n, v in self.params_dict().items())
         return f"{type(self).__name__}({self.image_size}, {ps})"
+
+
+class FocalModel(CameraModel):
+    """A model whose parameters are ``fx fy cx cy`` (pixels) and then its own fixed terms.
+
+    The names come from the class-level :attr:`NAMES`; the terms after the first four are stored
+    under ``distortion:``. Such a model takes no structural options.
+    """
+
+    #: The flat parameter vector's names, in order, starting with ``fx fy cx cy``.
+    NAMES: ClassVar[tuple[str, ...]]
+
+    def __init__(self, image_size: tuple[int, int], params: np.ndarray) -> None:
+        super().__init__(image_size, params)
+        fx, fy = self._params[:2]
+        if not (fx > 0 and fy > 0):
+            raise ModelInputError(f"{self.name} focal lengths must be positive pixels, got fx={fx}, fy={fy}")
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        return self.NAMES
+
+    @property
+    def distortion_names(self) -> tuple[str, ...]:
+        return self.NAMES[4:]
+
+    def _replace(self, params: np.ndarray) -> Self:
+        return type(self)(self.image_size, params)
+
+    @classmethod
+    def from_values(cls, image_size: tuple[int, int], values: dict[str, float], **options: Any) -> Self:
+        """Build from the values of :attr:`NAMES` by name; any option is refused."""
+        if options:
+            raise ModelInputError(f"{cls.name} takes no options, got {sorted(options)}")
+        return cls(image_size, exact_values(cls.name, cls.NAMES, values))
+
+    def K(self) -> np.ndarray:
+        fx, fy, cx, cy = self._params[:4]
+        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
 _REGISTRY: dict[str, type[CameraModel]] = {}

@@ -29,14 +29,11 @@ inside the valid set whenever w2 > 0.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
 from ..errors import ModelInputError
-from .base import CameraModel, as_points, register_model
-
-_NAMES = ("fx", "fy", "cx", "cy", "xi", "alpha")
+from .base import FocalModel, as_points, register_model
+from .unified import jacobians_over, normalised_pixels, project_over
 
 
 def valid_bound(xi: float, alpha: float) -> float:
@@ -46,7 +43,7 @@ def valid_bound(xi: float, alpha: float) -> float:
 
 
 @register_model
-class DoubleSphere(CameraModel):
+class DoubleSphere(FocalModel):
     """Double sphere camera of eqs. (40–51): ``fx fy cx cy`` (pixels), ``xi``, ``alpha``.
 
     :meth:`project` returns NaN outside the valid set of eq. (43); :meth:`unproject` returns
@@ -54,12 +51,11 @@ class DoubleSphere(CameraModel):
     """
 
     name = "double-sphere"
+    NAMES = ("fx", "fy", "cx", "cy", "xi", "alpha")
 
     def __init__(self, image_size: tuple[int, int], params: np.ndarray) -> None:
         super().__init__(image_size, params)
-        fx, fy, _, _, xi, alpha = self._params
-        if not (fx > 0 and fy > 0):
-            raise ModelInputError(f"double-sphere focal lengths must be positive pixels, got fx={fx}, fy={fy}")
+        xi, alpha = self._params[4:]
         if not (0.0 <= alpha <= 1.0):
             raise ModelInputError(f"double-sphere alpha must lie in [0, 1], got {alpha}")
         if not (-1.0 < xi <= 1.0):
@@ -69,41 +65,10 @@ class DoubleSphere(CameraModel):
         #: Largest angle from the optical axis (radians) inside the valid set.
         self.theta_max: float = float(np.arccos(np.clip(-self.w2, -1.0, 1.0)))
 
-    # --- parameters -------------------------------------------------------------------
-    @property
-    def param_names(self) -> tuple[str, ...]:
-        return _NAMES
-
-    @property
-    def distortion_names(self) -> tuple[str, ...]:
-        return _NAMES[4:]
-
-    def _replace(self, params: np.ndarray) -> DoubleSphere:
-        return DoubleSphere(self.image_size, params)
-
-    @classmethod
-    def from_values(
-        cls, image_size: tuple[int, int], values: dict[str, float], **options: Any
-    ) -> DoubleSphere:
-        """Build from ``fx fy cx cy xi alpha`` by name."""
-        if options:
-            raise ModelInputError(f"double-sphere takes no options, got {sorted(options)}")
-        missing = [n for n in _NAMES if n not in values]
-        unknown = sorted(set(values) - set(_NAMES))
-        if missing or unknown:
-            raise ModelInputError(
-                f"double-sphere needs exactly {' '.join(_NAMES)}; missing {missing}, unknown {unknown}"
-            )
-        return cls(image_size, np.array([float(values[n]) for n in _NAMES]))
-
     @classmethod
     def example(cls) -> DoubleSphere:
         """A 1024x1024 fisheye (ξ = −0.18, α = 0.59) whose image corners see about 100° off axis."""
         return cls((1024, 1024), np.array([351.8, 350.9, 510.7, 513.4, -0.18, 0.59]))
-
-    def K(self) -> np.ndarray:
-        fx, fy, cx, cy = self._params[:4]
-        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
     # --- geometry ---------------------------------------------------------------------
     def _terms(self, p: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -121,10 +86,7 @@ class DoubleSphere(CameraModel):
         """Eq. (40): points (N, 3), metres -> pixels (N, 2); NaN outside the valid set."""
         p = as_points(p_cam, 3, "p_cam")
         _, _, _, den, valid = self._terms(p)
-        fx, fy, cx, cy = self._params[:4]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            m = p[:, :2] / np.where(valid, den, np.nan)[:, None]
-        return np.stack([fx * m[:, 0] + cx, fy * m[:, 1] + cy], axis=1)
+        return project_over(self._params, p, den, valid)
 
     def project_jacobians(self, p_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Pixels (N, 2), dq/dp_cam (N, 2, 3), dq/dparams (N, 2, 6); NaN rows outside the valid set.
@@ -136,45 +98,25 @@ class DoubleSphere(CameraModel):
         p = as_points(p_cam, 3, "p_cam")
         n = p.shape[0]
         d1, w, d2, den, valid = self._terms(p)
-        fx, fy, cx, cy, xi, alpha = self._params
-        f = np.array([fx, fy])
+        xi, alpha = self._params[4:]
         with np.errstate(divide="ignore", invalid="ignore"):
-            den = np.where(valid, den, np.nan)
-            m = p[:, :2] / den[:, None]  # as in project(), to the last bit
-            iden = 1.0 / den
             g_d1 = p / d1[:, None]
             g_w = xi * g_d1
             g_w[:, 2] += 1.0
             xy0 = np.concatenate([p[:, :2], np.zeros((n, 1))], axis=1)
             g_d2 = (xy0 + w[:, None] * g_w) / d2[:, None]
             g_D = alpha * g_d2 + (1.0 - alpha) * g_w
-            dm_dp = (np.eye(3)[None, :2, :] - m[:, :, None] * g_D[:, None, :]) * iden[:, None, None]
             dD_dxi = (alpha * w / d2 + 1.0 - alpha) * d1
             dD_dalpha = d2 - w
-        q = m * f + np.array([cx, cy])
-        dq_dp = f[None, :, None] * dm_dp
-        dq_dk = np.zeros((n, 2, 6))
-        dq_dk[:, 0, 0] = m[:, 0]
-        dq_dk[:, 1, 1] = m[:, 1]
-        dq_dk[:, 0, 2] = 1.0
-        dq_dk[:, 1, 3] = 1.0
-        fm_D = -f[None, :] * m * iden[:, None]  # dq/dD
-        dq_dk[:, :, 4] = fm_D * dD_dxi[:, None]
-        dq_dk[:, :, 5] = fm_D * dD_dalpha[:, None]
-        dq_dp[~valid] = np.nan
-        dq_dk[~valid] = np.nan
-        return q, dq_dp, dq_dk
+        return jacobians_over(self._params, p, den, valid, g_D, np.stack([dD_dxi, dD_dalpha], axis=1))
 
     def unproject(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Eqs. (46–51): pixels (N, 2) -> zero origins (N, 3), unit directions (N, 3); z < 0 past 90°.
 
         Directions are NaN for pixels outside Θ of eq. (51) or whose ray leaves the valid set.
         """
-        q = as_points(q, 2, "q")
-        fx, fy, cx, cy, xi, alpha = self._params
-        mx = (q[:, 0] - cx) / fx
-        my = (q[:, 1] - cy) / fy
-        r2 = mx * mx + my * my
+        xi, alpha = self._params[4:]
+        mx, my, r2 = normalised_pixels(self._params, q)
         with np.errstate(invalid="ignore", divide="ignore"):
             s = 1.0 - (2.0 * alpha - 1.0) * r2
             inside = s >= 0 if alpha > 0.5 else np.ones(r2.shape, dtype=bool)
@@ -185,4 +127,4 @@ class DoubleSphere(CameraModel):
             d /= np.linalg.norm(d, axis=1, keepdims=True)
             ok = inside & np.all(np.isfinite(d), axis=1) & (d[:, 2] > -self.w2)
         d[~ok] = np.nan
-        return np.zeros((q.shape[0], 3)), d
+        return np.zeros((r2.shape[0], 3)), d

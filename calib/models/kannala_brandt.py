@@ -15,14 +15,11 @@ increasing (or π); beyond it the projection is not injective and this class ret
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
 from ..errors import ModelInputError
-from .base import CameraModel, as_points, register_model
+from .base import FocalModel, as_points, register_model
 
-_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4")
 _NEWTON_ITERATIONS = 100
 
 
@@ -39,7 +36,7 @@ def theta_max(k: np.ndarray) -> float:
 
 
 @register_model
-class KannalaBrandt(CameraModel):
+class KannalaBrandt(FocalModel):
     """Fisheye camera of eqs. (KB1–KB3): parameters ``fx fy cx cy`` (pixels) and ``k1..k4``.
 
     :meth:`project` returns NaN for rays at θ >= :attr:`theta_max` (including the backward
@@ -48,45 +45,14 @@ class KannalaBrandt(CameraModel):
     """
 
     name = "kannala-brandt"
+    NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4")
 
     def __init__(self, image_size: tuple[int, int], params: np.ndarray) -> None:
         super().__init__(image_size, params)
-        if not (self._params[0] > 0 and self._params[1] > 0):
-            raise ModelInputError(
-                f"kannala-brandt focal lengths must be positive pixels, got fx={self._params[0]}, "
-                f"fy={self._params[1]}"
-            )
         self._k = self._params[4:8].copy()
         #: Largest angle from the optical axis (radians) the model can represent, ≤ π.
         self.theta_max: float = theta_max(self._k)
         self._theta_d_max = float(self._theta_d(np.array([self.theta_max]))[0])
-
-    # --- parameters -------------------------------------------------------------------
-    @property
-    def param_names(self) -> tuple[str, ...]:
-        return _NAMES
-
-    @property
-    def distortion_names(self) -> tuple[str, ...]:
-        return _NAMES[4:]
-
-    def _replace(self, params: np.ndarray) -> KannalaBrandt:
-        return KannalaBrandt(self.image_size, params)
-
-    @classmethod
-    def from_values(
-        cls, image_size: tuple[int, int], values: dict[str, float], **options: Any
-    ) -> KannalaBrandt:
-        """Build from ``fx fy cx cy k1 k2 k3 k4`` by name."""
-        if options:
-            raise ModelInputError(f"kannala-brandt takes no options, got {sorted(options)}")
-        missing = [n for n in _NAMES if n not in values]
-        unknown = sorted(set(values) - set(_NAMES))
-        if missing or unknown:
-            raise ModelInputError(
-                f"kannala-brandt needs exactly {' '.join(_NAMES)}; missing {missing}, unknown {unknown}"
-            )
-        return cls(image_size, np.array([float(values[n]) for n in _NAMES]))
 
     @classmethod
     def from_opencv(cls, image_size: tuple[int, int], K: np.ndarray, D: np.ndarray) -> KannalaBrandt:
@@ -107,10 +73,6 @@ class KannalaBrandt(CameraModel):
     def example(cls) -> KannalaBrandt:
         """A 1024x1024 fisheye whose image corners see about 100° off axis (a 200° diagonal)."""
         return cls((1024, 1024), np.array([397.1, 396.5, 513.2, 509.8, 0.021, -0.0043, 0.0011, -0.00012]))
-
-    def K(self) -> np.ndarray:
-        fx, fy, cx, cy = self._params[:4]
-        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
     def dist_coeffs(self) -> np.ndarray:
         """cv2.fisheye's D = (k1, k2, k3, k4), shape (4,)."""

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ModelInputError
-from .base import CameraModel, as_points, register_model
+from .base import CameraModel, as_points, exact_values, register_model
 from .pinhole import OPENCV_TERMS, distort, distort_jacobians, undistort
 
 _DISTORTION = ("k1", "k2", "p1", "p2")
@@ -126,13 +126,7 @@ class Omnidir(CameraModel):
         if skew is None:
             skew = "s" in values
         names = _SKEWED if skew else _PLAIN
-        missing = [n for n in names if n not in values]
-        unknown = sorted(set(values) - set(names))
-        if missing or unknown:
-            raise ModelInputError(
-                f"omnidir (skew={bool(skew)}) needs exactly {' '.join(names)}; missing {missing}, unknown {unknown}"
-            )
-        return cls(image_size, np.array([float(values[n]) for n in names]), bool(skew))
+        return cls(image_size, exact_values(f"omnidir (skew={bool(skew)})", names, values), bool(skew))
 
     @classmethod
     def from_opencv(

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ModelInputError
-from .base import CameraModel, as_points, register_model
+from .base import CameraModel, as_points, exact_values, register_model
 
 _NAMES = ("f", "kappa1", "sx", "cx", "cy")
 _OPTIONS = ("dx", "dy", "ncx", "nfx")
@@ -129,13 +129,7 @@ class TsaiModel(CameraModel):
         unknown = sorted(set(options) - set(_OPTIONS))
         if unknown:
             raise ModelInputError(f"tsai has no option(s) {unknown}; it takes {' '.join(_OPTIONS)}")
-        missing = [n for n in _NAMES if n not in values]
-        extra = sorted(set(values) - set(_NAMES))
-        if missing or extra:
-            raise ModelInputError(
-                f"tsai needs exactly the values {' '.join(_NAMES)}; missing {missing}, unexpected {extra}"
-            )
-        return cls(image_size, np.array([float(values[n]) for n in _NAMES]), **options)
+        return cls(image_size, exact_values("tsai", _NAMES, values, extra="unexpected"), **options)
 
     @classmethod
     def example(cls) -> TsaiModel:

@@ -101,16 +101,21 @@ def test_shapes_and_batching(model):
     assert qb.shape == (0, 2) and J_pose.shape == (0, 2, 6) and J_k.shape == (0, 2, P)
 
 
-def test_point_jacobian_matches_central_differences(model, column_error):
-    p = scene_points(model, 60, seed=4)
-    _, dq_dp, _ = model.project_jacobians(p)
+def point_differences(model, p):
+    """dq/dp (N, 2, 3) by central differences, steps 1e-6 of each point's distance."""
     h = 1e-6 * np.linalg.norm(p, axis=1)
-    num = np.zeros_like(dq_dp)
+    num = np.zeros((p.shape[0], 2, 3))
     for j in range(3):
         e = np.zeros_like(p)
         e[:, j] = h
         num[:, :, j] = (model.project(p + e) - model.project(p - e)) / (2 * h[:, None])
-    assert np.max(column_error(dq_dp, num)) <= JACOBIAN_TOL
+    return num
+
+
+def test_point_jacobian_matches_central_differences(model, column_error):
+    p = scene_points(model, 60, seed=4)
+    _, dq_dp, _ = model.project_jacobians(p)
+    assert np.max(column_error(dq_dp, point_differences(model, p))) <= JACOBIAN_TOL
 
 
 def test_parameter_jacobian_matches_central_differences(model, numeric_jacobian, column_error):
@@ -257,13 +262,7 @@ def test_jacobians_past_90_degrees_match_central_differences(wide_model, numeric
     assert np.all(p[:, 2] < 0)
     _, dq_dp, dq_dk = wide_model.project_jacobians(p)
     assert np.all(np.isfinite(dq_dp)) and np.all(np.isfinite(dq_dk))
-    h = 1e-6 * np.linalg.norm(p, axis=1)
-    num = np.zeros_like(dq_dp)
-    for j in range(3):
-        e = np.zeros_like(p)
-        e[:, j] = h
-        num[:, :, j] = (wide_model.project(p + e) - wide_model.project(p - e)) / (2 * h[:, None])
-    assert np.max(column_error(dq_dp, num)) <= JACOBIAN_TOL
+    assert np.max(column_error(dq_dp, point_differences(wide_model, p))) <= JACOBIAN_TOL
     k0 = wide_model.params.copy()
     num_k = numeric_jacobian(lambda k: wide_model.with_params(k).project(p), k0, 1e-6 * np.maximum(np.abs(k0), 1e-2))
     err = column_error(dq_dk, num_k)
