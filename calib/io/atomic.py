@@ -9,6 +9,9 @@ read-only file system, Ctrl-C) removes the temporary file.
 temporary name first, and only when all of them are on disk are they renamed; a failure
 before that leaves none of them behind.
 
+:func:`write_folder_set` does the same for files named inside one folder, creating the folder
+when needed and removing the folders it created when the files fail.
+
 :func:`output_error` turns an ``OSError`` into an :class:`OutputError` whose one-line message
 says which file, what is wrong and what to do, with exit status 1 when the machine is at
 fault (disk full, read-only, no permission) and 2 when the path given is (a folder where a
@@ -213,6 +216,32 @@ def atomic_write_set(files: Mapping[str | os.PathLike[str], bytes | str], what: 
     for folder in {p.parent if str(p.parent) else Path(".") for p in paths}:
         _fsync_folder(folder)
     return paths
+
+
+def write_folder_set(
+    folder: str | os.PathLike[str], files: Mapping[str, bytes | str], what: str = "the export"
+) -> list[Path]:
+    """Write ``files`` (file name inside ``folder`` -> bytes or text) all or nothing, as
+    :func:`atomic_write_set` does; return their paths, in the order given.
+
+    ``folder`` (and any folder above it) is created when missing; when the files fail, the
+    folders created here are removed again, so a failed export leaves nothing behind.
+    """
+    out = check_output_folder(folder)
+    created = [p for p in (out, *out.parents) if not p.exists()]
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise output_error(e, out, "no file of the export was written") from None
+    try:
+        return atomic_write_set({out / name: data for name, data in files.items()}, what)
+    except BaseException:
+        for made in created:  # innermost first
+            try:
+                made.rmdir()
+            except OSError:
+                break
+        raise
 
 
 def _fsync_folder(folder: Path) -> None:

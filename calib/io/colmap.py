@@ -47,8 +47,8 @@ from ..errors import FileFormatError, ModelInputError
 from ..models.base import CameraModel
 from ..models.kannala_brandt import KannalaBrandt
 from ..models.pinhole import OPENCV_TERMS, PinholeOpenCV
-from .atomic import atomic_write_bytes
 from .convert import ExportReport, Held, Kind, hold, select_cameras
+from .export import write_export_file
 from .yamlsafe import MAX_YAML_BYTES
 
 #: The COLMAP models a rigcal camera is written as.
@@ -151,9 +151,7 @@ def write_colmap(
     else:
         text, report = colmap_text(cal, cameras, approximate)
         data = text.encode("utf-8")
-    atomic_write_bytes(path, data)
-    report.written.append(str(path))
-    return report
+    return write_export_file(report, path, data)
 
 
 def _number(v: float) -> str:

@@ -40,8 +40,8 @@ from ..models.base import CameraModel
 from ..models.kannala_brandt import KannalaBrandt
 from ..models.pinhole import OPENCV_TERMS, PinholeOpenCV, distort, undistort
 from . import fields as F
-from .atomic import atomic_write_text
 from .convert import ExportReport, Held, Kind, hold, relative_to_first, select_cameras
+from .export import write_export_file
 from .yamlsafe import dump_yaml, load_yaml, read_text
 
 KINDS: tuple[Kind, ...] = (
@@ -119,9 +119,7 @@ def write_kalibr(
 ) -> ExportReport:
     """Write a Kalibr camchain YAML of ``cal``, atomically."""
     text, report = kalibr_text(cal, cameras, approximate)
-    atomic_write_text(path, text)
-    report.written.append(str(path))
-    return report
+    return write_export_file(report, path, text)
 
 
 # --- reading ------------------------------------------------------------------------------

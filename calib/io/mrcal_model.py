@@ -49,9 +49,8 @@ from ..calibration import Calibration, CameraResult, Residuals
 from ..errors import FileFormatError, ModelInputError
 from ..geometry import invert_T, make_T, rotation_from_rvec, rvec_from_rotation
 from ..models.pinhole import OPENCV_TERMS, PinholeOpenCV
-from .atomic import atomic_write_set, atomic_write_text, check_output_folder, output_error
 from .convert import ExportReport, Held, Kind, hold, select_cameras
-from .names import safe_file_names
+from .export import write_per_camera
 from .yamlsafe import MAX_YAML_BYTES, read_text
 
 #: The mrcal lens models rigcal writes and reads, each with the OpenCV terms it carries.
@@ -121,30 +120,7 @@ def write_mrcal(
     are written all or nothing, and a folder ``out`` created here is removed again when they fail.
     """
     texts, report = mrcal_texts(cal, cameras, approximate)
-    out = Path(out)
-    if len(texts) == 1:
-        atomic_write_text(out, next(iter(texts.values())))
-        report.written.append(str(out))
-        return report
-    check_output_folder(out)
-    files = safe_file_names(texts)
-    targets = {n: out / f"{files[n]}{SUFFIX}" for n in texts}
-    created = [p for p in (out, *out.parents) if not p.exists()]
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise output_error(e, out, "no file of the export was written") from None
-    try:
-        atomic_write_set({targets[n]: texts[n] for n in texts}, "the mrcal export")
-    except BaseException:
-        for folder in created:  # innermost first
-            try:
-                folder.rmdir()
-            except OSError:
-                break
-        raise
-    report.written.extend(str(targets[n]) for n in texts)
-    return report
+    return write_per_camera(report, out, texts, SUFFIX, "the mrcal export")
 
 
 def _numbers(values: Sequence[float]) -> str:

@@ -42,8 +42,8 @@ from ..models.kannala_brandt import KannalaBrandt
 from ..models.pinhole import OPENCV_TERMS, PinholeOpenCV
 from ..rectify import essential_fundamental, stereo_rectify
 from . import fields as F
-from .atomic import atomic_write_text
 from .convert import ExportReport, Held, Kind, hold, relative_to_first, select_cameras
+from .export import write_export_file
 from .yamlsafe import load_yaml, read_text, yaml_number
 
 #: The camera models an OpenCV file holds: distCoeffs of length 4, 5, 8, 12, and cv2.fisheye.
@@ -81,9 +81,7 @@ def write_opencv(
         text = xml_text(entries)
     else:
         text = yaml_text(entries)
-    atomic_write_text(path, text)
-    report.written.append(str(path))
-    return report
+    return write_export_file(report, path, text)
 
 
 def opencv_text(

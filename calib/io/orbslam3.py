@@ -43,8 +43,8 @@ from ..models.base import CameraModel
 from ..models.kannala_brandt import KannalaBrandt
 from ..models.pinhole import OPENCV_TERMS, PinholeOpenCV
 from . import fields as F
-from .atomic import atomic_write_text
 from .convert import ExportReport, Held, Kind, hold, relative_to_first, select_cameras
+from .export import write_export_file
 from .opencv_yaml import cv_matrix, parse_opencv_text
 from .yamlsafe import read_text, yaml_number
 
@@ -149,9 +149,7 @@ def write_orbslam3(
 ) -> ExportReport:
     """Write ORB-SLAM3 settings of one camera or a stereo pair, atomically."""
     text, report = orbslam3_text(cal, cameras, approximate)
-    atomic_write_text(path, text)
-    report.written.append(str(path))
-    return report
+    return write_export_file(report, path, text)
 
 
 # --- reading ------------------------------------------------------------------------------

@@ -35,9 +35,8 @@ from ..models.kannala_brandt import KannalaBrandt
 from ..models.pinhole import OPENCV_TERMS, PinholeOpenCV
 from ..rectify import mono_projection, pair_from_rectification, stereo_rectify
 from . import fields as F
-from .atomic import atomic_write_set, atomic_write_text, check_output_folder, output_error
 from .convert import ExportReport, Kind, hold, relative_to_first, select_cameras
-from .names import safe_file_names
+from .export import write_per_camera
 from .yamlsafe import dump_yaml, load_yaml, read_text
 
 KINDS: tuple[Kind, ...] = (
@@ -116,30 +115,7 @@ def write_ros(
     all or nothing, and a folder ``out`` created here is removed again when they fail.
     """
     texts, report = ros_texts(cal, cameras, approximate, alpha)
-    out = Path(out)
-    if len(texts) == 1:
-        atomic_write_text(out, texts[next(iter(texts))])
-        report.written.append(str(out))
-        return report
-    check_output_folder(out)
-    files = safe_file_names(texts)
-    targets = {name: out / f"{files[name]}.yaml" for name in texts}
-    created = [p for p in (out, *out.parents) if not p.exists()]
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise output_error(e, out, "no file of the export was written") from None
-    try:
-        atomic_write_set({targets[n]: texts[n] for n in texts}, "the ROS export")
-    except BaseException:
-        for folder in created:  # innermost first
-            try:
-                folder.rmdir()
-            except OSError:
-                break
-        raise
-    report.written.extend(str(targets[n]) for n in texts)
-    return report
+    return write_per_camera(report, out, texts, ".yaml", "the ROS export")
 
 
 # --- reading ------------------------------------------------------------------------------

@@ -46,8 +46,8 @@ from ..models.kannala_brandt import KannalaBrandt
 from ..models.omnidir import Omnidir
 from ..models.pinhole import OPENCV_TERMS, PinholeOpenCV
 from . import fields as F
-from .atomic import atomic_write_set, check_output_folder, output_error
 from .convert import ExportReport, Held, Kind, hold, relative_to_first, select_cameras
+from .export import write_export_folder
 from .names import safe_file_names
 from .opencv_yaml import cv_matrix, parse_opencv_text
 from .yamlsafe import read_text, yaml_number
@@ -127,24 +127,7 @@ def write_vins(
 ) -> ExportReport:
     """Write the folder ``out``: ``<camera>.yaml`` per camera and :data:`CONFIG_NAME`, all or nothing."""
     texts, report = vins_texts(cal, cameras, approximate)
-    out = Path(out)
-    check_output_folder(out)
-    created = [p for p in (out, *out.parents) if not p.exists()]
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise output_error(e, out, "no file of the export was written") from None
-    try:
-        written = atomic_write_set({out / name: text for name, text in texts.items()}, "the VINS-Fusion export")
-    except BaseException:
-        for folder in created:  # innermost first
-            try:
-                folder.rmdir()
-            except OSError:
-                break
-        raise
-    report.written.extend(str(p) for p in written)
-    return report
+    return write_export_folder(report, out, texts, "the VINS-Fusion export")
 
 
 def _matrix(name: str, M: np.ndarray) -> list[str]:
