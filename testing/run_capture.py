@@ -10,11 +10,12 @@ import argparse
 import sys
 
 from rigcal.app.cli import capture
+from rigcal.app.services import capture as capture_service
 from rigcal.drivers import specs
 
 specs.CAMERA_KINDS["fake"] = "rigcal.testing.capture_fakes:open_noise_camera"
 specs.STAGE_KINDS["fake"] = "rigcal.testing.capture_fakes:open_fast_stage"
-capture._recorder = lambda session: None
+capture_service.open_recorder = lambda session: None
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--json", action="store_true")

@@ -27,76 +27,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import time
-    from pathlib import Path
-
-    from rigcal.app.capture.plan import PlanError, load_plan
-    from rigcal.app.capture.session import Session
     from rigcal.app.cli import emit
+    from rigcal.app.services.capture import CaptureOptions, dry_run_capture, run_capture
 
-    session: Session | None = None
-    if args.resume:
-        session = Session.open(args.resume)
-        stored = session.meta.get("plan")
-        if not isinstance(stored, dict):
-            raise PlanError(f"session {args.resume} has no plan in session.yaml; it cannot be resumed")
-        plan = load_plan(stored)
-        if args.plan and _step_keys(load_plan(args.plan)) != _step_keys(plan):
-            raise PlanError(f"--plan {args.plan} differs from the plan stored in {args.resume}; "
-                            "resume without --plan, or capture a new session")
-        devices = session.meta.get("devices") or {}
-    else:
-        if not args.plan:
-            raise PlanError("rigcal capture needs --plan PLAN (or --resume SESSION)")
-        plan = load_plan(args.plan)
-        devices = {}
-    camera_spec = args.camera or devices.get("camera") or plan.camera
-    stage_spec = args.stage or devices.get("stage") or plan.stage
-    steps = plan.steps()
-
+    options = CaptureOptions(plan=args.plan, resume=args.resume, out=args.out, camera=args.camera,
+                             stage=args.stage, home=args.home, unlock=args.unlock)
     if args.dry_run:
-        return _dry_run(args, plan, steps, stage_spec, emit)
+        d = dry_run_capture(options)
+        lines = [f"{len(d.moves)} moves, {d.captures} captures, estimated {_duration(d.estimated_s)} "
+                 f"({d.estimated_s:.1f} s); all poses within the {d.limits_checked}"]
+        lines += [f"  limits {text}" for text in d.limits.values()]
+        lines += ["  move " + ", ".join(f"{k}={v:g}" for k, v in m.items()) for m in d.moves]
+        emit(args, d.to_dict(), "\n".join(lines))
+        return 0 if d.ok else 1
 
-    if not camera_spec:
-        raise PlanError("no camera: give --camera SPEC or camera: in the plan")
-    moves = any(s.position for s in steps)
-    if moves and not stage_spec:
-        raise PlanError("the plan moves stage axes but names no stage: give --stage SPEC or stage.device")
-
-    from rigcal.drivers.specs import open_camera
-
-    camera = open_camera(camera_spec)
-    notes: list[str] = []
-    stage = _open_stage(stage_spec, plan, unlock=args.unlock, notes=notes) if (stage_spec and moves) else None
-    if session is None:
-        out = Path(args.out or time.strftime("session-%Y%m%d-%H%M%S"))
-        session = Session.create(out, meta={
-            "target": plan.target, "plan": plan.raw,
-            "devices": {"camera": camera_spec, "stage": stage_spec}, "rig": {},
-        })
-    else:
-        session.clean_temporaries()
-
-    from rigcal.app.capture.engine import State, run_plan
-    from rigcal.app.output.progress import ProgressBar
-
-    recorder = _recorder(session)
-    progress = None if args.no_progress else ProgressBar()
-    engines: list[Any] = []
-    restore = _install_stop_signals(engines, stage)
+    observer = _terminal_observer(progress=not args.no_progress)
+    restore = _install_stop_signals(observer)
     try:
-        summary = run_plan(plan, camera, stage, session, target=plan.target, recorder=recorder,
-                           progress=progress, home=args.home, on_engine=engines.append)
-        summary.notes[:0] = notes
+        result = run_capture(options, observer)
     finally:
         restore()
-        close = getattr(recorder, "close", None)
-        if callable(close):
-            close()
-
-    d = summary.to_dict()
-    cov = summary.coverage or {}
-    lines = [f"session {session.path}: {summary.state}, {summary.captured} poses captured"
+    summary, cov = result.summary, result.summary.coverage or {}
+    lines = [f"session {result.session}: {summary.state}, {summary.captured} poses captured"
              + (f" ({summary.recaptured} again: frames missing, truncated or empty)" if summary.recaptured else "")
              + (f", {summary.skipped} already there" if summary.skipped else "")
              + f", {summary.retries} retries, {summary.duration_s:.1f} s"]
@@ -107,87 +59,41 @@ def run(args: argparse.Namespace) -> int:
 
         lines += ["  " + line for line in coverage_text(cov).splitlines()]
     if summary.error:
-        lines.append(f"  stopped: {summary.error}; resume with rigcal capture --resume {session.path}")
-    emit(args, {"ok": summary.ok, **d}, "\n".join(lines))
-    return 0 if summary.state == State.DONE.value else 1
+        lines.append(f"  stopped: {summary.error}; resume with rigcal capture --resume {result.session}")
+    emit(args, result.to_dict(), "\n".join(lines))
+    return 0 if result.ok else 1
 
 
-def _dry_run(args: argparse.Namespace, plan: Any, steps: list[Any], stage_spec: str | None, emit: Any) -> int:
-    """List the moves, and check every pose against the soft limits the stage enforces.
-
-    The stage is opened (a serial controller's settings, e.g. GRBL's ``$20`` and ``$130``, are read
-    then; nothing moves) and closed again. When it cannot be opened, the poses are checked against
-    the plan's and the spec's limits only, the output says so, and the exit status is 1: a dry run
-    must not pass for a check of a controller it never reached."""
-    from rigcal.app.capture.engine import check_plan_limits, describe_limits
+def _duration(seconds: float) -> str:
     from rigcal.app.output.progress import format_duration
-    from rigcal.calib.errors import RigcalError
 
-    checked, reached, limits = "plan stage.axes (no stage moves)", True, {}
-    if stage_spec and any(s.position for s in steps):
-        stage = _open_stage(stage_spec, plan)
-        try:
-            stage.open()
-        except (RigcalError, OSError) as e:
-            reached = False
-            check_plan_limits(steps, stage, stage_spec)  # the limits the driver knows unopened
-            limits = describe_limits(stage)
-            checked = f"plan and spec limits only ({stage_spec} not opened: {e})"
-        else:
-            try:
-                check_plan_limits(steps, stage, stage_spec)
-                limits = describe_limits(stage)
-            finally:
-                stage.close()
-            checked = f"{stage_spec} soft limits"
-    moves = plan.moves()
-    est = plan.estimate_duration(None)  # the stage's start position is unknown until it is opened
-    lines = [f"{len(moves)} moves, {len(steps)} captures, estimated {format_duration(est)} ({est:.1f} s); "
-             f"all poses within the {checked}"]
-    lines += [f"  limits {text}" for text in limits.values()]
-    lines += ["  move " + ", ".join(f"{k}={v:g}" for k, v in m.items()) for m in moves]
-    emit(args, {"ok": reached, "dry_run": True, "moves": moves, "captures": len(steps),
-                "estimated_s": est, "limits_checked": checked, "stage_opened": reached, "limits": limits},
-         "\n".join(lines))
-    return 0 if reached else 1
+    return format_duration(seconds)
 
 
-#: stage kinds whose drivers take the plan's axes (names, limits, controller mapping) as ``axes=``
-STAGE_KINDS_WITH_AXES = ("grbl", "zaber")
+def _terminal_observer(progress: bool) -> Any:
+    """The capture as the terminal follows it: a progress bar on stderr (unless ``progress`` is
+    False), and the stage and the engine that a stop signal must reach (``stage``, ``engine``;
+    see :func:`_install_stop_signals`). Built here, not at import, so that ``--help`` stays light."""
+    from rigcal.app.output.progress import ProgressBar
+    from rigcal.app.services.capture import CaptureObserver
 
+    class TerminalObserver(CaptureObserver):
+        def __init__(self) -> None:
+            self.bar = ProgressBar() if progress else None
+            self.stage: Any = None
+            self.engine: Any = None
 
-#: stage kinds whose controllers lock themselves in alarm and take ``allow_unlock`` (``--unlock``)
-STAGE_KINDS_WITH_UNLOCK = ("grbl",)
+        def devices_ready(self, camera: Any, stage: Any) -> None:
+            self.stage = stage
 
+        def engine_started(self, engine: Any) -> None:
+            self.engine = engine
 
-def _open_stage(spec: str, plan: Any, *, unlock: bool = False, notes: list[str] | None = None) -> Any:
-    """The stage for ``spec``; serial controllers get the plan's axes, simulated ones know their own.
-    ``unlock`` lets a GRBL controller leave an alarm lock without homing; for other kinds it has no
-    effect, which is said in ``notes``."""
-    from rigcal.drivers.specs import open_stage, split_spec
+        def progress(self, done: int, total: int, message: str = "") -> None:
+            if self.bar is not None:
+                self.bar.progress(done, total, message)
 
-    kind = split_spec(spec)[0]
-    options: dict[str, Any] = {}
-    if kind in STAGE_KINDS_WITH_AXES and plan.driver_axes:
-        options["axes"] = plan.driver_axes
-    if unlock and kind in STAGE_KINDS_WITH_UNLOCK:
-        options["allow_unlock"] = True
-    elif unlock and notes is not None:
-        notes.append(f"--unlock has no effect on {spec}: only GRBL controllers lock themselves in alarm")
-    return open_stage(spec, **options)
-
-
-def _step_keys(plan: Any) -> list[tuple]:
-    """What a step does (not where the plan file says it), to compare a plan with a stored one."""
-    return [(tuple(sorted(s.position.items())), s.repeat, s.shot, s.exposure, s.settle_s) for s in plan.steps()]
-
-
-def _recorder(session: Any) -> Any:
-    """The rerun recording of the session: its one ``recording.rrd``, continued on a resume
-    (app/output/session_recording.py)."""
-    from rigcal.app.output.session_recording import open_session_recording
-
-    return open_session_recording(session)
+    return TerminalObserver()
 
 
 #: signals that stop the stage and end the run keeping what was captured: Ctrl-C, ``kill`` (and
@@ -196,12 +102,12 @@ def _recorder(session: Any) -> Any:
 STOP_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
 
 
-def _install_stop_signals(engines: list[Any], stage: Any = None):
-    """First stop signal (any of STOP_SIGNALS): emergency stop of the running engine (stage
-    stopped at once, the run aborted, every captured pose kept); a second: KeyboardInterrupt.
-    One that comes before the engine runs (opening, homing) stops ``stage`` and raises
-    KeyboardInterrupt. A signal the parent set to be ignored (``nohup`` and SIGHUP) stays
-    ignored. Returns a function that restores the previous handlers."""
+def _install_stop_signals(target: Any):
+    """First stop signal (any of STOP_SIGNALS): emergency stop of ``target.engine``, the running
+    engine (stage stopped at once, the run aborted, every captured pose kept); a second:
+    KeyboardInterrupt. One that comes before the engine runs (opening, homing) stops
+    ``target.stage`` and raises KeyboardInterrupt. A signal the parent set to be ignored
+    (``nohup`` and SIGHUP) stays ignored. Returns a function that restores the previous handlers."""
     import logging
     import signal
     import threading
@@ -211,10 +117,11 @@ def _install_stop_signals(engines: list[Any], stage: Any = None):
     previous = {}
 
     def handler(signum: int, frame: Any) -> None:
-        if engines and not engines[-1].abort_requested:
-            engines[-1].emergency_stop(f"stopped by {signal.Signals(signum).name}")
+        engine, stage = target.engine, target.stage
+        if engine is not None and not engine.abort_requested:
+            engine.emergency_stop(f"stopped by {signal.Signals(signum).name}")
             return
-        if not engines and stage is not None:  # homing or opening: no engine to stop it yet
+        if engine is None and stage is not None:  # homing or opening: no engine to stop it yet
             try:
                 stage.stop()
             except Exception as e:

@@ -209,8 +209,9 @@ def test_a_stop_signal_before_the_engine_runs_stops_the_stage():
     from rigcal.testing.capture_fakes import FakeStage
 
     stage = FakeStage({"A": ("deg", -10, 10)})
-    engines: list = []
-    restore = capture._install_stop_signals(engines, stage)
+    observer = capture._terminal_observer(progress=False)
+    observer.devices_ready(None, stage)  # the devices are there, the engine not yet
+    restore = capture._install_stop_signals(observer)
     try:
         with pytest.raises(KeyboardInterrupt):
             os.kill(os.getpid(), signal.SIGTERM)  # e.g. while the stage homes

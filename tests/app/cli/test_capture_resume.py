@@ -12,6 +12,7 @@ import pytest
 from rigcal.app.capture.session import Session
 from rigcal.app.capture.stage_reference import StageReferenceError
 from rigcal.app.cli import capture
+from rigcal.app.services import capture as capture_service
 from rigcal.drivers import specs
 from rigcal.testing import capture_fakes
 from rigcal.testing.capture_fakes import FakeStage  # noqa: E402
@@ -278,19 +279,23 @@ def test_grbl_hard_limit_alarm_then_resume_with_unlock(tmp_path, monkeypatch):
 
     emu, srv, spec, plan = _grbl(tmp_path)
 
-    class AlarmAfterPoseZero:  # the recorder hook: the limit switch trips during the next move
+    class AlarmAfterPoseZero:  # the recording: the limit switch trips during the move after pose 0
         def capture_pose(self, index, *rest):
             if index == 0:
                 emu.inject_alarm(1, 0.5)
 
+        def coverage(self, index, report): ...
+        def engine_state(self, state): ...
+        def close(self): ...
+
     try:
         out = tmp_path / "s"
-        monkeypatch.setattr(capture, "_recorder", lambda session: AlarmAfterPoseZero())
+        monkeypatch.setattr(capture_service, "open_recorder", lambda session: AlarmAfterPoseZero())
         with pytest.raises(GrblAlarmError) as e:
             _run("--plan", str(plan), "--out", str(out), "--no-progress")
         assert "ALARM:1 (Hard limit)" in str(e.value) and "rigcal capture --resume SESSION --unlock" in str(e.value)
         assert [r.index for r in Session.open(out).records()] == [0]
-        monkeypatch.setattr(capture, "_recorder", lambda session: None)
+        monkeypatch.setattr(capture_service, "open_recorder", lambda session: None)
         with pytest.raises(GrblAlarmError, match="--unlock"):  # still locked: the operator must say so
             _run("--resume", str(out), "--no-progress")
         assert "$X" not in emu.lines
