@@ -85,10 +85,10 @@ def turntable_row(repeats: int) -> dict:
     poses = [make_T(rotation_from_rvec(rng.normal(0, 1e-4, 3)), rng.normal(0, 1e-4, 3)) @ world.T_rig_board(a)
              for a in true]
     p = world.target.corners()[1]
-    t, tv = best_time(lambda: validate_turntable(poses, p, commanded), repeats)
+    t, tv = best_time(lambda: validate_turntable(poses, p, np.radians(commanded)), repeats)
     cos = min(1.0, abs(float(tv.axis.direction @ world.T_rig_stage[:3, 2])))
     return {"row": f"turntable validation, {len(poses)} poses x {len(p)} points", "ours_s": t,
-            "overtravel_deg": tv.overtravel_deg, "circle_rms_percent": tv.circle_rms_percent,
+            "overtravel_deg": math.degrees(tv.overtravel_rad), "circle_rms_percent": tv.circle_rms_percent,
             "axis_error_deg": math.degrees(math.acos(cos))}
 
 

@@ -382,7 +382,7 @@ def fit_stage_axis(
             f"the commanded angles span {np.degrees(np.ptp(th)):.2f}°; the axis is not determined — sweep the "
             "turntable over at least 30°"
         )
-    start = fit_turntable_axis([T_rig_board[k] for k in keys], np.degrees(th))
+    start = fit_turntable_axis([T_rig_board[k] for k in keys], th)
     d0, c0 = start.direction, start.point
     Ed = _tangent(d0)
     Ec = Ed  # c moves in the plane through c0 normal to d0
@@ -536,13 +536,13 @@ def _tangent(v: np.ndarray) -> np.ndarray:
 class LinearAxes:
     """Linear stage axes in the rig frame: unit ``directions`` (n, 3), ``scales`` (n,) metres of
     board motion per commanded metre, σ of each direction (radians), the angles between the
-    axes (degrees, (n, n)) and the RMS of eq. (H3) in metres."""
+    axes (radians, (n, n)) and the RMS of eq. (H3) in metres."""
 
     names: list[str]
     directions: np.ndarray
     scales: np.ndarray
     sigma_direction_rad: np.ndarray
-    angles_deg: np.ndarray
+    angles_rad: np.ndarray
     rms_m: float
 
 
@@ -567,5 +567,5 @@ def fit_linear_axes(T_rig_board: Sequence[np.ndarray], commanded_m: np.ndarray, 
     dirs = M / scales[:, None]
     cov = s2 * np.linalg.inv(A.T @ A)[1:, 1:]
     sig = np.sqrt(2.0 * np.diag(cov)) / scales  # two components normal to the axis
-    ang = np.degrees(np.arccos(np.clip(dirs @ dirs.T, -1.0, 1.0)))
+    ang = np.arccos(np.clip(dirs @ dirs.T, -1.0, 1.0))
     return LinearAxes(list(names), dirs, scales, sig, ang, float(np.sqrt(np.mean(np.sum(res**2, axis=1)))))

@@ -29,7 +29,7 @@ class TurntableAxis:
     rms_m: float
 
 
-def fit_turntable_axis(T_rig_board: list[np.ndarray], commanded_deg: np.ndarray | None = None) -> TurntableAxis:
+def fit_turntable_axis(T_rig_board: list[np.ndarray], commanded_rad: np.ndarray | None = None) -> TurntableAxis:
     """Fit the axis of a turntable from board poses (4, 4) in the rig frame.
 
     The direction is the mean rotation axis of the relative motions to the first pose (signed so
@@ -51,9 +51,9 @@ def fit_turntable_axis(T_rig_board: list[np.ndarray], commanded_deg: np.ndarray 
     direction = (rvecs * signs[:, None]).sum(axis=0)
     direction /= np.linalg.norm(direction)
     signed = np.r_[0.0, rvecs @ direction]
-    if commanded_deg is not None:
-        c = np.asarray(commanded_deg, dtype=float)
-        dc = np.radians(c - c[0])
+    if commanded_rad is not None:
+        c = np.asarray(commanded_rad, dtype=float)
+        dc = c - c[0]
         if np.dot(signed, dc) < 0:
             direction, signed = -direction, -signed
     A = np.concatenate([np.eye(3) - T[:3, :3] for T in rels])
@@ -225,10 +225,10 @@ class TurntableValidation:
     ``planarity_rms_m`` the RMS distance of the positions to their circle's plane,
     ``normal_spread_rad`` the RMS angle between the circles' normals and their mean,
     ``centre_line_rms_m`` the RMS distance of the circle centres to the axis line.
-    Angles in degrees (as the stage is commanded): ``commanded_deg`` (N_poses,),
-    ``measured_deg`` (N_poses,) the turn about the axis from the first pose, ``step_commanded_deg``,
-    ``step_measured_deg`` and ``step_error_deg`` = measured − commanded (N_poses − 1,);
-    ``overtravel_deg`` the mean error in the direction of each move (a stage that goes too far
+    Angles in radians: ``commanded_rad`` (N_poses,),
+    ``measured_rad`` (N_poses,) the turn about the axis from the first pose, ``step_commanded_rad``,
+    ``step_measured_rad`` and ``step_error_rad`` = measured − commanded (N_poses − 1,);
+    ``overtravel_rad`` the mean error in the direction of each move (a stage that goes too far
     has a positive over-travel); ``scale_error`` the relative error of the slope of measured
     against commanded angle (0.01 = turns 1 % too far).
     """
@@ -243,27 +243,37 @@ class TurntableValidation:
     planarity_rms_m: float
     normal_spread_rad: float
     centre_line_rms_m: float
-    commanded_deg: np.ndarray
-    measured_deg: np.ndarray
-    step_commanded_deg: np.ndarray
-    step_measured_deg: np.ndarray
-    step_error_deg: np.ndarray
-    overtravel_deg: float
+    commanded_rad: np.ndarray
+    measured_rad: np.ndarray
+    step_commanded_rad: np.ndarray
+    step_measured_rad: np.ndarray
+    step_error_rad: np.ndarray
+    overtravel_rad: float
     scale_error: float
 
     @property
     def circle_rms_percent(self) -> float:
         return 100.0 * self.circle_rms_m / self.scene_size_m
 
+    @property
+    def step_error_max_abs_rad(self) -> float:
+        """The largest |measured − commanded| turn of one step (radians)."""
+        return float(np.max(np.abs(self.step_error_rad)))
+
+    @property
+    def axis_agreement_rad(self) -> float:
+        """Angle between the pose-based axis and the mean circle normal (radians)."""
+        return axis_angle_error_rad(self.axis.direction, self.circle_axis_direction)
+
     def to_dict(self) -> dict:
-        """Plain figures (lists and floats) for YAML and JSON: lengths in metres, angles in degrees."""
+        """Plain figures (lists and floats) for YAML, JSON and printouts, which people read: lengths
+        in metres, angles in degrees (each key names its unit)."""
         return {
             "axis_rig": self.axis.direction.tolist(),
             "point_on_axis_rig": self.axis.point.tolist(),
             "circle_axis_rig": self.circle_axis_direction.tolist(),
             "circle_point_on_axis_rig": self.circle_axis_point.tolist(),
-            "axis_agreement_deg": float(np.degrees(axis_angle_error_rad(self.axis.direction,
-                                                                        self.circle_axis_direction))),
+            "axis_agreement_deg": float(np.degrees(self.axis_agreement_rad)),
             "circle_rms_m": self.circle_rms_m,
             "circle_rms_percent": self.circle_rms_percent,
             "circle_max_m": float(max(c.distances.max() for c in self.circles)),
@@ -273,16 +283,16 @@ class TurntableValidation:
             "centre_line_rms_m": self.centre_line_rms_m,
             "radius_range_m": [float(min(c.radius for c in self.circles)),
                                float(max(c.radius for c in self.circles))],
-            "poses": int(len(self.commanded_deg)),
+            "poses": int(len(self.commanded_rad)),
             "grid_points": int(len(self.circles)),
-            "commanded_deg": self.commanded_deg.tolist(),
-            "measured_deg": self.measured_deg.tolist(),
-            "step_commanded_deg": self.step_commanded_deg.tolist(),
-            "step_measured_deg": self.step_measured_deg.tolist(),
-            "step_error_deg": self.step_error_deg.tolist(),
-            "step_error_mean_deg": float(np.mean(self.step_error_deg)),
-            "step_error_max_abs_deg": float(np.max(np.abs(self.step_error_deg))),
-            "overtravel_deg": self.overtravel_deg,
+            "commanded_deg": np.degrees(self.commanded_rad).tolist(),
+            "measured_deg": np.degrees(self.measured_rad).tolist(),
+            "step_commanded_deg": np.degrees(self.step_commanded_rad).tolist(),
+            "step_measured_deg": np.degrees(self.step_measured_rad).tolist(),
+            "step_error_deg": np.degrees(self.step_error_rad).tolist(),
+            "step_error_mean_deg": float(np.degrees(np.mean(self.step_error_rad))),
+            "step_error_max_abs_deg": float(np.degrees(self.step_error_max_abs_rad)),
+            "overtravel_deg": float(np.degrees(self.overtravel_rad)),
             "scale_error": self.scale_error,
         }
 
@@ -298,10 +308,10 @@ def _line_fit(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def validate_turntable(
-    T_rig_board: list[np.ndarray], p_board: np.ndarray, commanded_deg: np.ndarray
+    T_rig_board: list[np.ndarray], p_board: np.ndarray, commanded_rad: np.ndarray
 ) -> TurntableValidation:
     """Validate a turntable sweep from board poses (N ≥ 3 of (4, 4)), the target's grid points
-    ``p_board`` (M, 3) in metres and the commanded stage angles (N,) in degrees.
+    ``p_board`` (M, 3) in metres and the commanded stage angles (N,) in radians.
 
     Every grid point's trajectory ``T_rig_board_k p_m`` is fitted with a 3-D circle
     (:func:`fit_circle_3d`, seed 002 §5); the axis is the mean circle normal through the
@@ -309,7 +319,7 @@ def validate_turntable(
     ``R_{k+1} R_kᵀ`` about that axis, compared with the commanded step.
     """
     Ts = [np.asarray(T, dtype=float) for T in T_rig_board]
-    c = np.asarray(commanded_deg, dtype=float).reshape(-1)
+    c = np.asarray(commanded_rad, dtype=float).reshape(-1)
     if len(Ts) < 3:
         raise DegenerateInputError(f"turntable validation needs at least 3 poses; got {len(Ts)}")
     if c.shape[0] != len(Ts):
@@ -342,7 +352,7 @@ def validate_turntable(
     steps = np.array([
         float(rvec_from_rotation(Ts[k + 1][:3, :3] @ Ts[k][:3, :3].T) @ axis.direction) for k in range(len(Ts) - 1)
     ])
-    step_meas = np.degrees(steps)
+    step_meas = steps
     measured = np.r_[0.0, np.cumsum(step_meas)]
     step_cmd = np.diff(c)
     step_err = step_meas - step_cmd
@@ -363,12 +373,12 @@ def validate_turntable(
         planarity_rms_m=float(np.sqrt(np.mean(all_h**2))),
         normal_spread_rad=float(np.sqrt(np.mean(spread**2))),
         centre_line_rms_m=float(np.sqrt(np.mean(centre_dist**2))),
-        commanded_deg=c,
-        measured_deg=measured,
-        step_commanded_deg=step_cmd,
-        step_measured_deg=step_meas,
-        step_error_deg=step_err,
-        overtravel_deg=overtravel,
+        commanded_rad=c,
+        measured_rad=measured,
+        step_commanded_rad=step_cmd,
+        step_measured_rad=step_meas,
+        step_error_rad=step_err,
+        overtravel_rad=overtravel,
         scale_error=slope - 1.0,
     )
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -24,42 +24,69 @@ from .errors import DegenerateInputError, InputError
 from .trace import NULL_TRACE, Trace
 from .turntable import LinearStageValidation, TurntableValidation, validate_linear_stage, validate_turntable
 
+#: each tolerance as people write it (plans, ``--tolerance``, reports) -> (field in SI, unit written)
+PERSON_NAMES: dict[str, tuple[str, str]] = {
+    "step_deg": ("step_rad", "deg"),
+    "circle_rms_percent": ("circle_rms_percent", "%"),
+    "circle_rms_mm": ("circle_rms_m", "mm"),
+    "planarity_mm": ("planarity_m", "mm"),
+    "axis_agreement_deg": ("axis_agreement_rad", "deg"),
+    "reprojection_px": ("reprojection_px", "px"),
+    "straightness_mm": ("straightness_m", "mm"),
+    "step_mm": ("step_m", "mm"),
+}
 
-@dataclass
+#: written unit -> (SI unit, SI per one written unit); units without an SI kind stay as they are
+_WRITTEN = {"deg": ("rad", math.pi / 180.0), "mm": ("m", 1e-3), "%": ("%", 1.0), "px": ("px", 1.0)}
+
+
+def to_written(value: float, unit: str) -> float:
+    """``value`` in SI expressed in the written ``unit`` (``deg``, ``mm``, ``%``, ``px``), to 12
+    significant digits (so that ``step_deg: 0.2`` reads back as 0.2, not 0.20000000000000004)."""
+    return float(f"{float(value) / _WRITTEN[unit][1]:.12g}")
+
+
+@dataclass(frozen=True)
 class Tolerances:
-    """Pass/fail limits; None switches a check off. Angles in degrees, lengths in millimetres
-    (the units a technician writes in a plan or on the command line).
+    """Pass/fail limits in SI (radians, metres; % and px as they are); None switches a check off.
 
-    ``step_deg``: largest |measured − commanded| turn of one step; ``circle_rms_percent``: RMS of
+    People write them by the names of :data:`PERSON_NAMES` in degrees and millimetres
+    (``step_deg: 0.05`` in a plan, ``--tolerance planarity_mm=0.2``); :meth:`updated` converts
+    those once, :meth:`written` gives them back for printouts and YAML.
+
+    ``step_rad``: largest |measured − commanded| turn of one step; ``circle_rms_percent``: RMS of
     the circle fits in % of the scene size (seed 002 Table 4 reports 0.49–2.40 % for its generic
-    calibrations); ``circle_rms_mm``: the same in mm; ``planarity_mm``: RMS distance of the
-    trajectories to their planes; ``axis_agreement_deg``: angle between the axis from the
+    calibrations); ``circle_rms_m``: the same in metres; ``planarity_m``: RMS distance of the
+    trajectories to their planes; ``axis_agreement_rad``: angle between the axis from the
     rotations and the axis from the circles; ``reprojection_px``: the calibration's RMS;
-    ``straightness_mm`` / ``step_mm``: a linear stage's RMS straightness and largest step error.
+    ``straightness_m`` / ``step_m``: a linear stage's RMS straightness and largest step error.
     """
 
-    step_deg: float | None = 0.05
+    step_rad: float | None = math.radians(0.05)
     circle_rms_percent: float | None = 0.1
-    circle_rms_mm: float | None = None
-    planarity_mm: float | None = 0.25
-    axis_agreement_deg: float | None = 0.1
+    circle_rms_m: float | None = None
+    planarity_m: float | None = 0.25e-3
+    axis_agreement_rad: float | None = math.radians(0.1)
     reprojection_px: float | None = 0.5
-    straightness_mm: float | None = 0.1
-    step_mm: float | None = 0.05
+    straightness_m: float | None = 0.1e-3
+    step_m: float | None = 0.05e-3
 
     @classmethod
     def names(cls) -> list[str]:
-        return [f.name for f in fields(cls)]
+        """The names people write (``step_deg``, ``planarity_mm``, …)."""
+        return list(PERSON_NAMES)
 
     def updated(self, values: Mapping[str, Any], source: str = "tolerances") -> Tolerances:
-        """A copy with ``values`` (name -> number or None) applied; InputError on unknown names
-        or values that are not non-negative numbers."""
+        """A copy with ``values`` (person-facing name -> number in its written unit, or None /
+        'off') applied, converted to SI; InputError on unknown names or values that are not
+        non-negative numbers."""
         out = dict(asdict(self))
         for k, v in values.items():
-            if k not in out:
+            if k not in PERSON_NAMES:
                 raise InputError(f"{source}: unknown tolerance {k!r}; known: {', '.join(self.names())}")
+            field_name, unit = PERSON_NAMES[k]
             if v is None or (isinstance(v, str) and v.lower() in ("none", "off")):
-                out[k] = None
+                out[field_name] = None
                 continue
             try:
                 x = float(v)
@@ -67,24 +94,40 @@ class Tolerances:
                 raise InputError(f"{source}: tolerance {k} must be a number (or 'off'); got {v!r}") from None
             if not (math.isfinite(x) and x >= 0):
                 raise InputError(f"{source}: tolerance {k} must be a non-negative number; got {v!r}")
-            out[k] = x
+            out[field_name] = x * _WRITTEN[unit][1]
         return Tolerances(**out)
 
     def with_overrides(self, items: Iterable[str]) -> Tolerances:
         """Apply command-line items ``name=value`` (``--tolerance step_deg=0.02``)."""
-        values = {}
-        for item in items:
-            name, sep, value = item.partition("=")
-            if not sep:
-                raise InputError(f"--tolerance {item!r}: write NAME=VALUE, e.g. step_deg=0.02; "
-                                 f"names: {', '.join(self.names())}")
-            values[name.strip()] = value.strip()
-        return self.updated(values, "--tolerance")
+        return self.updated(parse_tolerance_items(items), "--tolerance")
+
+    def written(self) -> dict[str, float | None]:
+        """The tolerances as people write them: person-facing name -> value in degrees, mm, % or px."""
+        out: dict[str, float | None] = {}
+        for name, (field_name, unit) in PERSON_NAMES.items():
+            v = getattr(self, field_name)
+            out[name] = None if v is None else to_written(v, unit)
+        return out
 
 
-@dataclass
+def parse_tolerance_items(items: Iterable[str]) -> dict[str, str]:
+    """Command-line items ``name=value`` -> {name: value} (the values still as written);
+    InputError for an item without ``=``."""
+    values = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise InputError(f"--tolerance {item!r}: write NAME=VALUE, e.g. step_deg=0.02; "
+                             f"names: {', '.join(PERSON_NAMES)}")
+        values[name.strip()] = value.strip()
+    return values
+
+
+@dataclass(frozen=True)
 class Check:
-    """One pass/fail figure: ``value`` against ``limit`` (``value <= limit`` passes), ``unit``."""
+    """One pass/fail figure: ``value`` against ``limit`` (``value <= limit`` passes), both in the SI
+    ``unit`` (rad, m; % and px as they are). ``name`` is the tolerance's person-facing name, whose
+    ``written_unit`` (deg, mm, %, px) the printouts use."""
 
     name: str
     value: float
@@ -96,9 +139,22 @@ class Check:
     def passed(self) -> bool:
         return bool(self.value <= self.limit)
 
+    @property
+    def written_unit(self) -> str:
+        return PERSON_NAMES[self.name][1]
+
+    @property
+    def written_value(self) -> float:
+        return to_written(self.value, self.written_unit)
+
+    @property
+    def written_limit(self) -> float:
+        return to_written(self.limit, self.written_unit)
+
     def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "value": float(self.value), "limit": float(self.limit), "unit": self.unit,
-                "pass": self.passed, "description": self.description}
+        """As people read it (YAML, JSON, the report): value and limit in the written unit."""
+        return {"name": self.name, "value": self.written_value, "limit": self.written_limit,
+                "unit": self.written_unit, "pass": self.passed, "description": self.description}
 
 
 @dataclass
@@ -121,9 +177,10 @@ class ValidationReport:
         return [c for c in self.checks if not c.passed]
 
     def to_dict(self) -> dict[str, Any]:
+        """Plain figures for YAML and JSON, in the units people read (each key names its unit)."""
         out: dict[str, Any] = {"kind": self.kind, "pass": self.passed, "views": list(self.views),
                                "checks": [c.to_dict() for c in self.checks],
-                               "tolerances": asdict(self.tolerances)}
+                               "tolerances": self.tolerances.written()}
         if self.turntable is not None:
             out["turntable"] = self.turntable.to_dict()
         if self.linear is not None:
@@ -144,42 +201,45 @@ def _paired_views(cal: Calibration, commanded: Mapping[str, float], what: str) -
             [v.name for v in views])
 
 
+def _reprojection_check(cal: Calibration, tol: Tolerances) -> list[Check]:
+    if tol.reprojection_px is None or not math.isfinite(cal.residuals.rms_px):
+        return []
+    return [Check("reprojection_px", cal.residuals.rms_px, tol.reprojection_px, "px",
+                  "RMS reprojection error of the calibration")]
+
+
 def validate_turntable_calibration(
     cal: Calibration,
-    commanded_deg: Mapping[str, float],
+    commanded_rad: Mapping[str, float],
     p_board: np.ndarray,
     tolerances: Tolerances | None = None,
 ) -> ValidationReport:
     """Validate ``cal``'s board poses against a turntable sweep.
 
-    ``commanded_deg``: view name -> commanded angle (degrees) of the pose the view was taken at,
+    ``commanded_rad``: view name -> commanded angle (radians) of the pose the view was taken at,
     in capture order (each step between consecutive entries is one move of the stage);
     ``p_board`` (M, 3) the target's grid points (metres). Views without a commanded angle are
     left out; at least 3 must pair up.
     """
     tol = tolerances or Tolerances()
-    Ts, c, names = _paired_views(cal, commanded_deg, "angle")
+    Ts, c, names = _paired_views(cal, commanded_rad, "angle")
     tv = validate_turntable(Ts, p_board, c)
-    d = tv.to_dict()
     checks: list[Check] = []
-    if tol.step_deg is not None:
-        checks.append(Check("step_deg", d["step_error_max_abs_deg"], tol.step_deg, "deg",
+    if tol.step_rad is not None:
+        checks.append(Check("step_deg", tv.step_error_max_abs_rad, tol.step_rad, "rad",
                             "largest |measured − commanded| turn of one step"))
     if tol.circle_rms_percent is not None:
         checks.append(Check("circle_rms_percent", tv.circle_rms_percent, tol.circle_rms_percent, "%",
                             "RMS of the circle fits in % of the scene size (seed 002 Table 4)"))
-    if tol.circle_rms_mm is not None:
-        checks.append(Check("circle_rms_mm", tv.circle_rms_m * 1e3, tol.circle_rms_mm, "mm",
-                            "RMS of the circle fits"))
-    if tol.planarity_mm is not None:
-        checks.append(Check("planarity_mm", tv.planarity_rms_m * 1e3, tol.planarity_mm, "mm",
+    if tol.circle_rms_m is not None:
+        checks.append(Check("circle_rms_mm", tv.circle_rms_m, tol.circle_rms_m, "m", "RMS of the circle fits"))
+    if tol.planarity_m is not None:
+        checks.append(Check("planarity_mm", tv.planarity_rms_m, tol.planarity_m, "m",
                             "RMS distance of the trajectories to their planes"))
-    if tol.axis_agreement_deg is not None:
-        checks.append(Check("axis_agreement_deg", d["axis_agreement_deg"], tol.axis_agreement_deg, "deg",
+    if tol.axis_agreement_rad is not None:
+        checks.append(Check("axis_agreement_deg", tv.axis_agreement_rad, tol.axis_agreement_rad, "rad",
                             "axis from the rotations against the axis from the circles"))
-    if tol.reprojection_px is not None and math.isfinite(cal.residuals.rms_px):
-        checks.append(Check("reprojection_px", cal.residuals.rms_px, tol.reprojection_px, "px",
-                            "RMS reprojection error of the calibration"))
+    checks += _reprojection_check(cal, tol)
     return ValidationReport("turntable", names, checks, turntable=tv, tolerances=tol)
 
 
@@ -194,15 +254,13 @@ def validate_linear_calibration(
     Ts, c, names = _paired_views(cal, commanded_m, "position")
     lv = validate_linear_stage(Ts, p_board, c)
     checks: list[Check] = []
-    if tol.straightness_mm is not None:
-        checks.append(Check("straightness_mm", lv.straightness_rms_m * 1e3, tol.straightness_mm, "mm",
+    if tol.straightness_m is not None:
+        checks.append(Check("straightness_mm", lv.straightness_rms_m, tol.straightness_m, "m",
                             "RMS distance of the trajectories to straight lines"))
-    if tol.step_mm is not None:
-        checks.append(Check("step_mm", float(np.max(np.abs(lv.step_error_m))) * 1e3, tol.step_mm, "mm",
+    if tol.step_m is not None:
+        checks.append(Check("step_mm", float(np.max(np.abs(lv.step_error_m))), tol.step_m, "m",
                             "largest |measured − commanded| length of one step"))
-    if tol.reprojection_px is not None and math.isfinite(cal.residuals.rms_px):
-        checks.append(Check("reprojection_px", cal.residuals.rms_px, tol.reprojection_px, "px",
-                            "RMS reprojection error of the calibration"))
+    checks += _reprojection_check(cal, tol)
     return ValidationReport("linear", names, checks, linear=lv, tolerances=tol)
 
 

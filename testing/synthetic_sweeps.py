@@ -28,7 +28,10 @@ def true_angles(commanded: np.ndarray, step_error_deg: float) -> np.ndarray:
 
 def synthetic_sweep(model: str = "pinhole", *, step_deg: float = 5.0, step_error_deg: float = 0.0,
                     noise_px: float = 0.05, seed: int = 0, sweep_deg: tuple[float, float] | None = None):
-    """(world, detections[cam][view], sizes, commanded {view: deg}) of a simulated turntable sweep.
+    """(world, detections[cam][view], sizes, commanded {view: rad}) of a simulated turntable sweep.
+
+    The arguments are in degrees, as a person writes a plan; the commanded angles come back in
+    radians, as ``calib`` takes them.
 
     The default noise, 0.05 px per coordinate, is about what the detector leaves on the
     rendered frames of ``rigcal demo`` (RMS 0.06 px). ``sweep_deg`` (start, stop) widens the
@@ -55,4 +58,4 @@ def synthetic_sweep(model: str = "pinhole", *, step_deg: float = 5.0, step_error
             if abs(T[:3, 2] @ centre) < math.cos(math.radians(70)) * np.linalg.norm(centre):
                 ok[:] = False
             detections[cam][str(k)] = Detection(ids[ok], q[ok], p_board[ok])
-    return world, detections, sizes, {str(k): float(c) for k, c in enumerate(commanded)}
+    return world, detections, sizes, {str(k): math.radians(c) for k, c in enumerate(commanded)}

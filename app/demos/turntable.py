@@ -2,35 +2,30 @@
 
 A simulated stereo head looks at a ChArUco board on a simulated turntable. The sweep is captured
 into a session (frames, poses.jsonl, truth.yaml, recording.rrd), the rig is calibrated from the
-frames alone, and the result is validated: intrinsics and baseline against the truth, and the
-turntable axis recovered from the calibrated board poses against the true axis.
+frames alone, and the result is validated as ``rigcal validate`` validates it
+(``app/services/validate.py``), with its comparison against ``truth.yaml``: intrinsics and
+baseline against the truth, and the turntable axis recovered from the calibrated board poses
+against the true axis.
 """
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 
+from rigcal.app.capture.detections import detect_views, find_images
 from rigcal.app.demos.scenarios import DemoRequest
+from rigcal.app.methods.board import calibrate_detections, model_options
 from rigcal.app.output.recording import Recording
-from rigcal.app.services.inputs import calibrate_detections, detect_views, find_images, model_options, summary
+from rigcal.app.services.calibrate import summary
+from rigcal.app.services.validate import ValidateOptions, validate_session
 from rigcal.calib.calibrate import CalibrationOptions
 from rigcal.calib.errors import InputError
-from rigcal.calib.geometry import rotation_angle
 from rigcal.calib.io.atomic import atomic_write_text
 from rigcal.calib.io.calibration_yaml import write_calibration
-from rigcal.calib.turntable import axis_angle_error_rad, axis_distance_m
-from rigcal.calib.validate import validate_turntable_calibration
-
-#: validation tolerances of the demo (the simulated truth is exact, so these are tight)
-AXIS_TOLERANCE_DEG = 0.1
-AXIS_POSITION_TOLERANCE_M = 0.0005
-BASELINE_TOLERANCE = 0.001  # relative
-STEP_ERROR_TOLERANCE_DEG = 0.02  # measured against injected over-travel per move
 
 
 def demo_plan(world: Any, poses: int | None) -> dict[str, Any]:
@@ -97,8 +92,11 @@ def run_turntable_demo(
     results = session.results_dir
     results.mkdir(parents=True, exist_ok=True)
     write_calibration(cal, results / "calibration.yaml")
-    records = {str(r.index): r for r in session.records()}
-    validation = validate_against_truth(cal, world, records)
+    # the validation every user runs (rigcal validate, the desktop program), with the truth.yaml
+    # comparison that a simulated session adds
+    validation = validate_session(ValidateOptions(out)).truth
+    if validation is None:
+        raise InputError(f"{session.truth_path} was not written; the demo cannot compare with the truth")
     atomic_write_text(results / "validation.yaml", yaml.safe_dump(validation, sort_keys=False))
     out_summary = summary(cal)
     out_summary.update(
@@ -106,62 +104,3 @@ def run_turntable_demo(
         recording=str(session.recording_path), truth=str(session.truth_path), validation=validation,
     )
     return out_summary
-
-
-def validate_against_truth(cal: Any, world: Any, records: dict[str, Any]) -> dict[str, Any]:
-    """Estimate against the simulated truth: intrinsics (in σ), baseline, turntable axis and steps.
-
-    The turntable part is the stage validation of ``calib/validate.py`` (circle fits, axis,
-    each step's turn): the axis must be within AXIS_TOLERANCE_DEG of the true one and the
-    measured over-travel per move within STEP_ERROR_TOLERANCE_DEG of the injected one.
-    """
-    out: dict[str, Any] = {"cameras": {}}
-    for name, (true_model, T_true) in world.cameras.items():
-        cam = cal.cameras[name]
-        errs = {}
-        for n in ("fx", "fy", "cx", "cy"):
-            e = cam.model.param(n) - true_model.param(n)
-            errs[n] = {"error": e, "sigma": cam.sigma.get(n), "z": e / cam.sigma[n] if cam.sigma.get(n) else None}
-        out["cameras"][name] = {
-            "intrinsics": errs,
-            "rotation_error_deg": math.degrees(rotation_angle(cam.T_rig_cam[:3, :3].T @ T_true[:3, :3])),
-        }
-    true_baseline = float(np.linalg.norm(world.cameras["cam1"][1][:3, 3]))
-    out["baseline"] = {"estimate_m": cal.baseline_m, "truth_m": true_baseline,
-                       "relative_error": (cal.baseline_m - true_baseline) / true_baseline}
-    # the stage's motion seen through the calibration: circle fits, axis, every step's turn
-    commanded = {name: float(r.commanded["A"]) for name, r in records.items() if "A" in r.commanded}
-    stage = validate_turntable_calibration(cal, commanded, world.target.corners()[1])
-    tv = stage.turntable
-    truth = world.truth_dict()["stage"]
-    true_dir = np.asarray(truth["axis_rig"], dtype=float)
-    true_point = np.asarray(truth["point_on_axis_rig"], dtype=float)
-    true_step_error = float(truth["step_error_deg"])
-    step_err = tv.step_error_deg
-    out["turntable"] = {
-        "axis_rig": tv.axis.direction.tolist(),
-        "point_on_axis_rig": tv.axis.point.tolist(),
-        "axis_error_deg": math.degrees(axis_angle_error_rad(tv.axis.direction, true_dir)),
-        "circle_axis_error_deg": math.degrees(axis_angle_error_rad(tv.circle_axis_direction, true_dir)),
-        "axis_position_error_m": axis_distance_m(true_point, true_dir, tv.axis.point),
-        "step_error_deg": {"mean": float(np.mean(step_err)), "max_abs": float(np.max(np.abs(step_err))),
-                           "per_step": step_err.tolist()},
-        "overtravel_deg": {"measured": tv.overtravel_deg, "truth": true_step_error,
-                           "error": tv.overtravel_deg - true_step_error},
-        "circle_rms_m": tv.circle_rms_m,
-        "circle_rms_percent": tv.circle_rms_percent,
-        "planarity_rms_m": tv.planarity_rms_m,
-    }
-    # the stage validation a technician sees (it fails when the stage over-travels; that is
-    # the stage's fault, and the demo's job is to measure it right)
-    out["stage_validation"] = {"pass": stage.passed, "checks": [c.to_dict() for c in stage.checks],
-                               "failed": [c.name for c in stage.failed]}
-    out["pass"] = bool(
-        out["turntable"]["axis_error_deg"] <= AXIS_TOLERANCE_DEG
-        and out["turntable"]["axis_position_error_m"] <= AXIS_POSITION_TOLERANCE_M
-        and abs(out["baseline"]["relative_error"]) <= BASELINE_TOLERANCE
-        and abs(out["turntable"]["overtravel_deg"]["error"]) <= STEP_ERROR_TOLERANCE_DEG
-    )
-    out["tolerances"] = {"axis_deg": AXIS_TOLERANCE_DEG, "axis_position_m": AXIS_POSITION_TOLERANCE_M,
-                         "baseline_relative": BASELINE_TOLERANCE, "overtravel_deg": STEP_ERROR_TOLERANCE_DEG}
-    return out

@@ -1,9 +1,9 @@
 """Validation and export as the application runs them.
 
-Validation of a turntable session: ``calib/validate.py`` ``validate_turntable_calibration``
-(circle fits, planarity, axis agreement, step error against the commanded angles, with
-tolerances); a simulated session (with ``truth.yaml``) is also compared with its truth by the
-demo's ``validate_against_truth``, shown beside the verdict (a bench has no truth). The figures
+Validation goes through ``app/services/validate.py`` ``validate_session``, as ``rigcal validate``
+does (circle fits, planarity, axis agreement, step error against the commanded angles, with
+the plan's tolerances); a simulated session (with ``truth.yaml``) is also compared with its
+truth, shown beside the verdict (a bench has no truth). The figures
 go to ``results/validation.yaml`` and a short report ``results/report.md``. Export writes the
 calibration in every chosen format through ``calib/io/formats.py`` ``write_any``.
 """
@@ -18,12 +18,10 @@ import yaml
 
 from rigcal.app.capture.session import Session
 from rigcal.calib.calibration import Calibration
-from rigcal.calib.errors import DegenerateInputError, InputError
+from rigcal.calib.errors import InputError
 from rigcal.calib.io.atomic import atomic_write_text
-from rigcal.calib.io.calibration_yaml import read_calibration
 from rigcal.calib.io.yamlsafe import plain_data
 
-from .calibration import session_target
 from .errors import log
 from .observable import Observable
 
@@ -49,42 +47,6 @@ class ValidationOutcome:
     path: Path
     report: Path
     report_text: str
-
-
-def commanded_angles(session: Session, axis: str = "A") -> dict[str, float]:
-    """View name (the record index) -> commanded angle (deg), in capture order."""
-    out = {}
-    for r in session.records():
-        if axis in r.commanded:
-            out[str(r.index)] = float(r.commanded[axis])
-    if not out:
-        raise DegenerateInputError(f"session {session.path} has no pose with a commanded {axis} angle; "
-                                   "validation needs a turntable sweep")
-    return out
-
-
-def _truth_check(cal: Calibration, session: Session) -> dict[str, Any] | None:
-    """The demo's comparison with the simulated truth, when the session is the current simulated world's."""
-    if not session.truth_path.is_file():
-        return None
-    from rigcal.app.demos.turntable import validate_against_truth
-    from rigcal.drivers.sim.devices import current_world
-
-    world = current_world()
-    from rigcal.calib.io.yamlsafe import load_yaml, read_text
-
-    truth = load_yaml(read_text(session.truth_path), str(session.truth_path)) or {}
-    import numpy as np
-
-    # the truth file must describe the world the GUI's simulated devices share (same rig, same stage)
-    same = (set(world.cameras) == set(cal.cameras) == set(truth.get("cameras", {}))
-            and np.allclose(truth.get("stage", {}).get("T_rig_stage", np.zeros((4, 4))), world.T_rig_stage)
-            and all(np.isclose(truth["cameras"][c]["intrinsics"]["fx"], world.cameras[c][0].param("fx"))
-                    for c in world.cameras))
-    if not same:
-        log.info("truth.yaml of %s is not the current simulated world; no truth comparison", session.path)
-        return None
-    return validate_against_truth(cal, world, {str(r.index): r for r in session.records()})
 
 
 def report_markdown(session: Session, cal: Calibration, checks: list[CheckRow], passed: bool,
@@ -119,31 +81,28 @@ class ValidationState(Observable):
         self.refits: dict[str, float] = {}
 
     def validate(self, session_dir: str | Path, calibration: str | Path | None = None,
-                 tolerances: dict[str, Any] | None = None) -> ValidationOutcome:
-        from rigcal.calib.validate import Tolerances, validate_turntable_calibration
+                 tolerances: dict[str, Any] | None = None, axis: str | None = None) -> ValidationOutcome:
+        """Validate through ``app/services/validate.py`` (the command line's path: the same poses,
+        axis, units, tolerances and target); ``tolerances`` override the plan's by the names
+        people write. Writes ``results/validation.yaml`` and ``results/report.md``."""
+        from rigcal.app.services.validate import ValidateOptions, validate_session
 
-        session = Session.open(session_dir)
-        cal_path = Path(calibration) if calibration else session.results_dir / "calibration.yaml"
-        if not cal_path.is_file():
-            raise InputError(f"no calibration at {cal_path}; calibrate the session first (calibrate panel)")
-        cal = read_calibration(cal_path)
-        tol = Tolerances().updated(tolerances or {}, "validation tolerances")
-        report = validate_turntable_calibration(cal, commanded_angles(session), session_target(session).corners()[1],
-                                                tol)
-        checks = [CheckRow(c.name, float(c.value), float(c.limit), c.unit, c.passed, c.description)
+        result = validate_session(ValidateOptions(session_dir, calibration, dict(tolerances or {}),
+                                                  "validation tolerances", axis))
+        session, cal, report = result.session, result.calibration, result.report
+        checks = [CheckRow(c.name, c.written_value, c.written_limit, c.written_unit, c.passed, c.description)
                   for c in report.checks]
-        truth = _truth_check(cal, session)
-        passed = report.passed  # the bench's verdict; the truth comparison is shown beside it
+        passed = result.passed  # the bench's verdict; the truth comparison is shown beside it
         figures = report.to_dict()
-        if truth is not None:
-            figures["truth"] = truth
+        if result.truth is not None:
+            figures["truth"] = result.truth
         figures["pass"] = passed
         path = session.results_dir / "validation.yaml"
         atomic_write_text(path, yaml.safe_dump(plain_data(figures), sort_keys=False))
-        text = report_markdown(session, cal, checks, passed, truth)
+        text = report_markdown(session, cal, checks, passed, result.truth)
         report_path = session.results_dir / "report.md"
         atomic_write_text(report_path, text)
-        outcome = ValidationOutcome(passed, checks, figures, truth, path, report_path, text)
+        outcome = ValidationOutcome(passed, checks, figures, result.truth, path, report_path, text)
         self.outcome = outcome
         log.info("validated %s: %s", session.path, "pass" if passed else "FAIL")
         self.notify("finished", outcome=outcome)

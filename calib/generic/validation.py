@@ -54,7 +54,7 @@ def turntable_circles(cal: GenericCalibration, grids: list[GridView], commanded_
     (M, 3), metres on the grid; Table 4's figure is ``rms_percent``."""
     rng = np.random.default_rng(rng)
     poses = [pose_grid(cal, g, rng) for g in grids]
-    v = validate_turntable(poses, p_grid, np.asarray(commanded_deg, float))
+    v = validate_turntable(poses, p_grid, np.radians(np.asarray(commanded_deg, float)))
     X = np.concatenate([p_grid @ T[:3, :3].T + T[:3, 3] for T in poses])
     size = scene_size(X)
     return CircleValidation(float(v.circle_rms_m), 100.0 * float(v.circle_rms_m) / size, size, poses)

@@ -73,21 +73,24 @@ def test_validate_turntable_on_exact_poses_measures_a_drifting_stage():
     true = commanded * 1.004 + 0.3  # 0.4 % too far on every step, and an offset
     xs, ys = np.meshgrid(np.arange(5) * 0.03, np.arange(4) * 0.03)
     p_board = np.column_stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)])
-    tv = validate_turntable(_turntable_poses(true, T_rig_stage, T_tool_board), p_board, commanded)
+    tv = validate_turntable(_turntable_poses(true, T_rig_stage, T_tool_board), p_board, np.radians(commanded))
     axis = T_rig_stage[:3, 2]
     assert tv.axis.direction @ axis > 1 - 1e-12
     assert tv.circle_axis_direction @ axis > 1 - 1e-12
-    np.testing.assert_allclose(tv.step_error_deg, 15.0 * 0.004, atol=1e-9)
-    assert tv.overtravel_deg == pytest.approx(0.06, abs=1e-9)
+    # radians in, radians out: 0.4 % of a 15° step is 0.06° = 1.047e-3 rad
+    np.testing.assert_allclose(tv.step_error_rad, math.radians(15.0 * 0.004), atol=1e-11)
+    assert tv.overtravel_rad == pytest.approx(math.radians(0.06), abs=1e-11)
     assert tv.scale_error == pytest.approx(0.004, abs=1e-9)
     assert tv.circle_rms_m < 1e-12 and tv.planarity_rms_m < 1e-12 and tv.centre_line_rms_m < 1e-12
     d = tv.to_dict()
     assert d["poses"] == 7 and d["grid_points"] == 20
+    assert d["overtravel_deg"] == pytest.approx(0.06, abs=1e-9)  # people read degrees
+    np.testing.assert_allclose(d["commanded_deg"], commanded, atol=1e-12)
     # the axis point is on the true axis
     v = T_rig_stage[:3, 3] - tv.axis.point
     assert np.linalg.norm(v - axis * (v @ axis)) < 1e-9
     # the pose-based fit the demo uses agrees
-    a = fit_turntable_axis(_turntable_poses(true, T_rig_stage, T_tool_board), commanded)
+    a = fit_turntable_axis(_turntable_poses(true, T_rig_stage, T_tool_board), np.radians(commanded))
     assert a.direction @ axis > 1 - 1e-12
 
 

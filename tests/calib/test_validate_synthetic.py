@@ -48,8 +48,8 @@ def test_exact_stage_axis_within_a_tenth_of_a_degree_and_passes(exact_stage):
     v = world.T_rig_stage[:3, 3] - tv.axis.point
     d = tv.axis.direction
     assert np.linalg.norm(v - d * (v @ d)) < 0.5e-3
-    assert np.max(np.abs(tv.step_error_deg)) < 0.04
-    assert abs(tv.overtravel_deg) < 0.005
+    assert tv.step_error_max_abs_rad < math.radians(0.04)
+    assert abs(tv.overtravel_rad) < math.radians(0.005)
     assert tv.circle_rms_percent < 0.05  # far below the 0.49–2.40 % of seed 002 Table 4
     assert rep.passed, [c.to_dict() for c in rep.failed]
 
@@ -58,18 +58,29 @@ def test_overtravel_of_a_tenth_of_a_degree_is_caught_and_measured(overtravel_sta
     world, cal, commanded = overtravel_stage
     rep = validate_turntable_calibration(cal, commanded, world.target.corners()[1])
     tv = rep.turntable
-    assert abs(tv.overtravel_deg - 0.1) < 0.02
-    assert np.all(np.abs(tv.step_error_deg - 0.1) < 0.03)
+    assert abs(tv.overtravel_rad - math.radians(0.1)) < math.radians(0.02)
+    assert np.all(np.abs(tv.step_error_rad - math.radians(0.1)) < math.radians(0.03))
     # 0.1° over a 5° step is a 2 % scale error
     assert abs(tv.scale_error - 0.02) < 0.004
     assert not rep.passed
     assert [c.name for c in rep.failed] == ["step_deg"]
+    # the check compares radians; what people read is in degrees
+    (step,) = rep.failed
+    assert step.unit == "rad" and step.limit == pytest.approx(math.radians(0.05), rel=1e-15)
+    assert step.to_dict()["unit"] == "deg" and step.to_dict()["limit"] == pytest.approx(0.05, rel=1e-12)
+    assert abs(step.to_dict()["value"] - 0.1) < 0.03
     assert math.degrees(axis_angle_error_rad(tv.axis.direction, world.T_rig_stage[:3, 2])) < 0.1
 
 
 def test_tolerances_from_the_command_line_and_refusals():
-    t = Tolerances().with_overrides(["step_deg=0.2", "planarity_mm=off"])
-    assert t.step_deg == 0.2 and t.planarity_mm is None
+    t = Tolerances().with_overrides(["step_deg=0.2", "planarity_mm=off", "circle_rms_mm=0.3"])
+    # stored in SI, written back in the units people wrote
+    assert t.step_rad == pytest.approx(math.radians(0.2), rel=1e-15) and t.planarity_m is None
+    assert t.circle_rms_m == pytest.approx(0.3e-3, rel=1e-15)
+    w = t.written()
+    assert w["step_deg"] == pytest.approx(0.2, rel=1e-12) and w["planarity_mm"] is None
+    assert w["circle_rms_mm"] == pytest.approx(0.3, rel=1e-12) and w["reprojection_px"] == 0.5
+    assert Tolerances().updated(w) == t
     with pytest.raises(InputError, match="unknown tolerance 'step'"):
         Tolerances().with_overrides(["step=0.2"])
     with pytest.raises(InputError, match="NAME=VALUE"):

@@ -22,7 +22,6 @@ from rigcal.app.gui_state.settings import Settings
 from rigcal.app.gui_state.validation import ValidationState
 from rigcal.calib.errors import Cancelled, InputError
 from rigcal.calib.io.calibration_yaml import read_calibration
-from rigcal.calib.targets import load_target
 from rigcal.drivers.errors import DeviceSpecError, SoftLimitError
 
 from .conftest import CAMERA_SPEC, POSES
@@ -205,8 +204,8 @@ def test_sharpness_indicator_sees_blur(sim_world):
 
 # ---- calibration, validation, export ---------------------------------------------------------
 def test_calibrate_validate_export(captured_session, tmp_path):
+    from rigcal.app.services.validate import ValidateOptions, validate_session
     from rigcal.calib.io.formats import read_any
-    from rigcal.calib.validate import validate_turntable_calibration
 
     session = tmp_path / "s"
     shutil.copytree(captured_session, session)
@@ -231,11 +230,11 @@ def test_calibrate_validate_export(captured_session, tmp_path):
             assert o.residuals[cam][v.name].rms_px == pytest.approx(rms, rel=1e-6)
 
     val = ValidationState().validate(session)
-    session_obj = Session.open(session)
-    direct = validate_turntable_calibration(
-        cal, {str(r.index): r.commanded["A"] for r in session_obj.records()},
-        load_target(session_obj.target_spec).corners()[1])
-    assert [c.value for c in val.checks] == pytest.approx([c.value for c in direct.checks])
+    # the command line's service gives the same checks, which the panel shows in degrees and mm
+    direct = validate_session(ValidateOptions(session)).report
+    assert [(c.name, c.value, c.limit, c.unit) for c in val.checks] == [
+        (c.name, c.to_dict()["value"], c.to_dict()["limit"], c.to_dict()["unit"]) for c in direct.checks]
+    assert {c.unit for c in val.checks} <= {"deg", "mm", "%", "px"}
     assert val.passed == direct.passed
     stored = yaml.safe_load(val.path.read_text())
     assert stored["pass"] == val.passed

@@ -130,7 +130,7 @@ def test_linear_stage_axes(sim_rig):
     for j in range(2):
         assert np.degrees(np.arccos(min(1.0, res.directions[j] @ dirs[j]))) < 0.1
         assert res.scales[j] == pytest.approx(1.0, abs=1e-3)
-    assert res.angles_deg[0, 1] == pytest.approx(np.degrees(np.arccos(dirs[0] @ dirs[1])), abs=0.1)
+    assert res.angles_rad[0, 1] == pytest.approx(np.arccos(dirs[0] @ dirs[1]), abs=2e-3)
     assert res.rms_m == pytest.approx(2e-5 * np.sqrt(3), rel=0.4)
     with pytest.raises(DegenerateInputError, match="move each axis alone"):
         fit_linear_axes(poses, np.c_[S[:, 0], 2 * S[:, 0]], ["X", "Z"])
