@@ -14,7 +14,7 @@ from rigcal.app.gui_state.settings import Settings, SettingsError, load_settings
 #: modules the window's process uses, imported before it shows: an import holds the interpreter
 #: for its whole duration, which would freeze the window the first time a panel needs one
 WARM_IMPORTS = ("rigcal.app.demos.turntable", "rigcal.app.capture.plan", "rigcal.app.output.progress",
-                "rigcal.drivers.sim.devices")
+                "rigcal.app.demos.sim_rig")
 
 
 def warm_imports() -> None:
@@ -36,11 +36,11 @@ def make_window(settings_file: Path | None = None, *, session: str | None = None
         settings = load_settings(file)
     except SettingsError as e:
         settings, problem = Settings(), e
+    from rigcal.app.demos.sim_rig import simulated_rig
     from rigcal.app.gui_state.remote import HostClient
-    from rigcal.drivers.sim.devices import current_world
 
-    # the simulated devices of the host share this process' simulated world
-    state = AppState(settings, file, host=HostClient(world=dict(current_world().params)))
+    # the simulated devices of the host see the world this process' sim: specs open
+    state = AppState(settings, file, host=HostClient(world=simulated_rig().params, rig=simulated_rig))
     window = MainWindow(state)
     if problem is not None:
         window.show_error(problem, "reading the settings")

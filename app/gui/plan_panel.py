@@ -162,10 +162,9 @@ class PlanPanel(QWidget):
         """A turntable sweep over the simulated world's visible range (``poses`` evenly spaced)."""
         import yaml
 
-        from rigcal.app.demos.turntable import demo_plan
-        from rigcal.drivers.sim.devices import current_world
+        from rigcal.app.demos.sim_rig import simulated_rig
 
-        self.set_text(yaml.safe_dump(demo_plan(current_world(), poses or None), sort_keys=False))
+        self.set_text(yaml.safe_dump(simulated_rig().plan(poses or None), sort_keys=False))
 
     # ---- dry run and run --------------------------------------------------------------------
     def dry_run(self) -> None:

@@ -100,7 +100,7 @@ def shrink_frame(frame: Any, width: int) -> Any:
 class Host:
     """The state objects of the host process and the commands the window may send."""
 
-    def __init__(self, send: Any) -> None:
+    def __init__(self, send: Any, rig: Any = None) -> None:
         from .calibration import CalibrationState
         from .devices import DevicesState
         from .live import LiveView
@@ -108,6 +108,7 @@ class Host:
         from .validation import ValidationState
 
         self.send = send
+        self.rig = rig  # the simulated rig (app/demos/sim_rig.py) that sim: specs open, or None
         self.devices = DevicesState()
         self.live = LiveView()
         self.run = RunState(self.devices)
@@ -151,7 +152,8 @@ class Host:
             from rigcal.app.capture.plan import load_plan
 
             raw, session_dir = args
-            return self.run.run(load_plan(raw), session_dir, **kwargs)
+            simulated = self.rig is not None and self.devices.camera_spec.startswith("sim:")
+            return self.run.run(load_plan(raw), session_dir, truth=self.rig.truth if simulated else None, **kwargs)
         if command == "calibrate":
             cancel = self.cancels.setdefault(call_id, threading.Event())
             try:
@@ -170,10 +172,8 @@ class Host:
             from rigcal.app.capture.engine import resolve_target
 
             return resolve_target(spec)
-        if self.devices.camera_spec.startswith("sim:"):
-            from rigcal.drivers.sim.devices import current_world
-
-            return current_world().target
+        if self.rig is not None and self.devices.camera_spec.startswith("sim:"):
+            return self.rig.target
         return None
 
     # ---- controls (reading thread, at once) -------------------------------------------------
@@ -215,19 +215,18 @@ class Host:
 
 
 def host_main(conn: Any, config: dict[str, Any]) -> None:
-    """The host process: ``config`` holds ``log`` (log file path) and ``world`` (the simulated
-    world's parameters, or None for the default world)."""
+    """The host process: ``config`` holds ``log`` (log file path), ``rig`` (a function of
+    ``world`` that makes the simulated rig this process' ``sim:`` specs open, e.g.
+    ``app/demos/sim_rig.py`` ``simulated_rig``; None: no simulated rig) and ``world`` (its
+    parameters, or None for the default world)."""
     if config.get("log"):
         setup_logging(Path(config["log"]))
     try:
         os.nice(HOST_NICE)
     except (AttributeError, OSError):
         pass
-    if config.get("world") is not None:
-        from rigcal.drivers.sim.devices import set_world
-        from rigcal.drivers.sim.world import turntable_stereo_world
-
-        set_world(turntable_stereo_world(**config["world"]))
+    make_rig = config.get("rig")
+    rig = make_rig(config.get("world")) if callable(make_rig) else None
     lock = threading.Lock()
 
     def send(msg: Any) -> None:
@@ -237,7 +236,7 @@ def host_main(conn: Any, config: dict[str, Any]) -> None:
             except (BrokenPipeError, OSError):
                 pass  # the window is gone; the reading loop ends on its own
 
-    host = Host(send)
+    host = Host(send, rig)
     calls: queue.Queue = queue.Queue()
     stop = threading.Event()
 

@@ -12,33 +12,29 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from rigcal.app.capture.engine import State, check_plan_limits, describe_limits, run_plan
+from rigcal.app.capture.engine import State
 from rigcal.app.capture.plan import Plan, PlanError, parse_plan_text
-from rigcal.app.capture.session import Session
 from rigcal.app.output.progress import EtaEstimator
+from rigcal.app.services.capture import (
+    CaptureObserver,
+    CaptureOptions,
+    DryRunResult,
+    OpenDevices,
+    dry_run_capture,
+    run_capture,
+)
 from rigcal.calib.io.atomic import atomic_write_text
 
 from .devices import DevicesState
 from .errors import log
 from .observable import Observable
-
-
-@dataclass
-class DryRun:
-    """What a run would do: distinct moves, captures, estimated seconds, which limits were checked."""
-
-    moves: list[dict[str, float]]
-    captures: int
-    estimated_s: float
-    limits_checked: str
-    #: axis -> the limits the connected stage enforces and where they come from (engine.describe_limits)
-    limits: dict[str, str] = field(default_factory=dict)
 
 
 class PlanState(Observable):
@@ -94,22 +90,12 @@ class PlanState(Observable):
             raise PlanError(self.error or "no plan: load a plan file or write one in the editor")
         return self.plan
 
-    def dry_run(self, devices: DevicesState | None = None) -> DryRun:
+    def dry_run(self, devices: DevicesState | None = None) -> DryRunResult:
         """Moves, captures and estimated duration; every pose checked against the connected
         stage's soft limits (else the plan's own ``stage.axes``). Moves nothing."""
-        plan = self.require()
-        steps = plan.steps()
-        checked = "plan stage.axes only (no stage connected)"
         stage = devices.stage if devices is not None else None
-        start = None
-        limits: dict[str, str] = {}
-        if stage is not None and any(s.position for s in steps):
-            # the connected stage is open: its axes hold the controller's limits too
-            check_plan_limits(steps, stage, devices.stage_spec)
-            checked = f"{devices.stage_spec} soft limits"
-            limits = describe_limits(stage)
-            start = dict(stage.position())
-        return DryRun(plan.moves(), len(steps), plan.estimate_duration(start), checked, limits)
+        return dry_run_capture(CaptureOptions(plan=self.require()), stage=stage,
+                               stage_spec=devices.stage_spec if devices is not None else None, open_stage=False)
 
 
 @dataclass
@@ -137,18 +123,23 @@ class RunProgress:
     session: str = ""
 
 
-class _RunObserver:
-    """The engine's recorder and progress hooks: forwards to the rerun recording and updates the state."""
+class _RunObserver(CaptureObserver):
+    """The capture as the plan panel follows it: updates the run's state and tells its listeners."""
 
-    def __init__(self, run: RunState, recording: Any, steps: dict[int, Any]) -> None:
+    def __init__(self, run: RunState) -> None:
         self.run = run
-        self.recording = recording
-        self.steps = steps
+        self.steps: dict[int, Any] = {}
+
+    def session_ready(self, session: Any, total: int) -> None:
+        self.run.progress = RunProgress(state=State.RUNNING.value, total=total, session=str(session.path))
+        self.run.eta = EtaEstimator()
+        self.run.notify("state", state=State.RUNNING.value)
+
+    def engine_started(self, engine: Any) -> None:
+        self.run._on_engine(engine)
 
     def capture_pose(self, index: int, fs: Any, dets: dict[str, Any], reported: dict[str, float],
                      gates: dict[str, Any]) -> None:
-        if self.recording is not None:
-            self.recording.capture_pose(index, fs, dets, reported, gates)
         step = self.steps.get(index)
         row = PoseRow(index, step.describe() if step is not None else str(index), bool(gates.get("ok")),
                       list(gates.get("failed", [])), {c: len(d) for c, d in dets.items()}, dict(reported))
@@ -156,16 +147,10 @@ class _RunObserver:
         self.run.notify("pose", row=row)
 
     def coverage(self, index: int | None, report: Any) -> None:
-        hook = getattr(self.recording, "coverage", None)
-        if callable(hook):
-            hook(index, report)
         self.run.progress.coverage = report.to_dict()
         self.run.notify("coverage", coverage=self.run.progress.coverage, final=index is None)
 
     def engine_state(self, state: str) -> None:
-        hook = getattr(self.recording, "engine_state", None)
-        if callable(hook):
-            hook(state)
         self.run.progress.state = state
         self.run.notify("state", state=state)
 
@@ -203,44 +188,25 @@ class RunState(Observable):
         self.pause_latch.clear()
 
     def run(self, plan: Plan, session_dir: str | Path, *, resume: bool = False,
-            simulated_truth: bool = True, home: bool = False) -> dict[str, Any]:
+            truth: Callable[[], dict[str, Any]] | None = None, home: bool = False) -> dict[str, Any]:
         """Run ``plan`` on the connected devices into ``session_dir`` (a new session, or with
-        ``resume`` an existing one from its first missing pose); returns the RunSummary as a dict.
-        ``home`` homes the stage first; on a resume it also accepts a stage whose reference changed
-        since the session was captured (app/capture/stage_reference.py) and records the new one.
-
-        For simulated devices (``sim:`` specs) the world's truth is written to ``truth.yaml``.
+        ``resume`` an existing one from its first missing pose, whose stored plan must do what
+        ``plan`` does) through the capture service; returns the RunSummary as a dict. ``home``
+        homes the stage first; on a resume it also accepts a stage whose reference changed since
+        the session was captured (app/capture/stage_reference.py) and records the new one.
+        ``truth``: the simulated world's truth, written to ``truth.yaml`` (simulated devices).
         """
         dev = self.devices
-        camera = dev._require_camera()
-        steps = plan.steps()
-        if any(s.position for s in steps) and dev.stage is None:
-            raise PlanError("the plan moves stage axes: connect a stage first (devices panel)")
-        if resume:
-            session = Session.open(session_dir)
-            session.clean_temporaries()
-        else:
-            session = Session.create(session_dir, meta={
-                "target": plan.target, "plan": plan.raw,
-                "devices": {"camera": dev.camera_spec, "stage": dev.stage_spec or None}, "rig": {},
-            })
-        sim = dev.camera_spec.startswith("sim:")
-        if sim and simulated_truth:
-            self._write_truth(session)
-        from rigcal.app.output.session_recording import open_session_recording
-
-        recording = open_session_recording(session)  # a resume continues the session's one recording
-        self.progress = RunProgress(state=State.RUNNING.value, total=len(steps), session=str(session.path))
-        self.eta = EtaEstimator()
-        observer = _RunObserver(self, recording, {s.index: s for s in steps})
-        self.notify("state", state=State.RUNNING.value)
+        devices = OpenDevices(dev._require_camera(), dev.stage, dev.camera_spec, dev.stage_spec or None)
+        options = CaptureOptions(plan=plan, resume=session_dir if resume else None,
+                                 out=None if resume else session_dir, home=home, truth=truth)
+        observer = _RunObserver(self)
+        observer.steps = {s.index: s for s in plan.steps()}
         dev.owner = "plan"
         dev.notify("busy", owner="plan")
         t0 = time.monotonic()
         try:
-            summary = run_plan(plan, camera, dev.stage, session, target=plan.target, recorder=observer,
-                               progress=observer, open_devices=False, on_engine=self._on_engine, home=home)
-            out = summary.to_dict()
+            out = run_capture(options, observer, devices=devices).to_dict()
         except Exception as e:
             out = getattr(e, "run_summary", None)
             out = out.to_dict() if out is not None else {"state": State.FAILED.value, "error": str(e)}
@@ -249,26 +215,17 @@ class RunState(Observable):
             self.notify("finished", summary=out, error=e)
             raise
         finally:
-            recording.close()
             self.stop_latch.clear()
             self.pause_latch.clear()
             dev.owner = ""
             dev.engine = None
             self.engine = None
             dev.notify("busy", owner="")
-            if sim and simulated_truth:  # again: the truth now holds every commanded position
-                self._write_truth(session)
-        log.info("run of %d steps: %s in %.1f s", len(steps), out["state"], time.monotonic() - t0)
+        log.info("run of %d steps: %s in %.1f s", len(observer.steps), out["state"], time.monotonic() - t0)
         self.progress.summary = out
         self.progress.state = out["state"]
         self.notify("finished", summary=out, error=None)
         return out
-
-    @staticmethod
-    def _write_truth(session: Session) -> None:
-        from rigcal.drivers.sim.devices import current_world
-
-        atomic_write_text(session.truth_path, yaml.safe_dump(current_world().truth_dict(), sort_keys=False))
 
     # ---- controls from any thread ----------------------------------------------------
     def _require_engine(self, what: str) -> Any:

@@ -43,14 +43,18 @@ class _Pending:
 
 
 class HostClient:
-    """Starts the host process and talks to it. ``world``: the simulated world's parameters."""
+    """Starts the host process and talks to it. ``rig``: a module-level function of ``world``
+    (the simulated world's parameters) that the host calls to make its simulated rig (None:
+    none)."""
 
-    def __init__(self, world: dict[str, Any] | None = None, start_timeout_s: float = 60.0) -> None:
+    def __init__(self, world: dict[str, Any] | None = None, start_timeout_s: float = 60.0, *,
+                 rig: Any = None) -> None:
         ctx = multiprocessing.get_context("forkserver")
         ctx.set_forkserver_preload(PRELOAD)
         self.conn, child = ctx.Pipe()
         lf = log_file()
-        self.proc = ctx.Process(target=_host_entry, args=(child, {"log": str(lf) if lf else None, "world": world}),
+        self.proc = ctx.Process(target=_host_entry, args=(child, {"log": str(lf) if lf else None, "world": world,
+                                                            "rig": rig}),
                                 name="rigcal-device-host", daemon=True)
         self.proc.start()
         child.close()

@@ -75,7 +75,7 @@ def captured_session(tmp_path_factory) -> Path:
         state.devices.connect_camera(CAMERA_SPEC)
         state.devices.connect_stage("sim:turntable")
         plan = state.plan.set_mapping(demo_plan(world, POSES))
-        state.run.run(plan, root / "session")
+        state.run.run(plan, root / "session", truth=world.truth_dict)
     finally:
         state.close()
         set_world(None)

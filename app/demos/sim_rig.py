@@ -1,0 +1,50 @@
+"""The simulated rig the desktop program offers: a stereo head on a turntable (``sim:stereo``,
+``sim:turntable``), its truth, its board and a plan that sweeps it.
+
+The desktop program and its device host reach the simulator only through :func:`simulated_rig`
+(the window passes the function to the host process, which calls it there), so that no module
+outside ``app/demos`` imports ``rigcal.drivers.sim``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from rigcal.drivers.sim.devices import current_world, set_world
+from rigcal.drivers.sim.world import SimWorld, turntable_stereo_world
+
+
+@dataclass(frozen=True)
+class SimulatedRig:
+    """A simulated world and what the desktop program asks of it."""
+
+    world: SimWorld
+
+    @property
+    def params(self) -> dict[str, Any]:
+        """The parameters that build this world again (``turntable_stereo_world(**params)``)."""
+        return dict(self.world.params)
+
+    @property
+    def target(self) -> Any:
+        """The board the simulated cameras see (a calib Target)."""
+        return self.world.target
+
+    def truth(self) -> dict[str, Any]:
+        """The true rig and stage motions, in the ``calibration.yaml`` shape (``truth.yaml``)."""
+        return self.world.truth_dict()
+
+    def plan(self, poses: int | None = None) -> dict[str, Any]:
+        """A turntable sweep over the world's visible range (``poses`` evenly spaced if given)."""
+        from rigcal.app.demos.turntable import demo_plan
+
+        return demo_plan(self.world, poses)
+
+
+def simulated_rig(params: dict[str, Any] | None = None) -> SimulatedRig:
+    """The rig that this process' ``sim:`` device specs open: with ``params``, a new world built
+    from them (``turntable_stereo_world``); without, the one they open now."""
+    if params is not None:
+        set_world(turntable_stereo_world(**params))
+    return SimulatedRig(current_world())
