@@ -143,7 +143,7 @@ def handeye(inp: MethodInput) -> Calibration:
         res = fit_linear_axes([views[n] for n in names], S, axes)
         cal.extra["stage"] = {
             "kind": "linear", "axes": axes, "directions_rig": res.directions.tolist(), "scales": res.scales.tolist(),
-            "sigma_direction_rad": res.sigma_direction_rad.tolist(), "angles_deg": res.angles_deg.tolist(),
+            "sigma_direction_rad": res.sigma_direction_rad.tolist(), "angles_deg": np.degrees(res.angles_rad).tolist(),
             "rms_m": res.rms_m,
         }
         return _with_source(cal, inp)
