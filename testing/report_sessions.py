@@ -15,11 +15,12 @@ from typing import Any
 
 import yaml
 
+from rigcal.app.capture.detections import detect_views, find_images
 from rigcal.app.capture.engine import run_plan
 from rigcal.app.capture.plan import load_plan
 from rigcal.app.capture.session import Session
 from rigcal.app.demos.turntable import demo_plan
-from rigcal.app.services.inputs import calibrate_detections, detect_views, find_images, model_options
+from rigcal.app.methods.board import calibrate_detections, model_options
 from rigcal.calib.calibrate import CalibrationOptions
 from rigcal.calib.io.atomic import atomic_write_text
 from rigcal.calib.io.calibration_yaml import write_calibration
@@ -30,7 +31,8 @@ from rigcal.drivers.specs import open_camera, open_stage
 
 def build_session(out: Path, *, step_error_deg: float = 0.0, poses: int = 8, seed: int = 0) -> dict[str, Any]:
     """Capture and calibrate a small simulated turntable session in ``out``; returns
-    ``{"session", "calibration", "world", "detections"}``."""
+    ``{"session", "calibration", "world", "detections"}``. The capture stores every pose's
+    corners (``detections/``); the calibration reads them back."""
     world = turntable_stereo_world(seed=seed, image_size=(640, 400), step_error_deg=step_error_deg,
                                    render_options=RenderOptions(supersample=1))
     set_world(world)

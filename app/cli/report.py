@@ -8,6 +8,10 @@ difference heatmaps, software version and date; the same figures go to a rerun r
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from rigcal.app.services.report import ReportOptions
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -24,38 +28,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-recording", action="store_true", help="do not write the figures to a rerun recording")
 
 
+def options_from_args(args: argparse.Namespace) -> ReportOptions:
+    """The command line's arguments as the report service's options."""
+    from rigcal.app.services.report import ReportOptions
+    from rigcal.calib.validate import parse_tolerance_items
+
+    return ReportOptions(args.session, args.calibration, args.out, args.compare, args.distance,
+                         parse_tolerance_items(args.tolerance), "--tolerance",
+                         cross_validation=not args.no_cross_validation, record=not args.no_recording)
+
+
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from rigcal.app.cli import emit
-    from rigcal.app.output.report import build_inputs, write_report
-    from rigcal.calib.errors import FileFormatError, InputError
-    from rigcal.calib.io.atomic import check_output_file
+    from rigcal.app.services.report import write_report
 
-    session = Path(args.session)
-    if not (session / "session.yaml").is_file():
-        raise FileFormatError(f"{session} is not a session folder (no session.yaml)")
-    cal = Path(args.calibration) if args.calibration else session / "results" / "calibration.yaml"
-    if not cal.is_file():
-        raise FileFormatError(f"calibration {cal} does not exist; run rigcal calibrate {session} first "
-                              "or give --calibration")
-    if not (args.distance > 0):
-        raise InputError(f"--distance {args.distance}: give a positive distance in metres")
-    out = Path(args.out) if args.out else session / "results" / "report.html"
-    recording = None if args.no_recording else out.with_suffix(".rrd")
-    # the report takes a while (cross-validation): a path it cannot be written to is refused first
-    check_output_file(out)
-    if recording is not None:
-        check_output_file(recording, "--out (its recording)")
-    inp = build_inputs(session, cal, tolerance_items=args.tolerance, compare_path=args.compare,
-                       distance_m=args.distance, cross_validation=not args.no_cross_validation)
-    summary = write_report(inp, out, recording)
-    v = inp.validation
-    human = [f"wrote {out} ({summary['bytes'] / 1e6:.2f} MB, {len(summary['figures'])} figures)"]
-    if recording:
-        human.append(f"figures logged to {recording}")
+    r = write_report(options_from_args(args))
+    human = [f"wrote {r.path} ({r.bytes / 1e6:.2f} MB, {len(r.figures)} figures)"]
+    if r.recording:
+        human.append(f"figures logged to {r.recording}")
+    v = r.validation
     if v is not None:
         human.append(f"stage validation {'PASS' if v.passed else 'FAIL'}"
                      + (f" ({', '.join(c.name for c in v.failed)})" if v.failed else ""))
-    emit(args, summary, "\n".join(human))
+    emit(args, r.to_dict(), "\n".join(human))
     return 0

@@ -10,11 +10,16 @@ capture engine's recorder hooks. Entity layout (what ``rerun recording.rrd`` sho
 - ``residuals/<cam>/<view>`` reprojection residuals as arrows on the corners (pixels), and
   ``residuals/<cam>/rms`` per view;
 - ``solver/<stage>/cost`` the cost per iteration on the ``solver_iteration`` timeline,
-  ``solver/log`` the stages as text.
+  ``solver/log`` the stages as text;
+- ``report/<figure>`` the report's figures, ``report/turntable/step_error_deg`` on the ``step``
+  timeline, ``report/residuals/<cam>/view_rms_px`` on the ``view`` timeline, ``report/summary``
+  (:func:`log_report`).
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -83,6 +88,27 @@ class Recording:
                 rr.Arrows2D(origins=q, vectors=r * RESIDUAL_ARROW_SCALE),
             )
             self.rec.log(f"residuals/{cam}/rms", rr.Scalars([float(np.sqrt(np.mean(np.sum(r * r, 1))))]))
+        if name.startswith("generic/"):
+            self._generic_stage(name.split("/")[-1], data)
+
+    def _generic_stage(self, leaf: str, data: dict[str, Any]) -> None:
+        """The generic methods' stages in 3-D: grid points, a readable bundle of rays, the RMS of
+        the ray distances, and the grid poses (``calib/generic``)."""
+        if "grid_points" in data:
+            self.rec.log(f"generic/{leaf}/grid_points", rr.Points3D(np.asarray(data["grid_points"])))
+        if "directions" in data:
+            d = np.asarray(data["directions"])
+            o = np.asarray(data["origins"]) if "origins" in data else np.broadcast_to(
+                np.asarray(data.get("centre", np.zeros(3))), d.shape)
+            step = max(1, d.shape[0] // 400)  # a readable bundle of rays
+            self.rec.log(f"generic/{leaf}/rays", rr.Arrows3D(origins=o[::step], vectors=0.3 * d[::step]))
+        if "distances" in data:
+            dist = np.asarray(data["distances"])
+            self.rec.log(f"generic/{leaf}/rms_m", rr.Scalars([float(np.sqrt(np.mean(dist**2)))]))
+        if "T_ref_grid" in data:
+            T = np.asarray(data["T_ref_grid"])
+            self.rec.log(f"generic/poses/{data.get('grid', 'grid')}",
+                         rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
 
     def scalar(self, name: str, value: float, step: int) -> None:
         self._log_step += 1
@@ -178,6 +204,29 @@ class Recording:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def log_report(path: Path | str, figures: Sequence[Any], inp: Any) -> None:
+    """Write the report's figures (``app/output/report`` Figure: name, BGR ``image``) as images
+    and its per-step and per-view figures as scalars into a new recording at ``path``; ``inp``
+    is the report's ReportInputs."""
+    with Recording(path) as rec:
+        r = rec.rec
+        for f in figures:
+            r.log(f"report/{f.name}", rr.Image(np.ascontiguousarray(f.image[..., ::-1])), static=True)  # BGR->RGB
+        v = inp.validation
+        if v is not None and v.turntable is not None:
+            for i, e in enumerate(np.degrees(v.turntable.step_error_rad)):  # degrees, as people read it
+                r.set_time("step", sequence=i + 1)
+                r.log("report/turntable/step_error_deg", rr.Scalars([float(e)]))
+        for i, view in enumerate(inp.calibration.views):
+            r.set_time("view", sequence=i)
+            for c, x in view.rms_px.items():
+                if math.isfinite(x):
+                    r.log(f"report/residuals/{c}/view_rms_px", rr.Scalars([float(x)]))
+        verdict = "no stage validation" if v is None else ("PASS" if v.passed else "FAIL")
+        r.log("report/summary", rr.TextDocument(f"{inp.title}: RMS {inp.calibration.residuals.rms_px:.4f} px; "
+                                                f"stage validation {verdict}"), static=True)
 
 
 def recorded_entities(path: Path | str) -> set[str]:

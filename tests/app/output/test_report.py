@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
+from rigcal.app.capture.detections import DETECTION_COUNTER
 from rigcal.app.cli import report as report_command
 from rigcal.app.output.recording import recorded_entities
 from rigcal.testing.report_sessions import command, shared_session
@@ -42,9 +43,22 @@ def report(tmp_path_factory):
     s = shared_session(0.1)
     out = tmp_path_factory.mktemp("report") / "report.html"
     buf = io.StringIO()
+    DETECTION_COUNTER.reset()
     with contextlib.redirect_stdout(buf):
         rc = command(report_command, [str(s["session"]), "--out", str(out), "--json"])
+    s = {**s, "detections_run": DETECTION_COUNTER.count}
     return s, out, rc, json.loads(buf.getvalue().strip().splitlines()[-1])
+
+
+def test_report_of_a_captured_session_detects_nothing_again(report):
+    """The capture stored every pose's corners: the report reads them (its coverage figures show
+    all 8 poses of both cameras) and runs no detection at all."""
+    s, _, rc, d = report
+    assert rc == 0 and s["detections_run"] == 0
+    assert sorted(p.name for p in (s["session"] / "detections").iterdir()) == [f"{i:06d}.npz" for i in range(8)]
+    for cam in ("cam0", "cam1"):
+        n = sum(len(x) for x in s["detections"][cam].values())
+        assert d["detections"][cam] == {"views": 8, "corners": n} and n > 8 * 20
 
 
 def test_report_command_writes_a_self_contained_page_with_every_section(report, capsys):
@@ -116,11 +130,12 @@ def test_report_renders_in_headless_chromium(report, tmp_path):
 def test_report_compares_two_sessions_of_the_same_rig(tmp_path):
     """The two test sessions see the same simulated cameras: their calibrations differ by
     little over the calibrated area, and the report shows that difference per camera."""
-    from rigcal.app.output.report import build_inputs, render_html
+    from rigcal.app.output.report import render_html
+    from rigcal.app.services.report import ReportOptions, gather_report
 
     a, b = shared_session(0.1), shared_session(0.0)
-    inp = build_inputs(a["session"], a["calibration"], compare_path=b["calibration"], cross_validation=False,
-                       detections=a["detections"])
+    inp = gather_report(ReportOptions(a["session"], a["calibration"], out=tmp_path / "report.html",
+                                      compare=b["calibration"], cross_validation=False), detections=a["detections"])
     assert set(inp.comparison) == {"cam0", "cam1"}
     for d in inp.comparison.values():
         assert d.region.sum() > 50

@@ -1,0 +1,324 @@
+"""``report.html``: one self-contained page from the report's data (``data.py``) and figures
+(``figures.py``), every figure embedded as a PNG ``data:`` URI so that the file opens anywhere
+without network or other files.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from rigcal.calib.calibration import Calibration
+from rigcal.calib.io.atomic import atomic_write_text
+from rigcal.calib.validate import ValidationReport
+
+from .data import TABLE4, ReportInputs
+from .figures import (
+    Figure,
+    circle_figure,
+    circle_residual_figure,
+    coverage_figures,
+    heatmap,
+    png_data_uri,
+    residual_figure,
+    step_figure,
+)
+
+CSS = """
+body{font-family:DejaVu Sans,Arial,sans-serif;margin:16px 20px;color:#222;max-width:1220px}
+h1{font-size:24px;margin-bottom:4px} h2{font-size:19px;border-bottom:2px solid #4a6fa5;padding-bottom:3px;
+margin-top:18px} h3{font-size:15px;margin:14px 0 6px}
+table{border-collapse:collapse;margin:6px 0 12px} td,th{border:1px solid #bbb;padding:2px 7px;font-size:13px;
+text-align:right} th{background:#eef2f8} td.l,th.l{text-align:left}
+.pass{background:#2e7d32;color:#fff;padding:1px 8px;border-radius:3px;font-weight:bold}
+.fail{background:#c62828;color:#fff;padding:1px 8px;border-radius:3px;font-weight:bold}
+.note{color:#555;font-size:13px} figure{display:inline-table;margin:4px 0;vertical-align:top}
+figcaption{display:table-caption;caption-side:bottom;font-size:12px;color:#444} .meta td{text-align:left}
+.row{display:flex;flex-wrap:wrap;gap:4px 18px;align-items:flex-start} .row>table{margin-top:6px}
+td.d{text-align:left;color:#444}
+"""
+
+
+def _e(s: Any) -> str:
+    return html.escape(str(s))
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[Any]], left: int = 1, text_last: bool = False) -> str:
+    """An HTML table; cells are HTML already; the first ``left`` columns (and the last with
+    ``text_last``) are left-aligned text. No header row when every header cell is empty."""
+    n = len(header)
+
+    def cls(i: int) -> str:
+        return "l" if i < left else ("d" if text_last and i == n - 1 else "")
+
+    h = "".join(f'<th class="{cls(i)}">{_e(x)}</th>' for i, x in enumerate(header))
+    body = "".join("<tr>" + "".join(f'<td class="{cls(i)}">{x}</td>' for i, x in enumerate(r))
+                   + "</tr>" for r in rows)
+    head = f"<tr>{h}</tr>" if any(str(x) for x in header) else ""
+    return f"<table>{head}{body}</table>"
+
+
+def _row(*items: str) -> str:
+    return '<div class="row">' + "".join(items) + "</div>"
+
+
+def _natural(name: str) -> tuple:
+    return (0, int(name), "") if str(name).isdigit() else (1, 0, str(name))
+
+
+def _figure(f: Figure) -> str:
+    return (f'<figure id="fig-{_e(f.name)}"><img alt="{_e(f.caption)}" src="{png_data_uri(f.image)}">'
+            f"<figcaption>{_e(f.caption)}</figcaption></figure>")
+
+
+def _badge(ok: bool) -> str:
+    return '<span class="pass">PASS</span>' if ok else '<span class="fail">FAIL</span>'
+
+
+def _num(v: Any, fmt: str = ".4g") -> str:
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return _e(v)
+    return "–" if not math.isfinite(x) else format(x, fmt)
+
+
+def _section(sid: str, title: str, body: str) -> str:
+    return f'<section id="{sid}"><h2>{_e(title)}</h2>{body}</section>'
+
+
+def render_html(inp: ReportInputs) -> tuple[str, list[Figure]]:
+    """The report page and the figures it embeds (for logging them elsewhere)."""
+    cal = inp.calibration
+    figures: list[Figure] = []
+
+    def fig(f: Figure) -> str:
+        figures.append(f)
+        return _figure(f)
+
+    parts = [f"<h1>{_e(inp.title)}</h1>",
+             f'<p class="note">{_e(inp.software)} &middot; report written {_e(inp.created)}</p>']
+    parts.append(_section("summary", "Summary", _summary(inp)))
+    parts.append(_section("rig", "Rig and devices", _rig(inp)))
+    parts.append(_section("target", "Target", _target(inp)))
+
+    cov = coverage_figures(inp)
+    body = _row(*(fig(f) for f in cov)) if cov else (
+        '<p class="note">No detections available (frames not found); coverage cannot be drawn.</p>')
+    parts.append(_section("coverage", "Coverage of the images", body))
+
+    views = sorted(cal.views, key=lambda v: _natural(v.name))
+    rows = [[_e(v.name)] + [_num(v.rms_px.get(c), ".4f") for c in cal.cameras]
+            + [str(sum(v.points.values()))] for v in views]
+    header = ["view"] + [f"{c} (px)" for c in cal.cameras] + ["corners"]
+    chunks = [_table(header, rows[i:i + 8]) for i in range(0, len(rows), 8)]  # columns of 8 views
+    body = _row(fig(residual_figure(cal, views)), *chunks)
+    parts.append(_section("residuals", "Residuals per view and per camera", body))
+
+    parts.append(_section("parameters", "Parameters ± σ", _parameters(cal)))
+
+    v = inp.validation
+    if v is not None and v.turntable is not None:
+        d = v.turntable.to_dict()
+        body = f"<p>Stage validation on {len(v.views)} poses of a turntable: {_badge(v.passed)}</p>"
+        body += _checks(v)
+        figures_table = _table(["figure", "value"], [
+            ["axis in the rig frame", ", ".join(f"{x:+.5f}" for x in d["axis_rig"])],
+            ["point on the axis (mm)", ", ".join(f"{x * 1e3:+.2f}" for x in d["point_on_axis_rig"])],
+            ["axis from circles vs rotations", f"{d['axis_agreement_deg']:.4f} deg"],
+            ["circle-fit RMS / largest", f"{d['circle_rms_m'] * 1e3:.4f} / {d['circle_max_m'] * 1e3:.4f} mm"],
+            ["scene size", f"{d['scene_size_m'] * 1e3:.1f} mm"],
+            ["planarity RMS", f"{d['planarity_rms_m'] * 1e3:.4f} mm"],
+            ["step error mean / largest", f"{d['step_error_mean_deg']:+.4f} / {d['step_error_max_abs_deg']:.4f} deg"],
+            ["over-travel per move", f"{d['overtravel_deg']:+.4f} deg"],
+            ["scale error", f"{d['scale_error'] * 100:+.3f} %"]], left=2)
+        t4 = [[_e(n), str(g), f"{c:.2f}", f"{nc:.2f}"] for n, g, c, nc in TABLE4]
+        t4.append([f"<b>this session</b> ({_e(cal.cameras[next(iter(cal.cameras))].model.name)})",
+                   str(len(v.views)), f"<b>{v.turntable.circle_rms_percent:.4f}</b>", "–"])
+        table4 = ("<div><h3>Circle-fit RMS, % of scene size, beside seed 002 Table 4</h3>"
+                  + _table(["camera", "grids", "central", "non-central"], t4) + "</div>")
+        body += _row(figures_table, "<div>" + table4 + _stage_fit(inp) + "</div>")
+        body += _row(fig(step_figure(v)), fig(circle_figure(v)), fig(circle_residual_figure(v)))
+    elif v is not None and v.linear is not None:
+        d = v.linear.to_dict()
+        body = f"<p>Stage validation on {len(v.views)} poses of a linear stage: {_badge(v.passed)}</p>"
+        body += _checks(v)
+        body += _table(["figure", "value"], [
+            ["direction in the rig frame", ", ".join(f"{x:+.5f}" for x in d["direction_rig"])],
+            ["straightness RMS / largest", f"{d['straightness_rms_m'] * 1e3:.4f} / "
+             f"{d['straightness_max_m'] * 1e3:.4f} mm"],
+            ["step error mean / largest", f"{d['step_error_mean_m'] * 1e3:+.4f} / "
+             f"{d['step_error_max_abs_m'] * 1e3:.4f} mm"],
+            ["scale error", f"{d['scale_error'] * 100:+.3f} %"]], left=2)
+    else:
+        body = f'<p class="note">No stage validation: {_e(inp.validation_error or "not a stage session")}.</p>'
+    parts.append(_section("validation", "Stage validation", body))
+
+    if inp.uncertainty:
+        body = (f'<p class="note">1σ projection uncertainty (worst direction) from the bundle\'s covariance, '
+                f"after the rotation that best explains the error over the calibrated area (white): what two "
+                f"independent calibrations differ by. The last column: a rig-frame point {inp.distance_m:g} m "
+                f"away, projected with the camera-to-rig transform uncertain too and no rotation removed.</p>")
+        rows, figs = [], []
+        for cam, u in inp.uncertainty.items():
+            st = u.stats()
+            m = cal.cameras[cam].model
+            figs.append(fig(Figure(f"uncertainty_{cam}", f"{cam}: 1σ projection uncertainty, px",
+                                   heatmap(u.sigma_px, u.grid, m.image_size, unit="px", region=u.region,
+                                           title=f"{cam}: 1-sigma projection uncertainty"))))
+            rig = (inp.uncertainty_rig or {}).get(cam)
+            rows.append([_e(cam), _num(st["median_px"], ".4f"), _num(st["max_px"], ".4f"),
+                         _num(rig.stats()["median_px"], ".4f") if rig is not None else "–"])
+        body += _row(*figs) + _table(["camera", "median in area (px)", "largest in area (px)",
+                                      f"rig point at {inp.distance_m:g} m, median (px)"], rows)
+    else:
+        body = f'<p class="note">No uncertainty: {_e(inp.uncertainty_error or "no covariance")}.</p>'
+    parts.append(_section("uncertainty", "Projection uncertainty", body))
+
+    body = ""
+    if inp.cross is not None:
+        cv = inp.cross
+        body += (f"<h3>Cross-validation</h3><p class=\"note\">The session's views split in two halves "
+                 f"({len(cv.views_a)} and {len(cv.views_b)} views, alternating), each calibrated alone; the "
+                 f"difference of their projections after the implied rotation, over the calibrated area "
+                 f"(white outline), as mrcal's show-projection-diff.</p>")
+        rows, figs = [], []
+        for cam, d in cv.differences.items():
+            m = cal.cameras[cam].model
+            figs.append(fig(Figure(f"crossval_{cam}", f"{cam}: half A against half B, px",
+                                   heatmap(d.diff_px, d.grid, m.image_size, unit="px", region=d.region,
+                                           title=f"{cam}: projection difference of the halves"))))
+            rows.append([_e(cam), _num(d.rms_px, ".4f"), _num(d.median_px, ".4f"), _num(d.max_px, ".4f"),
+                         f"{d.rotation_deg:.4f}"])
+        body += _row(*figs) + _table(["camera", "RMS (px)", "median (px)", "largest (px)",
+                                      "implied rotation (deg)"], rows)
+    else:
+        body += f'<p class="note">No cross-validation: {_e(inp.cross_error or "not computed")}.</p>'
+    if inp.comparison:
+        body += f"<h3>Against {_e(inp.comparison_path)}</h3>"
+        rows, figs = [], []
+        for cam, d in inp.comparison.items():
+            m = cal.cameras[cam].model
+            figs.append(fig(Figure(f"compare_{cam}", f"{cam}: this calibration against the other, px",
+                                   heatmap(d.diff_px, d.grid, m.image_size, unit="px", region=d.region,
+                                           title=f"{cam}: projection difference"))))
+            rows.append([_e(cam), _num(d.rms_px, ".4f"), _num(d.max_px, ".4f"), f"{d.rotation_deg:.4f}"])
+        body += _row(*figs) + _table(["camera", "RMS (px)", "largest (px)", "implied rotation (deg)"], rows)
+    parts.append(_section("differences", "Projection differences", body))
+
+    parts.append(_section("software", "Software", _table(["", ""], [
+        ["software", _e(inp.software)], ["report written", _e(inp.created)],
+        ["calibration", _e(inp.calibration_path)]], left=2)))
+    script = ("<script>window.addEventListener('load',function(){var im=document.images,n=0;"
+              "for(var i=0;i<im.length;i++){if(im[i].complete&&im[i].naturalWidth>0)n++;}"
+              "document.body.setAttribute('data-images-loaded',n+'/'+im.length);"
+              "document.body.setAttribute('data-height',document.documentElement.scrollHeight);});</script>")
+    page = (f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>{_e(inp.title)}</title>"
+            f"<style>{CSS}</style></head><body>{''.join(parts)}{script}</body></html>")
+    return page, figures
+
+
+def _summary(inp: ReportInputs) -> str:
+    cal = inp.calibration
+    rows = [["calibration", _e(inp.calibration_path)], ["method", _e(cal.method)],
+            ["RMS reprojection", f"{cal.residuals.rms_px:.4f} px over {cal.residuals.points} corners, "
+             f"{cal.residuals.views} views, {cal.residuals.outliers} outliers rejected"]]
+    if inp.session_path is not None:
+        rows.insert(0, ["session", _e(inp.session_path)])
+    if inp.validation is not None:
+        failed = ", ".join(c.name for c in inp.validation.failed)
+        rows.append(["stage validation", _badge(inp.validation.passed) + (f" {_e(failed)}" if failed else "")])
+    if inp.cross is not None:
+        worst = max(d.max_px for d in inp.cross.differences.values())
+        rows.append(["cross-validation", f"halves differ by at most {worst:.4f} px over the calibrated area"])
+    return _table(["", ""], rows, left=2)
+
+
+def _rig(inp: ReportInputs) -> str:
+    cal = inp.calibration
+    meta = inp.session_meta or {}
+    rows = [[key, _e(meta[key])] for key in ("camera", "stage", "scenario") if meta.get(key)]
+    for key, label in (("camera_device", "camera device"), ("stage_device", "stage device")):
+        if isinstance(meta.get(key), dict):
+            rows.append([label, _e(", ".join(f"{k} {x}" for k, x in meta[key].items()))])
+    plan = meta.get("plan") if isinstance(meta.get("plan"), dict) else {}
+    axes = (plan.get("stage") or {}).get("axes") if isinstance(plan.get("stage"), dict) else None
+    if isinstance(axes, dict):
+        rows.append(["stage axes", _e(", ".join(f"{a} [{(d or {}).get('unit', '')}] "
+                                                f"{(d or {}).get('min', '')}..{(d or {}).get('max', '')}"
+                                                for a, d in axes.items()))])
+    if meta.get("software"):
+        rows.append(["captured with", _e(meta["software"])])
+    cams = []
+    for name, cr in cal.cameras.items():
+        T = np.asarray(cr.T_rig_cam, float)
+        ang = math.degrees(float(np.linalg.norm(cv2.Rodrigues(T[:3, :3])[0])))
+        cams.append([_e(name), _e(cr.model.name), f"{cr.model.image_size[0]}×{cr.model.image_size[1]}",
+                     ", ".join(f"{x * 1e3:+.2f}" for x in T[:3, 3]), f"{ang:.3f}", f"{cr.rms_px:.4f}"])
+    devices = _table(["", ""], rows or [["devices", "not recorded (calibration from images)"]], left=2)
+    cameras = _table(["camera", "model", "image", "position in rig (mm)", "rotation (deg)", "RMS (px)"], cams,
+                     left=2)
+    if cal.baseline_m is not None:
+        cameras += f"<p>Baseline {cal.baseline_m * 1e3:.3f} mm.</p>"
+    return _row(devices, "<div>" + cameras + "</div>")
+
+
+def _target(inp: ReportInputs) -> str:
+    t = inp.target
+    if t is None:
+        return '<p class="note">The target is not recorded with this calibration.</p>'
+    ids, _ = t.corners()
+    w, h = t.size_m()
+    return _table(["", ""], [["target", _e(t.describe())], ["short form", _e(t.short_form())],
+                             ["size", f"{w * 1e3:.1f} × {h * 1e3:.1f} mm"], ["points", str(len(ids))]], left=2)
+
+
+def _parameters(cal: Calibration) -> str:
+    tables = []
+    for name, cr in cal.cameras.items():
+        rows = [[_e(n), f"{x:.6g}", _num(cr.sigma.get(n), ".3g")] for n, x in cr.model.params_dict().items()]
+        tables.append(f"<div><h3>{_e(name)} ({_e(cr.model.name)})</h3>"
+                      + _table(["parameter", "value", "σ"], rows) + "</div>")
+    sr = cal.extra.get("sigma_rig") if isinstance(cal.extra, dict) else None
+    if sr:
+        rows = [[_e(c)] + [f"{s[i] * (180 / math.pi if i < 3 else 1e3):.4f}" for i in range(6)] for c, s in sr.items()]
+        tables.append("<div><h3>Camera-to-rig transforms, σ</h3>" + _table(
+            ["camera", "rx (deg)", "ry (deg)", "rz (deg)", "tx (mm)", "ty (mm)", "tz (mm)"], rows) + "</div>")
+    return _row(*tables)
+
+
+def _stage_fit(inp: ReportInputs) -> str:
+    f = inp.stage_fit
+    if not f:
+        return ""
+    tied = " / ".join(f"{c} {x:.4f} px" for c, x in f["rms_px"].items())
+    rows = [["RMS with poses tied to the commanded angles", tied],
+            ["RMS with free poses (the calibration)", f"{inp.calibration.residuals.rms_px:.4f} px"],
+            ["axis σ (direction, position)", f"{f['sigma_direction_deg']:.4f} deg, {f['sigma_point_m'] * 1e3:.3f} mm"],
+            ["against the validation axis", f"{f['axis_agreement_deg']:.4f} deg"]]
+    return ("<div><h3>Stage-to-rig fit trusting the commanded angles</h3>" + _table(["", ""], rows, left=2)
+            + '<p class="note">A stage that moves as commanded leaves both RMS alike.</p></div>')
+
+
+def _checks(v: ValidationReport) -> str:
+    rows = [[_e(c.name), _num(c.written_value), _num(c.written_limit, "g"), _e(c.written_unit), _badge(c.passed),
+             _e(c.description)]
+            for c in v.checks]
+    return _table(["check", "value", "limit", "unit", "", "what"], rows, text_last=True)
+
+
+
+
+def write_html(inp: ReportInputs, out: Path | str) -> tuple[str, list[Figure]]:
+    """Render the page and write it to ``out`` atomically; returns the page and its figures."""
+    page, figures = render_html(inp)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out, page)
+    return page, figures
