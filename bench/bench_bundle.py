@@ -2,7 +2,8 @@
 
 Everything is timed side by side in this process, alternately, the faster of two runs of each
 kept. ``ours_s`` is :func:`rigcal.calib.calibrate.calibrate_rig` from the detections (Zhang's
-start, a pose per view, the bundle with σ and covariance of the intrinsics); ``opencv_s`` is
+start and every view's pose from the same homographies, batched; the bundle with σ and
+covariance of the intrinsics); ``opencv_s`` is
 ``cv2.calibrateCamera`` (its own start and Levenberg–Marquardt, no σ), ``time_ratio`` theirs.
 ``opencv_sigma_s`` is ``cv2.calibrateCameraExtended``, which gives stdDeviations by inverting
 the whole (9 + 6V)² normal matrix (cubic in the views: 20 s at 400 views), so it is run up to
@@ -24,9 +25,8 @@ import cv2
 import numpy as np
 
 from rigcal.calib.bundle import BoardObservation, BundleResult, bundle_adjust
-from rigcal.calib.calibrate import CalibrationOptions, calibrate_rig, initial_model
+from rigcal.calib.calibrate import CalibrationOptions, calibrate_rig, initial_model, initial_poses, planar_homographies
 from rigcal.calib.geometry import T_from_rvec_tvec, transform_points
-from rigcal.calib.init import pose_from_rays
 from rigcal.calib.models.pinhole import PinholeOpenCV
 
 SIZE = (1280, 800)
@@ -91,8 +91,10 @@ def _opencv(dets: dict[int, Det], sigma: bool = False):
 
 def _bundle_start(dets: dict[int, Det]):
     """The start calibrate_rig gives its bundle: Zhang's intrinsics, a pose per view."""
-    m0 = initial_model("pinhole-opencv", {}, SIZE, list(dets.values()))
-    poses = {v: pose_from_rays(m0, d.q, d.p_board) for v, d in dets.items()}
+    det_list = list(dets.values())
+    planar = planar_homographies(det_list)
+    m0 = initial_model("pinhole-opencv", {}, SIZE, det_list, planar)
+    poses = dict(zip(dets, initial_poses(m0, det_list, planar)))
     obs = [BoardObservation("cam0", v, d.ids, d.q, d.p_board) for v, d in dets.items()]
     return m0, poses, obs
 

@@ -1,9 +1,11 @@
 """Calibrate one camera or a rigid rig from board detections: start, bundle adjust, report.
 
-Per camera: Zhang's closed form (``calib/init.py``) for the linear intrinsics, a pose per view
-through the model's back-projection, then a bundle adjustment of that camera alone. For a rig:
-camera-to-rig transforms from the views both cameras saw, then one joint bundle adjustment of
-every camera, every rig transform and every board pose (not calibrations glued together).
+Per camera: Zhang's closed form (``calib/init.py``) for the linear intrinsics and, from the same
+homographies, a pose per planar view (all views in one batched computation; other views and
+other starts through the model's back-projection), then a bundle adjustment of that camera
+alone. For a rig: camera-to-rig transforms from the views both cameras saw, then one joint
+bundle adjustment of every camera, every rig transform and every board pose (not calibrations
+glued together).
 """
 
 from __future__ import annotations
@@ -18,8 +20,16 @@ from .bundle import BoardObservation, BundleResult, bundle_adjust
 from .calibration import Calibration, CameraResult, Outlier, Residuals, ViewResult
 from .errors import DegenerateInputError, InputError
 from .geometry import invert_T
-from .init import homography, intrinsics_from_homographies, mean_transform, pose_from_rays, scan_focal_length
+from .init import (
+    homographies,
+    intrinsics_from_homographies,
+    mean_transform,
+    pose_from_rays,
+    poses_from_homographies,
+    scan_focal_length,
+)
 from .models.base import CameraModel, model_class
+from .models.pinhole import PinholeOpenCV
 from .trace import NULL_TRACE, Trace
 
 MIN_VIEWS = 3
@@ -69,11 +79,38 @@ def _usable(dets: Mapping[Any, DetectionLike]) -> dict[Any, DetectionLike]:
     return {v: d for v, d in dets.items() if d is not None and len(d.ids) >= MIN_CORNERS}
 
 
+@dataclass
+class PlanarHomographies:
+    """Zhang's homographies of the planar views among a camera's detections.
+
+    ``index`` (V,) the positions of the planar views in the detection list (views whose board
+    points share one z); ``H`` (V, 3, 3) their homographies, board (x, y) -> pixels
+    (:func:`~rigcal.calib.init.homographies`); ``z`` (V,) that common z (metres).
+    """
+
+    index: np.ndarray
+    H: np.ndarray
+    z: np.ndarray
+
+
+def planar_homographies(dets: Sequence[DetectionLike]) -> PlanarHomographies:
+    """The homographies of every planar view of ``dets``, all at once (3-D targets are skipped)."""
+    idx = [i for i, d in enumerate(dets) if d.p_board[:, 2].max() == d.p_board[:, 2].min()]
+    H = homographies([dets[i].p_board[:, :2] for i in idx], [dets[i].q for i in idx])
+    z = np.array([float(dets[i].p_board[0, 2]) for i in idx])
+    return PlanarHomographies(np.array(idx, dtype=int), H, z)
+
+
 def initial_model(
-    name: str, options: Mapping[str, Any], image_size: tuple[int, int], dets: Sequence[DetectionLike]
+    name: str,
+    options: Mapping[str, Any],
+    image_size: tuple[int, int],
+    dets: Sequence[DetectionLike],
+    planar: PlanarHomographies | None = None,
 ) -> CameraModel:
     """A model of kind ``name`` started from Zhang's closed form, distortion zero.
 
+    ``planar``: the views' homographies when already computed (:func:`planar_homographies`).
     Fisheye models (``kannala-brandt``) start from a scan of the focal length instead
     (:func:`~rigcal.calib.init.scan_focal_length`): the homographies of strongly distorted corners
     are not a pinhole's, so Zhang's form is biased there or fails.
@@ -83,22 +120,40 @@ def initial_model(
         values = {n: 0.0 for n in cls.example().param_names}
         values.update(fx=1.0, fy=1.0, cx=(image_size[0] - 1) / 2.0, cy=(image_size[1] - 1) / 2.0)
         return scan_focal_length(cls.from_values(image_size, values, **dict(options)), list(dets))
-    Hs = []
-    for d in dets:
-        if np.ptp(d.p_board[:, 2]) > 0:
-            continue  # Zhang's start needs planar views; 3-D targets start from the planar ones
-        Hs.append(homography(d.p_board[:, :2], d.q))
-    if len(Hs) < 2:
+    # Zhang's start needs planar views; 3-D targets start from the planar ones
+    planar = planar if planar is not None else planar_homographies(dets)
+    if planar.index.size < 2:
         raise DegenerateInputError(
-            f"{len(Hs)} planar views usable to start the intrinsics; capture at least {MIN_VIEWS}"
+            f"{planar.index.size} planar views usable to start the intrinsics; capture at least {MIN_VIEWS}"
         )
-    K = intrinsics_from_homographies(Hs, image_size)
+    K = intrinsics_from_homographies(planar.H, image_size)
     names = cls.example().param_names
     if "distortion" in options:  # the model's structural options name its terms
         names = ("fx", "fy", "cx", "cy", *options["distortion"])
     values = {n: 0.0 for n in names}
     values.update(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2])
     return cls.from_values(image_size, values, **dict(options))
+
+
+def initial_poses(
+    model: CameraModel, dets: Sequence[DetectionLike], planar: PlanarHomographies | None = None
+) -> list[np.ndarray]:
+    """T_cam_board (4, 4) of every view of ``dets`` at ``model``, the start of the bundle.
+
+    When ``model`` is a pinhole without distortion (Zhang's start), the planar views are posed
+    from their homographies and K in closed form, all at once
+    (:func:`~rigcal.calib.init.poses_from_homographies`, Zhang 2000 §3.1), reusing ``planar``
+    when given; every other view, and every view of any other model, is posed through the
+    model's back-projection (:func:`~rigcal.calib.init.pose_from_rays`).
+    """
+    poses: list[np.ndarray | None] = [None] * len(dets)
+    if isinstance(model, PinholeOpenCV) and not np.any(model.params[4:]):
+        planar = planar if planar is not None else planar_homographies(dets)
+        if planar.index.size:
+            T = poses_from_homographies(planar.H, model.K(), planar.z)
+            for k, i in enumerate(planar.index):
+                poses[i] = T[k]
+    return [T if T is not None else pose_from_rays(model, d.q, d.p_board) for T, d in zip(poses, dets)]
 
 
 def _free_and_ties(model: CameraModel, options: CalibrationOptions) -> tuple[list[str], dict]:
@@ -144,13 +199,15 @@ def calibrate_rig(
     for ci, c in enumerate(cams):
         trace.progress(ci, len(cams) + 1, f"calibrating {c}")
         dets = usable[c]
-        m0 = initial_model(options.model, options.model_options, image_sizes[c], list(dets.values()))
+        det_list = list(dets.values())
+        planar = planar_homographies(det_list) if options.model != "kannala-brandt" else None
+        m0 = initial_model(options.model, options.model_options, image_sizes[c], det_list, planar)
         if options.fix_aspect_ratio:
             names = list(m0.param_names)
             p = m0.params.copy()
             p[names.index("fy")] = p[names.index("fx")] / options.aspect_ratio
             m0 = m0.with_params(p)
-        poses = {index[v]: pose_from_rays(m0, d.q, d.p_board) for v, d in dets.items()}
+        poses = dict(zip((index[v] for v in dets), initial_poses(m0, det_list, planar)))
         obs = [BoardObservation(c, index[v], d.ids, d.q, d.p_board) for v, d in dets.items()]
         trace.stage(f"init/{c}", camera=c, params=m0.params_dict())
         free, ties = _free_and_ties(m0, options)
@@ -211,12 +268,17 @@ def _to_calibration(
         )
         for c in cams
     }
+    rms_of: dict[int, dict[str, float]] = {}
+    pts_of: dict[int, dict[str, int]] = {}
+    for (c, vi), r in result.view_rms_px.items():
+        rms_of.setdefault(vi, {})[c] = r
+    for (c, vi), n in result.view_points.items():
+        pts_of.setdefault(vi, {})[c] = n
     views = []
     for i, v in enumerate(view_keys):
         if i not in result.T_rig_board:
             continue
-        rms = {c: r for (c, vi), r in result.view_rms_px.items() if vi == i}
-        pts = {c: n for (c, vi), n in result.view_points.items() if vi == i}
+        rms, pts = rms_of.get(i, {}), pts_of.get(i, {})
         views.append(ViewResult(name=str(v), T_rig_board=result.T_rig_board[i], rms_px=rms, points=pts))
     npts = int(sum(m.sum() for m in result.inlier_masks))
     outliers = [Outlier(view=str(view_keys[v]), camera=c, corner_id=i, residual_px=e) for c, v, i, e in result.outliers]

@@ -8,6 +8,8 @@ every rigcal model assumes, so two views of different orientation suffice.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import cv2
 import numpy as np
 
@@ -28,36 +30,107 @@ def homography(p_xy: np.ndarray, q: np.ndarray) -> np.ndarray:
     return H
 
 
-def _v(H: np.ndarray, i: int, j: int) -> np.ndarray:
-    """Zhang's v_ij for B = [B11 B22 B13 B23 B33] with B12 = 0 (zero skew)."""
-    hi, hj = H[:, i], H[:, j]
-    return np.array([
-        hi[0] * hj[0],
-        hi[1] * hj[1],
-        hi[2] * hj[0] + hi[0] * hj[2],
-        hi[2] * hj[1] + hi[1] * hj[2],
-        hi[2] * hj[2],
-    ])
+def homographies(p_xy: Sequence[np.ndarray], q: Sequence[np.ndarray]) -> np.ndarray:
+    """Homographies (V, 3, 3), board (x, y) -> pixels, of V planar views at once, by normalised DLT.
+
+    ``p_xy[v]`` (N_v, 2) board coordinates (metres) and ``q[v]`` (N_v, 2) pixels; the views may
+    have different numbers of corners. Each view's points are moved to their centroid and scaled
+    to a mean distance of √2 (Hartley's normalisation), the 2N_v equations
+
+        [x  y  1  0  0  0  −u x  −u y  −u] h = 0,   [0  0  0  x  y  1  −v x  −v y  −v] h = 0
+
+    stacked into A_v, and h the eigenvector of A_vᵀ A_v (9, 9) of least eigenvalue, all views in
+    one batched eigendecomposition; H is scaled to unit Frobenius norm with H₃₃ ≥ 0. This is the
+    algebraic estimate of Zhang 2000 eq. (2), s m̃ = H M̃, without the per-view nonlinear
+    refinement of ``cv2.findHomography``. Raises DegenerateInputError for a view with fewer than
+    4 corners or collinear corners.
+    """
+    V = len(p_xy)
+    if V == 0:
+        return np.zeros((0, 3, 3))
+    n = np.array([len(p) for p in p_xy])
+    if np.any(n < 4):
+        raise DegenerateInputError(f"a homography needs at least 4 points, got {int(n.min())}")
+    L = int(n.max())
+    P = np.zeros((V, L, 2))
+    Q = np.zeros((V, L, 2))
+    for k, (p, qq) in enumerate(zip(p_xy, q)):
+        P[k, : n[k]], Q[k, : n[k]] = p, qq
+    valid = np.arange(L)[None, :] < n[:, None]  # (V, L); padding weighs nothing
+
+    def normalise(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        c = X.sum(axis=1) / n[:, None]
+        d = np.where(valid, np.hypot(X[..., 0] - c[:, None, 0], X[..., 1] - c[:, None, 1]), 0.0)
+        s = np.sqrt(2.0) * n / np.maximum(d.sum(axis=1), 1e-300)
+        return (X - c[:, None]) * s[:, None, None], c, s
+
+    Pn, cp, sp = normalise(P)
+    Qn, cq, sq = normalise(Q)
+    x, y, u, v = Pn[..., 0], Pn[..., 1], Qn[..., 0], Qn[..., 1]
+    A = np.zeros((V, L, 2, 9))
+    A[:, :, 0, 0], A[:, :, 0, 1], A[:, :, 0, 2] = x, y, 1.0
+    A[:, :, 1, 3], A[:, :, 1, 4], A[:, :, 1, 5] = x, y, 1.0
+    A[:, :, 0, 6], A[:, :, 0, 7], A[:, :, 0, 8] = -u * x, -u * y, -u
+    A[:, :, 1, 6], A[:, :, 1, 7], A[:, :, 1, 8] = -v * x, -v * y, -v
+    A[~valid] = 0.0
+    A = A.reshape(V, 2 * L, 9)
+    ev, E = np.linalg.eigh(np.matmul(A.transpose(0, 2, 1), A))
+    # collinear corners leave a second null vector: the two least eigenvalues both vanish
+    if np.any(~(ev[:, 1] > 1e-12 * ev[:, -1])):
+        raise DegenerateInputError("the board points of a view are collinear; no homography")
+    Hn = E[:, :, 0].reshape(V, 3, 3)
+    Tp = np.zeros((V, 3, 3))
+    Tp[:, 0, 0] = Tp[:, 1, 1] = sp
+    Tp[:, :2, 2] = -cp * sp[:, None]
+    Tp[:, 2, 2] = 1.0
+    Tq_inv = np.zeros((V, 3, 3))
+    Tq_inv[:, 0, 0] = Tq_inv[:, 1, 1] = 1.0 / sq
+    Tq_inv[:, :2, 2] = cq
+    Tq_inv[:, 2, 2] = 1.0
+    H = Tq_inv @ Hn @ Tp
+    H /= np.linalg.norm(H, axis=(1, 2))[:, None, None] * np.where(H[:, 2, 2] < 0, -1.0, 1.0)[:, None, None]
+    if not np.all(np.isfinite(H)):
+        raise DegenerateInputError("the board points of a view are collinear; no homography")
+    return H
 
 
-def intrinsics_from_homographies(Hs: list[np.ndarray], image_size: tuple[int, int]) -> np.ndarray:
-    """Zhang's closed-form K (3, 3), zero skew, from view homographies (board xy -> pixels).
+def _v_rows(Hn: np.ndarray) -> np.ndarray:
+    """Zhang's constraints (eqs. 3, 4 as v_12ᵀ b = 0, (v_11 − v_22)ᵀ b = 0, eq. 8) of V homographies
+    (V, 3, 3): rows (2V, 5) on b = [B11 B22 B13 B23 B33], B12 = 0 (zero skew), with
+    v_ij = [h_i1 h_j1, h_i2 h_j2, h_i3 h_j1 + h_i1 h_j3, h_i3 h_j2 + h_i2 h_j3, h_i3 h_j3] (eq. 7)."""
+
+    def v(hi: np.ndarray, hj: np.ndarray) -> np.ndarray:
+        return np.stack([
+            hi[:, 0] * hj[:, 0],
+            hi[:, 1] * hj[:, 1],
+            hi[:, 2] * hj[:, 0] + hi[:, 0] * hj[:, 2],
+            hi[:, 2] * hj[:, 1] + hi[:, 1] * hj[:, 2],
+            hi[:, 2] * hj[:, 2],
+        ], axis=1)
+
+    h1, h2 = Hn[:, :, 0], Hn[:, :, 1]
+    return np.stack([v(h1, h2), v(h1, h1) - v(h2, h2)], axis=1).reshape(-1, 5)
+
+
+def intrinsics_from_homographies(
+    Hs: Sequence[np.ndarray] | np.ndarray, image_size: tuple[int, int]
+) -> np.ndarray:
+    """Zhang's closed-form K (3, 3), zero skew, from view homographies (V, 3, 3) (board xy -> pixels).
 
     The homographies are first moved to an image-centred, unit-scale frame so that the linear
-    system is well conditioned. Raises DegenerateInputError when the views do not determine K
-    (fewer than two orientations of the board, or all boards parallel to the image).
+    system V b = 0 (Zhang 2000 eq. 9, rows of :func:`_v_rows`) is well conditioned; b is its
+    least right singular vector and K follows as in Zhang's Appendix B with γ = 0. Raises
+    DegenerateInputError when the views do not determine K (fewer than two orientations of the
+    board, or all boards parallel to the image).
     """
     w, h = image_size
     s = 2.0 / (w + h)
     N = np.array([[s, 0, -s * (w - 1) / 2], [0, s, -s * (h - 1) / 2], [0, 0, 1.0]])
-    rows = []
-    for H in Hs:
-        Hn = N @ H
-        Hn = Hn / np.linalg.norm(Hn[:, :2])
-        rows.append(_v(Hn, 0, 1))
-        rows.append(_v(Hn, 0, 0) - _v(Hn, 1, 1))
-    V = np.array(rows)
-    _, sv, Vt = np.linalg.svd(V)
+    H = np.asarray(Hs, dtype=float).reshape(-1, 3, 3)
+    Hn = N @ H
+    Hn /= np.linalg.norm(Hn[:, :, :2], axis=(1, 2))[:, None, None]
+    V = _v_rows(Hn)
+    _, sv, Vt = np.linalg.svd(V, full_matrices=V.shape[0] < 5)  # Vt (5, 5) either way
     if V.shape[0] < 4 or sv[-2] < 1e-9 * sv[0]:
         raise DegenerateInputError(
             "the views do not determine the focal length: capture the board at several clearly "
@@ -78,6 +151,33 @@ def intrinsics_from_homographies(Hs: list[np.ndarray], image_size: tuple[int, in
     fy = np.sqrt(lam / b22)
     Kn = np.array([[fx, 0, u0], [0, fy, v0], [0, 0, 1.0]])
     return np.linalg.solve(N, Kn)
+
+
+def poses_from_homographies(H: np.ndarray, K: np.ndarray, z: np.ndarray | float = 0.0) -> np.ndarray:
+    """T_cam_board (V, 4, 4) of V planar views from their homographies (V, 3, 3) and K (3, 3).
+
+    Zhang 2000 §3.1: with H = [h1 h2 h3] = λ⁻¹ K [r1 r2 t] (eq. 2), r1 = λ K⁻¹h1, r2 = λ K⁻¹h2,
+    r3 = r1 × r2, t = λ K⁻¹h3; here λ = 2 / (‖K⁻¹h1‖ + ‖K⁻¹h2‖), signed so that the board is in
+    front (t_z > 0), and [r1 r2 r3] is replaced by the nearest rotation U diag(1, 1, det UVᵀ) Vᵀ
+    (Zhang's Appendix C), all views at once. ``z`` (V,) or scalar: the board points' constant
+    z (metres) when the homography maps their (x, y); the translation is corrected by −z r3.
+    """
+    H = np.asarray(H, dtype=float).reshape(-1, 3, 3)
+    G = np.linalg.solve(np.asarray(K, dtype=float), H.transpose(1, 0, 2).reshape(3, -1))
+    G = G.reshape(3, -1, 3).transpose(1, 0, 2)  # (V, 3, 3): K⁻¹ H
+    lam = 2.0 / (np.linalg.norm(G[:, :, 0], axis=1) + np.linalg.norm(G[:, :, 1], axis=1))
+    lam = np.where(G[:, 2, 2] * lam < 0, -lam, lam)
+    r1, r2 = G[:, :, 0] * lam[:, None], G[:, :, 1] * lam[:, None]
+    R = np.stack([r1, r2, np.cross(r1, r2)], axis=2)
+    U, _, Vt = np.linalg.svd(R)
+    d = np.linalg.det(U @ Vt)
+    U[:, :, 2] *= d[:, None]
+    R = U @ Vt
+    T = np.zeros((H.shape[0], 4, 4))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = G[:, :, 2] * lam[:, None] - R[:, :, 2] * np.asarray(z, dtype=float).reshape(-1, 1)
+    T[:, 3, 3] = 1.0
+    return T
 
 
 def pose_from_rays(model: CameraModel, q: np.ndarray, p_board: np.ndarray) -> np.ndarray:

@@ -309,7 +309,9 @@ def solve_least_squares_schur(
             if cost_new < cost:
                 g_d = float(n.ga @ da) + float(np.sum(n.gb * db))
                 predicted = -g_d - 0.5 * _quadratic(n, da, db)
-                rho = (cost - cost_new) / max(predicted, 1e-300)
+                # the gain ratio, capped at 2: any ρ ≥ 1 gives the factor 1/3 (and a predicted
+                # decrease that rounding made ≤ 0 would overflow the cube)
+                rho = min((cost - cost_new) / max(predicted, 1e-300), 2.0)
                 lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
                 nu = 2.0
                 accepted = True

@@ -343,31 +343,121 @@ class PinholeOpenCV(CameraModel):
         fx, fy, cx, cy = self._params[:4]
         return np.stack([xd[:, 0] * fx + cx, xd[:, 1] * fy + cy], axis=1)
 
-    def project_jacobians(self, p_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Pixels (N, 2), dq/dp_cam (N, 2, 3), dq/dparams (N, 2, P); NaN rows where z <= 0."""
+    def project_jacobians(
+        self, p_cam: np.ndarray, columns: Sequence[int] | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pixels (N, 2), dq/dp_cam (N, 2, 3), dq/dparams (N, 2, P); NaN rows where z <= 0.
+
+        ``columns``: indices into :attr:`param_names` of the parameter columns wanted, in that
+        order (default all P); the third array is then (N, 2, len(columns)). With x' = X/Z,
+        y' = Y/Z, r² = x'² + y'², ρ = (1 + k1 r² + k2 r⁴ + k3 r⁶) / (1 + k4 r² + k5 r⁴ + k6 r⁶)
+        and ρ' = dρ/dr², the derivatives of eqs. (D1, D2) written out term by term are
+
+            ∂x''/∂x' = ρ + 2x'² ρ' + 2 p1 y' + 6 p2 x' + 2x' (s1 + 2 s2 r²)
+            ∂x''/∂y' = 2x'y' ρ' + 2 p1 x' + 2 p2 y' + 2y' (s1 + 2 s2 r²)
+            ∂y''/∂x' = 2x'y' ρ' + 2 p1 x' + 2 p2 y' + 2x' (s3 + 2 s4 r²)
+            ∂y''/∂y' = ρ + 2y'² ρ' + 6 p1 y' + 2 p2 x' + 2y' (s3 + 2 s4 r²)
+
+        chained with ∂(x', y')/∂(X, Y, Z) = [[1, 0, −x'], [0, 1, −y']] / Z and scaled by fx, fy
+        (eq. D3); the parameter columns are ∂u/∂fx = x'', ∂v/∂fy = y'', ∂u/∂cx = ∂v/∂cy = 1 and
+        fx, fy times ∂(x'', y'')/∂(term), e.g. ∂x''/∂k1 = x' r² / den, ∂x''/∂k4 = −x' ρ r² / den.
+        Terms absent from the model are not computed; no (N, 2, 12) intermediate is formed.
+        """
         p = as_points(p_cam, 3, "p_cam")
-        n = p.shape[0]
-        xn, iz = self._normalise(p)
-        xd, Jd, Jc = distort_jacobians(xn, self._c)
+        names = self.param_names
+        cols = range(len(names)) if columns is None else [int(j) for j in columns]
+        z = p[:, 2]
+        front = z > 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            iz = np.where(front, 1.0 / np.where(front, z, 1.0), np.nan)
+        x, y = p[:, 0] * iz, p[:, 1] * iz
         fx, fy, cx, cy = self._params[:4]
-        f = np.array([fx, fy])
-        q = xd * f + np.array([cx, cy])
+        k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = self._c
+        present = set(self._distortion)
+        tangential, rational, prism = "p1" in present, "k4" in present, "s1" in present
+        xx, yy, xy = x * x, y * y, x * y
+        r2 = xx + yy
+        r4 = r2 * r2
+        r6 = r4 * r2
+        # eqs. (D1, D2) in the operations of distort(), so that q equals project() bit for bit
+        cdist = 1 + k1 * r2 + k2 * r4 + k3 * r6
+        icdist2 = 1.0 / (1 + k4 * r2 + k5 * r4 + k6 * r6) if rational else 1.0
+        xd = x * cdist * icdist2
+        yd = y * cdist * icdist2
+        if tangential:
+            a1 = 2 * xy
+            xd = xd + p1 * a1 + p2 * (r2 + 2 * xx)
+            yd = yd + p1 * (r2 + 2 * yy) + p2 * a1
+        if prism:
+            xd = xd + s1 * r2 + s2 * r4
+            yd = yd + s3 * r2 + s4 * r4
+        q = np.empty((p.shape[0], 2))
+        q[:, 0] = xd * fx + cx
+        q[:, 1] = yd * fy + cy
 
-        dxn_dp = np.zeros((n, 2, 3))
-        dxn_dp[:, 0, 0] = iz
-        dxn_dp[:, 1, 1] = iz
-        dxn_dp[:, 0, 2] = -xn[:, 0] * iz
-        dxn_dp[:, 1, 2] = -xn[:, 1] * iz
-        dq_dp = f[None, :, None] * (Jd @ dxn_dp)
+        radial = cdist * icdist2
+        dnum = k1 + 2 * k2 * r2 + 3 * k3 * r4
+        dradial = (dnum - radial * (k4 + 2 * k5 * r2 + 3 * k6 * r4)) * icdist2 if rational else dnum
+        two_xy_d = 2 * xy * dradial
+        j00 = radial + 2 * xx * dradial
+        j01 = two_xy_d
+        j10 = two_xy_d
+        j11 = radial + 2 * yy * dradial
+        if tangential:
+            cross = 2 * p1 * x + 2 * p2 * y
+            j00 = j00 + 2 * p1 * y + 6 * p2 * x
+            j01 = j01 + cross
+            j10 = j10 + cross
+            j11 = j11 + 6 * p1 * y + 2 * p2 * x
+        if prism:
+            dsx = s1 + 2 * s2 * r2
+            dsy = s3 + 2 * s4 * r2
+            j00 = j00 + 2 * x * dsx
+            j01 = j01 + 2 * y * dsx
+            j10 = j10 + 2 * x * dsy
+            j11 = j11 + 2 * y * dsy
+        fiz, giz = fx * iz, fy * iz
+        a00, a01, a10, a11 = j00 * fiz, j01 * fiz, j10 * giz, j11 * giz
+        dq_dp = np.empty((p.shape[0], 2, 3))
+        dq_dp[:, 0, 0], dq_dp[:, 0, 1], dq_dp[:, 0, 2] = a00, a01, -(a00 * x + a01 * y)
+        dq_dp[:, 1, 0], dq_dp[:, 1, 1], dq_dp[:, 1, 2] = a10, a11, -(a10 * x + a11 * y)
 
-        dq_dparams = np.zeros((n, 2, len(self.param_names)))
-        dq_dparams[:, 0, 0] = xd[:, 0]
-        dq_dparams[:, 1, 1] = xd[:, 1]
-        dq_dparams[:, 0, 2] = 1.0
-        dq_dparams[:, 1, 3] = 1.0
-        dq_dparams[:, :, 4:] = f[None, :, None] * Jc[:, :, self._dist_index]
-        dq_dparams[~np.isfinite(iz)] = np.nan
-        return q, dq_dp, dq_dparams
+        dq_dk = np.zeros((p.shape[0], 2, len(cols)))
+        fxi = fx * x * icdist2 if rational else fx * x  # ∂u/∂k1 = fx x' r² / den, …
+        fyi = fy * y * icdist2 if rational else fy * y
+        if rational:
+            fxr, fyr = -fxi * radial, -fyi * radial  # ∂u/∂k4 = −fx x' ρ r² / den, …
+        for j, c in enumerate(cols):
+            n = names[c]
+            if n == "fx":
+                dq_dk[:, 0, j] = xd
+            elif n == "fy":
+                dq_dk[:, 1, j] = yd
+            elif n == "cx":
+                dq_dk[:, 0, j] = 1.0
+            elif n == "cy":
+                dq_dk[:, 1, j] = 1.0
+            elif n in ("k1", "k2", "k3"):
+                rp = r2 if n == "k1" else r4 if n == "k2" else r6
+                dq_dk[:, 0, j] = fxi * rp
+                dq_dk[:, 1, j] = fyi * rp
+            elif n in ("k4", "k5", "k6"):
+                rp = r2 if n == "k4" else r4 if n == "k5" else r6
+                dq_dk[:, 0, j] = fxr * rp
+                dq_dk[:, 1, j] = fyr * rp
+            elif n == "p1":
+                dq_dk[:, 0, j] = (2 * fx) * xy
+                dq_dk[:, 1, j] = fy * (r2 + 2 * yy)
+            elif n == "p2":
+                dq_dk[:, 0, j] = fx * (r2 + 2 * xx)
+                dq_dk[:, 1, j] = (2 * fy) * xy
+            elif n in ("s1", "s2"):
+                dq_dk[:, 0, j] = fx * (r2 if n == "s1" else r4)
+            else:  # s3, s4
+                dq_dk[:, 1, j] = fy * (r2 if n == "s3" else r4)
+        if not front.all():
+            dq_dk[~front] = np.nan
+        return q, dq_dp, dq_dk
 
     def unproject(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pixels (N, 2) -> zero origins (N, 3), unit directions (N, 3) with z > 0.
