@@ -11,7 +11,7 @@ which cameras were refitted and by how much).
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from ..calibration import Calibration
@@ -36,6 +36,18 @@ _SUFFIX = {"rigcal": ".yaml", "json": ".json", "opencv": ".yml", "ros": ".yaml",
 PER_CAMERA: tuple[str, ...] = ("ros", "mrcal")
 #: Formats whose export is always a folder.
 FOLDER_FORMATS: tuple[str, ...] = ("vins",)
+
+
+#: Readers of the formats that are one file, and of those that may be several.
+_ONE_FILE_READERS: dict[str, Callable[..., Calibration]] = {
+    "rigcal": read_calibration, "json": read_json, "colmap": read_colmap, "orbslam3": read_orbslam3,
+}
+_FILES_READERS: dict[str, Callable[..., Calibration]] = {"ros": read_ros, "mrcal": read_mrcal, "vins": read_vins}
+#: Writers of the foreign formats: (calibration, out, cameras, approximate) -> report.
+_WRITERS: dict[str, Callable[..., ExportReport]] = {
+    "opencv": write_opencv, "ros": write_ros, "kalibr": write_kalibr, "colmap": write_colmap,
+    "mrcal": write_mrcal, "orbslam3": write_orbslam3, "vins": write_vins,
+}
 
 
 def writes_folder(fmt: str, n_cameras: int) -> bool:
@@ -114,22 +126,12 @@ def read_any(
         raise InputError(f"--from {fmt}: unknown format; known: {', '.join(FORMATS)}")
     if fmt in ("rigcal", "json", "kalibr", "colmap", "orbslam3") and len(ps) != 1:
         raise InputError(f"{fmt} calibrations are one file; got {len(ps)}")
-    if fmt == "rigcal":
-        return read_calibration(ps[0]), fmt
-    if fmt == "json":
-        return read_json(ps[0]), fmt
+    if fmt in _ONE_FILE_READERS:
+        return _ONE_FILE_READERS[fmt](ps[0]), fmt
+    if fmt in _FILES_READERS:
+        return _FILES_READERS[fmt](ps), fmt
     if fmt == "opencv":
         return read_opencv(ps, image_size), fmt
-    if fmt == "ros":
-        return read_ros(ps), fmt
-    if fmt == "colmap":
-        return read_colmap(ps[0]), fmt
-    if fmt == "mrcal":
-        return read_mrcal(ps), fmt
-    if fmt == "orbslam3":
-        return read_orbslam3(ps[0]), fmt
-    if fmt == "vins":
-        return read_vins(ps), fmt
     return read_kalibr(ps[0], approximate), fmt
 
 
@@ -141,20 +143,8 @@ def write_any(
     approximate: bool = False,
 ) -> ExportReport:
     """Write ``cal`` (or the chosen ``cameras``) in ``fmt`` to ``out``."""
-    if fmt == "opencv":
-        return write_opencv(cal, out, cameras, approximate)
-    if fmt == "ros":
-        return write_ros(cal, out, cameras, approximate)
-    if fmt == "kalibr":
-        return write_kalibr(cal, out, cameras, approximate)
-    if fmt == "colmap":
-        return write_colmap(cal, out, cameras, approximate)
-    if fmt == "mrcal":
-        return write_mrcal(cal, out, cameras, approximate)
-    if fmt == "orbslam3":
-        return write_orbslam3(cal, out, cameras, approximate)
-    if fmt == "vins":
-        return write_vins(cal, out, cameras, approximate)
+    if fmt in _WRITERS:
+        return _WRITERS[fmt](cal, out, cameras, approximate)
     if fmt in ("rigcal", "json"):
         if cameras:
             cal = subset(cal, select_cameras(cal, cameras, fmt))

@@ -50,18 +50,23 @@ class ImageHeader:
         return self.width * self.height
 
 
+def _read_error(path: Path, e: OSError) -> ImageReadError:
+    """The one-line error for an image file that cannot be opened or read."""
+    if isinstance(e, FileNotFoundError):
+        return ImageReadError(f"image {path} does not exist")
+    if isinstance(e, IsADirectoryError):
+        return ImageReadError(f"image {path} is a folder, not an image file")
+    return ImageReadError(f"image {path} cannot be read ({e.strerror or e})")
+
+
 def _read_bytes(path: Path) -> bytes:
     try:
         size = path.stat().st_size
         if size > MAX_IMAGE_BYTES:
             raise ImageReadError(f"image {path}: {size} bytes is larger than the {MAX_IMAGE_BYTES} allowed")
         return path.read_bytes()
-    except FileNotFoundError:
-        raise ImageReadError(f"image {path} does not exist") from None
-    except IsADirectoryError:
-        raise ImageReadError(f"image {path} is a folder, not an image file") from None
     except OSError as e:
-        raise ImageReadError(f"image {path} cannot be read ({e.strerror or e})") from None
+        raise _read_error(path, e) from None
 
 
 def header_of(data: bytes, name: str | os.PathLike[str] = "<image>") -> ImageHeader:
@@ -167,12 +172,8 @@ def check_image(path: str | os.PathLike[str], *, max_pixels: int = MAX_PIXELS) -
                 tail = fh.read()
             else:
                 tail = head
-    except FileNotFoundError:
-        raise ImageReadError(f"image {p} does not exist") from None
-    except IsADirectoryError:
-        raise ImageReadError(f"image {p} is a folder, not an image file") from None
     except OSError as e:
-        raise ImageReadError(f"image {p} cannot be read ({e.strerror or e})") from None
+        raise _read_error(p, e) from None
     header = header_of(head, p)
     _check_budget(header, p, max_pixels)
     _check_whole(tail, header, p)

@@ -28,7 +28,7 @@ from __future__ import annotations
 import json
 import os
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -204,15 +204,33 @@ def _matrix(name: str, M: np.ndarray) -> list[str]:
     M = np.atleast_2d(np.asarray(M, dtype=float))
     if not np.all(np.isfinite(M)):
         raise FileFormatError(f"{name}: contains NaN or infinity; cannot be written")
-    nums = [yaml_number(x) for x in M.ravel()]
-    lines = [", ".join(nums[i : i + 4]) for i in range(0, len(nums), 4)]
-    data = ",\n       ".join(lines)
+    return matrix_lines(name, M, yaml_number)
+
+
+def matrix_lines(
+    name: str,
+    M: np.ndarray,
+    number: Callable[[float], str],
+    dt: str = "d",
+    indent: str = "   ",
+    wrap: str = "       ",
+    pad: str = " ",
+) -> list[str]:
+    """The lines of a FileStorage ``!!opencv-matrix`` entry ``name`` of M, four numbers a line.
+
+    ``number`` writes each number; ``dt`` is the element type (``d`` double, ``f`` float);
+    ``indent`` leads the keys, ``wrap`` each further line of data, ``pad`` stands inside the
+    brackets: by default OpenCV's own layout, otherwise that of a tool's example files.
+    """
+    M = np.atleast_2d(np.asarray(M, dtype=float))
+    nums = [number(x) for x in M.ravel()]
+    data = f",\n{wrap}".join(", ".join(nums[i : i + 4]) for i in range(0, len(nums), 4))
     return [
         f"{name}: !!opencv-matrix",
-        f"   rows: {M.shape[0]}",
-        f"   cols: {M.shape[1]}",
-        "   dt: d",
-        f"   data: [ {data} ]",
+        f"{indent}rows: {M.shape[0]}",
+        f"{indent}cols: {M.shape[1]}",
+        f"{indent}dt: {dt}",
+        f"{indent}data: [{pad}{data}{pad}]",
     ]
 
 

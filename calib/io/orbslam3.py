@@ -45,8 +45,8 @@ from ..models.pinhole import OPENCV_TERMS, PinholeOpenCV
 from . import fields as F
 from .convert import ExportReport, Held, Kind, hold, relative_to_first, select_cameras
 from .export import write_export_file
-from .opencv_yaml import cv_matrix, parse_opencv_text
-from .yamlsafe import read_text, yaml_number
+from .opencv_yaml import cv_matrix, matrix_lines, parse_opencv_text
+from .yamlsafe import finite_yaml_number, read_text, yaml_number
 
 KINDS: tuple[Kind, ...] = (
     Kind("PinHole", OPENCV_TERMS[:4]),
@@ -133,15 +133,12 @@ def _camera_lines(i: int, h: Held) -> list[str]:
 
 
 def _matrix_f(name: str, M: np.ndarray) -> list[str]:
-    nums = [_number(x) for x in np.asarray(M, float).ravel()]
-    rows = ",\n         ".join(", ".join(nums[r * 4 : r * 4 + 4]) for r in range(4))
-    return [f"{name}: !!opencv-matrix", "  rows: 4", "  cols: 4", "  dt: f", f"  data: [ {rows} ]"]
+    """A 4x4 float matrix in the layout of ORB-SLAM3's example settings."""
+    return matrix_lines(name, M, _number, dt="f", indent="  ", wrap=" " * 9)
 
 
 def _number(v: float) -> str:
-    if not np.isfinite(v):
-        raise FileFormatError(f"ORB-SLAM3 settings: value {v} is not finite; cannot be written")
-    return yaml_number(v)
+    return finite_yaml_number(v, "ORB-SLAM3 settings")
 
 
 def write_orbslam3(

@@ -49,8 +49,8 @@ from . import fields as F
 from .convert import ExportReport, Held, Kind, hold, relative_to_first, select_cameras
 from .export import write_export_folder
 from .names import safe_file_names
-from .opencv_yaml import cv_matrix, parse_opencv_text
-from .yamlsafe import read_text, yaml_number
+from .opencv_yaml import cv_matrix, matrix_lines, parse_opencv_text
+from .yamlsafe import finite_yaml_number, read_text
 
 KINDS: tuple[Kind, ...] = (Kind("PINHOLE", OPENCV_TERMS[:4]), Kind("KANNALA_BRANDT", fisheye=True))
 MEI = Kind("MEI")
@@ -131,15 +131,12 @@ def write_vins(
 
 
 def _matrix(name: str, M: np.ndarray) -> list[str]:
-    nums = [_number(x) for x in np.asarray(M, float).ravel()]
-    rows = ",\n           ".join(", ".join(nums[r * 4 : r * 4 + 4]) for r in range(4))
-    return [f"{name}: !!opencv-matrix", "   rows: 4", "   cols: 4", "   dt: d", f"   data: [{rows}]"]
+    """A 4x4 matrix in the layout of VINS-Fusion's example configs."""
+    return matrix_lines(name, M, _number, wrap=" " * 11, pad="")
 
 
 def _number(v: float) -> str:
-    if not np.isfinite(v):
-        raise FileFormatError(f"VINS-Fusion: value {v} is not finite; cannot be written")
-    return yaml_number(v)
+    return finite_yaml_number(v, "VINS-Fusion")
 
 
 # --- reading ------------------------------------------------------------------------------

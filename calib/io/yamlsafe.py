@@ -14,6 +14,7 @@ representation (``repr``), so that every float reads back bit for bit.
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 from pathlib import Path
@@ -116,12 +117,16 @@ class _BudgetLoader(yaml.SafeLoader):
                                                     "are allowed")
         return node
 
-    def compose_sequence_node(self, anchor: Any) -> Any:
+    def _start_collection(self, node_class: type[yaml.CollectionNode]) -> Any:
+        """An empty ``node_class`` node from the start event, its tag resolved as PyYAML does."""
         start = self.get_event()
         tag = start.tag
         if tag is None or tag == "!":
-            tag = self.resolve(yaml.SequenceNode, None, start.implicit)
-        node = yaml.SequenceNode(tag, [], start.start_mark, None, flow_style=start.flow_style)
+            tag = self.resolve(node_class, None, start.implicit)
+        return node_class(tag, [], start.start_mark, None, flow_style=start.flow_style)
+
+    def compose_sequence_node(self, anchor: Any) -> Any:
+        node = self._start_collection(yaml.SequenceNode)
         index = 0
         while not self.check_event(yaml.SequenceEndEvent):
             self._path.append(index)
@@ -132,11 +137,7 @@ class _BudgetLoader(yaml.SafeLoader):
         return node
 
     def compose_mapping_node(self, anchor: Any) -> Any:
-        start = self.get_event()
-        tag = start.tag
-        if tag is None or tag == "!":
-            tag = self.resolve(yaml.MappingNode, None, start.implicit)
-        node = yaml.MappingNode(tag, [], start.start_mark, None, flow_style=start.flow_style)
+        node = self._start_collection(yaml.MappingNode)
         while not self.check_event(yaml.MappingEndEvent):
             event = self.peek_event()
             if not isinstance(event, yaml.ScalarEvent | yaml.AliasEvent):
@@ -319,3 +320,10 @@ def yaml_number(v: Any) -> str:
     if "e" in s and "." not in s:
         s = s.replace("e", ".0e", 1)
     return s
+
+
+def finite_yaml_number(v: float, what: str) -> str:
+    """:func:`yaml_number` of ``v``; FileFormatError naming ``what`` (the format) when ``v`` is not finite."""
+    if not math.isfinite(v):
+        raise FileFormatError(f"{what}: value {v} is not finite; cannot be written")
+    return yaml_number(v)
