@@ -17,6 +17,7 @@ import json
 import math
 import os
 import re
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -180,57 +181,52 @@ def _check_size(text: str, source: str) -> None:
 
 def load_yaml(text: str, source: str) -> Any:
     """Parse YAML ``text`` (from ``source``, named in errors) within this module's budgets."""
-    _check_size(text, source)
-    try:
-        loader = _BudgetLoader(text, source)
-    except yaml.YAMLError as e:  # the reader refuses a control character before parsing
-        raise _one_line(e, source, text) from None
-    try:
-        return loader.get_single_data()
-    except yaml.YAMLError as e:
-        raise _one_line(e, source, text) from None
-    except (ValueError, TypeError, AttributeError, OverflowError) as e:
-        raise loader.value_error(e) from None
-    finally:
-        loader.dispose()
+    return _with_loader(text, source, lambda loader: loader.get_single_data())
 
 
 def load_yaml_lines(text: str, source: str) -> tuple[Any, dict[tuple, int]]:
     """Like :func:`load_yaml`, also returning the line (1-based) of every node by its key path
     (a tuple of keys and list indices, ``()`` for the top). A key given twice in one mapping
     is refused (a plan with two ``poses:`` would silently lose one)."""
+    lines: dict[tuple, int] = {}
+
+    def read(loader: _BudgetLoader) -> Any:
+        def build(n: yaml.Node, path: tuple) -> Any:
+            lines[path] = n.start_mark.line + 1
+            if isinstance(n, yaml.MappingNode):
+                loader.flatten_mapping(n)
+                out: dict[Any, Any] = {}
+                for kn, vn in n.value:
+                    k = loader.construct_object(kn, deep=True)
+                    if k in out:
+                        raise FileFormatError(f"{source}: line {kn.start_mark.line + 1}: key {k!r} appears twice")
+                    out[k] = build(vn, (*path, k))
+                return out
+            if isinstance(n, yaml.SequenceNode):
+                return [build(v, (*path, i)) for i, v in enumerate(n.value)]
+            return loader.construct_object(n, deep=True)
+
+        node = loader.get_single_node()
+        return None if node is None else build(node, ())
+
+    return _with_loader(text, source, read), lines
+
+
+def _with_loader(text: str, source: str, read: Callable[[_BudgetLoader], Any]) -> Any:
+    """``read`` run on a budget loader of ``text``; its errors as one-line FileFormatErrors."""
     _check_size(text, source)
     try:
         loader = _BudgetLoader(text, source)
-    except yaml.YAMLError as e:
+    except yaml.YAMLError as e:  # the reader refuses a control character before parsing
         raise _one_line(e, source, text) from None
-    lines: dict[tuple, int] = {}
-
-    def build(n: yaml.Node, path: tuple) -> Any:
-        lines[path] = n.start_mark.line + 1
-        if isinstance(n, yaml.MappingNode):
-            loader.flatten_mapping(n)
-            out: dict[Any, Any] = {}
-            for kn, vn in n.value:
-                k = loader.construct_object(kn, deep=True)
-                if k in out:
-                    raise FileFormatError(f"{source}: line {kn.start_mark.line + 1}: key {k!r} appears twice")
-                out[k] = build(vn, (*path, k))
-            return out
-        if isinstance(n, yaml.SequenceNode):
-            return [build(v, (*path, i)) for i, v in enumerate(n.value)]
-        return loader.construct_object(n, deep=True)
-
     try:
-        node = loader.get_single_node()
-        value = None if node is None else build(node, ())
+        return read(loader)
     except yaml.YAMLError as e:
         raise _one_line(e, source, text) from None
     except (ValueError, TypeError, AttributeError, OverflowError) as e:
         raise loader.value_error(e) from None
     finally:
         loader.dispose()
-    return value, lines
 
 
 def _refuse_int(digits: str) -> int:
