@@ -33,6 +33,13 @@ stored before every move, with the move's target, and after the run; after a pau
 pose is commanded again (someone may have touched the stage); a pose's record is appended only
 after its frames are on disk (see app/capture/session.py), and a pose listed with a frame missing,
 truncated or empty is captured again.
+
+The engine's collaborators are protocols, as ``calib/trace.py`` is: the camera and the stage
+(``drivers/protocols.py``), a :class:`Detector`, a recorder that follows any of
+:class:`PoseRecorder`, :class:`CoverageRecorder` and :class:`StateRecorder` (the session's
+rerun Recording follows all three; one that follows none is refused), and a
+:class:`ProgressReporter` (or a plain function). A resume counts the poses already captured for
+coverage with the corners the capture stored (``app/capture/detections.py``), not detected again.
 """
 
 from __future__ import annotations
@@ -43,7 +50,7 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -222,6 +229,83 @@ class RunSummary:
                 "notes": list(self.notes)}
 
 
+# ---- collaborators -------------------------------------------------------------------------
+@runtime_checkable
+class Detector(Protocol):
+    """Finds the target in one image: ``detector(target, image) -> Detection`` (``calib.detect``:
+    ids (N,), q (N, 2) pixels, p_board (N, 3) metres)."""
+
+    def __call__(self, target: Any, image: np.ndarray, /) -> Any: ...
+
+
+@runtime_checkable
+class PoseRecorder(Protocol):
+    """Told of every captured pose once its frames are on disk and its record appended."""
+
+    def capture_pose(self, index: int, frameset: FrameSet, detections: dict[str, Any],
+                     reported: dict[str, float], gates: dict[str, Any]) -> None: ...
+
+
+@runtime_checkable
+class CoverageRecorder(Protocol):
+    """Told of the coverage after every pose (``index``) and at the end (``index`` None)."""
+
+    def coverage(self, index: int | None, report: Any) -> None: ...
+
+
+@runtime_checkable
+class StateRecorder(Protocol):
+    """Told of every change of the engine's state (its value: ``running``, ``paused``, …)."""
+
+    def engine_state(self, state: str) -> None: ...
+
+
+#: what a recorder may follow; it implements one or more of these (Recording implements all)
+RECORDER_PROTOCOLS = (PoseRecorder, CoverageRecorder, StateRecorder)
+Recorder = PoseRecorder | CoverageRecorder | StateRecorder
+
+
+@runtime_checkable
+class ProgressReporter(Protocol):
+    """Told ``done`` of ``total`` steps after each (``Trace.progress`` and ProgressBar have it)."""
+
+    def progress(self, done: int, total: int, message: str = "") -> None: ...
+
+
+#: a progress reporter, or a plain function ``(done, total, message)``
+Progress = ProgressReporter | Callable[[int, int, str], None]
+
+
+def check_recorder(recorder: Any) -> None:
+    """Refuse (TypeError) a recorder that follows none of :data:`RECORDER_PROTOCOLS`: it would
+    be given nothing, which is never what its author meant."""
+    if recorder is not None and not isinstance(recorder, RECORDER_PROTOCOLS):
+        raise TypeError(f"recorder {type(recorder).__name__} implements none of capture_pose, coverage, "
+                        "engine_state (app/capture/engine.py PoseRecorder, CoverageRecorder, StateRecorder)")
+
+
+def check_progress(progress: Any) -> None:
+    """Refuse (TypeError) a progress that is neither a ProgressReporter nor a function."""
+    if progress is not None and not (isinstance(progress, ProgressReporter) or callable(progress)):
+        raise TypeError(f"progress {type(progress).__name__} has no progress(done, total, message) and is "
+                        "not a function")
+
+
+def _record_pose(recorder: Any, *args: Any) -> None:
+    if isinstance(recorder, PoseRecorder):
+        recorder.capture_pose(*args)
+
+
+def _record_coverage(recorder: Any, index: int | None, report: Any) -> None:
+    if isinstance(recorder, CoverageRecorder):
+        recorder.coverage(index, report)
+
+
+def _record_state(recorder: Any, state: str) -> None:
+    if isinstance(recorder, StateRecorder):
+        recorder.engine_state(state)
+
+
 class NullExecutor:
     """Executes nothing: lets the engine run a plan's messages with no hardware (dry runs, tests)."""
 
@@ -230,13 +314,6 @@ class NullExecutor:
 
     def __call__(self, msg: Msg, engine: RunEngine) -> None:
         self.log.append(msg)
-
-
-def _call(obj: Any, name: str, *args: Any) -> None:
-    """Call ``obj.name(*args)`` when ``obj`` has it (duck-typed recorders and progress objects)."""
-    f = getattr(obj, name, None) if obj is not None else None
-    if callable(f):
-        f(*args)
 
 
 class RunEngine:
@@ -366,7 +443,6 @@ class RunEngine:
 
 
 # ---- hardware ------------------------------------------------------------------------------
-Detector = Callable[[Any, np.ndarray], Any]
 
 
 def default_detector() -> Detector:
@@ -394,8 +470,8 @@ class HardwareExecutor:
 
     def __init__(self, steps: list[PlanStep], camera: Camera, stage: Stage | None, session: Session, *,
                  target: Any, gates: GateConfig, retries: int, summary: RunSummary,
-                 detector: Detector | None = None, recorder: Any = None, progress: Any = None,
-                 coverage: Any = None, grab_timeout_s: float = 2.0,
+                 detector: Detector | None = None, recorder: Recorder | None = None,
+                 progress: Progress | None = None, coverage: Any = None, grab_timeout_s: float = 2.0,
                  clock: Callable[[], float] = time.time, recapture: Iterable[int] = (),
                  reference: StageReference | None = None) -> None:
         self.steps = {s.index: s for s in steps}
@@ -516,13 +592,13 @@ class HardwareExecutor:
         if not result.ok:
             self.summary.rejected.append({"index": step.index, "pose": step.pose, "failed": result.failed})
         self.done += 1
-        _call(self.recorder, "capture_pose", step.index, fs, dets, dict(rec.reported), gates)
+        _record_pose(self.recorder, step.index, fs, dets, dict(rec.reported), gates)
         if self.coverage is not None and dets:
             self.coverage.add_view(step.index, dets, {c: img.shape[:2] for c, img in images.items()},
                                    dict(rec.reported))
             report = self.coverage.report(suggest=False)  # suggestions once, at the end of the run
             self.summary.coverage = report.to_dict()
-            _call(self.recorder, "coverage", step.index, report)
+            _record_coverage(self.recorder, step.index, report)
         status = "ok" if result.ok else "; ".join(result.failed)
         _report_progress(self.progress, self.done, self.total, f"{step.describe()}: {status}")
 
@@ -536,12 +612,10 @@ def frame_skew_s(fs: FrameSet) -> float:
     return max(ts) - min(ts) if len(ts) > 1 else 0.0
 
 
-def _report_progress(progress: Any, done: int, total: int, message: str) -> None:
-    if progress is None:
-        return
-    if hasattr(progress, "progress"):
+def _report_progress(progress: Progress | None, done: int, total: int, message: str) -> None:
+    if isinstance(progress, ProgressReporter):
         progress.progress(done, total, message)
-    elif callable(progress):
+    elif progress is not None:
         progress(done, total, message)
 
 
@@ -588,7 +662,8 @@ def _limit_source_text(part: Any) -> str:
 
 
 def run_plan(plan: Plan, camera: Camera, stage: Stage | None, session: Session, *, target: Any = None,
-             recorder: Any = None, progress: Any = None, detector: Detector | None = None,
+             recorder: Recorder | None = None, progress: Progress | None = None,
+             detector: Detector | None = None,
              start: int | None = None, open_devices: bool = True, home: bool = False,
              coverage: Any = True, grab_timeout_s: float = 2.0,
              on_engine: Callable[[RunEngine], None] | None = None) -> RunSummary:
@@ -605,6 +680,8 @@ def run_plan(plan: Plan, camera: Camera, stage: Stage | None, session: Session, 
     raised with the summary as ``error.run_summary``. The session is locked for the run
     (SessionBusyError when another process captures into it).
     """
+    check_recorder(recorder)
+    check_progress(progress)
     with session.lock():
         return _run_locked(plan, camera, stage, session, target=target, recorder=recorder, progress=progress,
                            detector=detector, start=start, open_devices=open_devices, home=home,
@@ -612,7 +689,8 @@ def run_plan(plan: Plan, camera: Camera, stage: Stage | None, session: Session, 
 
 
 def _run_locked(plan: Plan, camera: Camera, stage: Stage | None, session: Session, *, target: Any,
-                recorder: Any, progress: Any, detector: Detector | None, start: int | None, open_devices: bool,
+                recorder: Recorder | None, progress: Progress | None, detector: Detector | None,
+                start: int | None, open_devices: bool,
                 home: bool, coverage: Any, grab_timeout_s: float,
                 on_engine: Callable[[RunEngine], None] | None) -> RunSummary:
     t0 = time.monotonic()
@@ -665,7 +743,7 @@ def _run_locked(plan: Plan, camera: Camera, stage: Stage | None, session: Sessio
                                     recapture=damaged, reference=reference)
         engine = RunEngine(plan_messages(remaining, start=start, controls=plan.camera_controls), executor,
                            stage=stage)
-        engine.machine.listeners.append(lambda old, ev, new: _call(recorder, "engine_state", new.value))
+        engine.machine.listeners.append(lambda old, ev, new: _record_state(recorder, new.value))
         if on_engine is not None:
             on_engine(engine)
         try:
@@ -678,7 +756,7 @@ def _run_locked(plan: Plan, camera: Camera, stage: Stage | None, session: Sessio
             final = cov.report(suggest=True)
             summary.coverage = final.to_dict()
             session.write_result(COVERAGE_FILE, summary.coverage)
-            _call(recorder, "coverage", None, final)
+            _record_coverage(recorder, None, final)
     except BaseException as e:
         summary.error = str(e) or type(e).__name__
         if summary.state not in (State.FAILED.value, State.ABORTED.value):
@@ -764,20 +842,42 @@ def _make_coverage(coverage: Any, plan: Plan, stage: Stage | None, session: Sess
 
     axes = dict(stage.axes) if stage is not None else {}
     cov = Coverage(axes=axes)
-    det = detector if detector is not None else default_detector()
-    # a resumed session: the poses already on disk count for coverage too
-    from rigcal.calib.io.images import read_image_or_none
-
+    # a resumed session: the poses already on disk count for coverage too, with the corners the
+    # capture stored beside them (detected again only where none fit, and stored then)
     for rec in session.records():
         if rec.index in redo:
             continue
-        dets, sizes = {}, {}
-        for cam, p in rec.frames.items():
-            img = read_image_or_none(p)
-            if img is None:
-                continue
-            dets[cam] = det(target, img)
-            sizes[cam] = img.shape[:2]
+        dets, sizes = _earlier_detections(session, rec, target, detector)
         if dets:
             cov.add_view(rec.index, dets, sizes, rec.reported)
     return cov
+
+
+def _earlier_detections(session: Session, rec: PoseRecord, target: Any,
+                        detector: Detector | None) -> tuple[dict[str, Any], dict[str, tuple[int, int]]]:
+    """An earlier pose's detections per camera and image sizes (height, width). With the
+    product's detector (``detector`` None or ``run_detection``), the stored detections when they fit ``target``
+    (sizes from session.yaml's cameras); else, or when none are stored, its frames are read and
+    detected (and, with the product's detector, stored for the next resume)."""
+    from rigcal.app.capture.detections import detector_info, load_detections, run_detection, store_detections
+    from rigcal.calib.io.images import read_image_or_none
+
+    cams = session.meta.get("cameras") if isinstance(session.meta.get("cameras"), dict) else {}
+    product = detector is None or detector is run_detection
+    info = detector_info(target) if product else None
+    stored = load_detections(session, rec.index, info) if info is not None else None
+    if stored is not None and set(rec.frames) <= set(stored) and all(
+            isinstance(cams.get(c), dict) and {"width", "height"} <= set(cams[c]) for c in rec.frames):
+        return ({c: stored[c] for c in rec.frames},
+                {c: (int(cams[c]["height"]), int(cams[c]["width"])) for c in rec.frames})
+    det = detector if detector is not None else run_detection
+    dets, sizes = {}, {}
+    for cam, path in rec.frames.items():
+        img = read_image_or_none(path)
+        if img is None:
+            continue
+        dets[cam] = det(target, img)
+        sizes[cam] = img.shape[:2]
+    if info is not None and dets and len(dets) == len(rec.frames):
+        store_detections(session, rec.index, dets, info)
+    return dets, sizes

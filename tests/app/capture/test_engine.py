@@ -163,6 +163,42 @@ def test_a_failed_emergency_stop_is_logged_as_an_error(caplog):
     assert "it may still be moving" in first
 
 
+def test_the_engines_collaborators_are_protocols(tmp_path):
+    from rigcal.app.capture.detections import run_detection
+    from rigcal.app.capture.engine import (
+        CoverageRecorder,
+        Detector,
+        PoseRecorder,
+        ProgressReporter,
+        StateRecorder,
+    )
+    from rigcal.app.output.progress import ProgressBar
+    from rigcal.app.output.recording import Recording
+
+    assert all(issubclass(Recording, p) for p in (PoseRecorder, CoverageRecorder, StateRecorder))
+    assert isinstance(run_detection, Detector) and isinstance(detect_chessboard, Detector)
+    assert isinstance(ProgressBar(), ProgressReporter)
+
+    class OnlyPoses:
+        def capture_pose(self, index, frameset, detections, reported, gates): ...
+
+    assert isinstance(OnlyPoses(), PoseRecorder) and not isinstance(OnlyPoses(), StateRecorder)
+
+
+def test_a_recorder_that_follows_nothing_is_refused_before_the_run(tmp_path):
+    stage = FakeStage({"A": ("deg", -60, 60)})
+    session = Session.create(tmp_path / "s", meta={})
+
+    class Misspelt:
+        def capture_poses(self, *args): ...
+
+    with pytest.raises(TypeError, match="recorder Misspelt implements none of capture_pose, coverage, engine_state"):
+        run_plan(_plan([{"A": 0}]), FakeStereo(stage), stage, session, recorder=Misspelt())
+    with pytest.raises(TypeError, match="progress int has no progress"):
+        run_plan(_plan([{"A": 0}]), FakeStereo(stage), stage, session, progress=3)
+    assert stage.moves == [] and session.records() == []
+
+
 # ---- on fake devices -----------------------------------------------------------------------
 @pytest.fixture
 def rig():
