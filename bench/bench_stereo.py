@@ -41,7 +41,7 @@ def _common_only(dets):
 
 
 def _chessboard():
-    from rigcal.app.services.inputs import detect_views, find_images
+    from rigcal.app.capture.detections import detect_views, find_images
     from rigcal.calib.targets import load_target
 
     folder = SHARED / "opencv_stereo_chessboard_9x6"

@@ -1,7 +1,7 @@
 """``rigcal calibrate --method tsai|affine|nonlinear --points FILE``: calibration from point files.
 
-``add_point_arguments(parser)`` adds the options; ``run_points(args)`` reads the points and the
-sensor, runs :func:`rigcal.calib.point_methods.calibrate_points`, writes calibration.yaml
+The options are those of the point methods' spec (``app/methods/options.py``); ``run_points(args)``
+reads the points and the sensor, runs :func:`rigcal.calib.point_methods.calibrate_points`, writes calibration.yaml
 (``--out``, default ./calibration.yaml) and, with ``--recording``, a rerun recording of every stage.
 Heavy imports happen inside ``run_points`` so that ``--help`` stays instant.
 """
@@ -10,28 +10,6 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-
-
-def add_point_arguments(p: argparse.ArgumentParser) -> None:
-    """The options of the point-correspondence methods (seed 000 §10.2–10.4)."""
-    g = p.add_argument_group("point correspondences (Tsai, affine, nonlinear methods)")
-    g.add_argument("--points", metavar="FILE",
-                   help="point file: Willson 'xw yw zw Xf Yf', OpenCV calib1.dat, Zhang Model.txt (+ dataN.txt), "
-                   "or CSV x,y,z,u,v[,view]")
-    g.add_argument("--points-format", choices=["willson", "calib1", "zhang", "csv"],
-                   help="format of --points (default: from the file name)")
-    g.add_argument("--points-unit", choices=["m", "mm", "cm", "in"],
-                   help="length unit of the world points (default: the format's: willson mm, calib1 cm, "
-                   "zhang in, csv m)")
-    g.add_argument("--sensor", metavar="SENSOR.yaml",
-                   help="sensor constants: dx, dy, ncx, nfx, image_size [, cx, cy] (default: pixel units)")
-    g.add_argument("--sensor-dx", type=float, help="sensor element spacing in x (sensor unit), overrides SENSOR.yaml")
-    g.add_argument("--sensor-dy", type=float, help="sensor element spacing in y (sensor unit)")
-    g.add_argument("--ncx", type=float, help="sensor elements in x")
-    g.add_argument("--nfx", type=float, help="pixels in a frame line")
-    g.add_argument("--image-size", metavar="WxH", help="image size, e.g. 640x480 (when the files do not state it)")
-    g.add_argument("--fix-center", action="store_true",
-                   help="hold the image centre at the sensor's nominal one (cx, cy of SENSOR.yaml or the middle)")
 
 
 def _image_size(text: str | None) -> tuple[int, int] | None:

@@ -105,7 +105,6 @@ def grid_pose_errors(scene: Any, matches: Any, cal: Any) -> dict[str, Any]:
 
 
 def run_generic_demo(req: DemoRequest, kind: str) -> dict[str, Any]:
-    from rigcal.app.methods.generic import GenericStages
     from rigcal.app.output.recording import Recording
     from rigcal.calib.generic.calibrate import calibrate_auto
     from rigcal.calib.generic.clusters import cluster_rays
@@ -127,7 +126,7 @@ def run_generic_demo(req: DemoRequest, kind: str) -> dict[str, Any]:
     atomic_write_text(out / "truth.yaml", yaml.safe_dump(truth, sort_keys=False))
     recording = Recording(out / "recording.rrd")
     try:
-        auto = calibrate_auto(m, rng=req.seed, trace=GenericStages(recording))
+        auto = calibrate_auto(m, rng=req.seed, trace=recording)
     finally:
         recording.close()
     cal = auto.chosen

@@ -12,7 +12,6 @@ from one face; all are checked against the truth.
 
 from __future__ import annotations
 
-import argparse
 import math
 import time
 from pathlib import Path
@@ -25,7 +24,6 @@ from rigcal.app.demos.scenarios import DemoRequest
 from rigcal.calib.errors import InputError
 from rigcal.calib.geometry import rotation_angle
 from rigcal.calib.io.atomic import atomic_write_text
-from rigcal.calib.io.calibration_yaml import write_calibration
 
 #: pass when the self-calibrated α, kα, u0, v0 lie within this fraction of α of the truth
 K_TOLERANCE = 0.02
@@ -109,43 +107,32 @@ def _rel(K: np.ndarray, model: Any) -> dict[str, float]:
 def run_selfcal_demo(req: DemoRequest, kind: str) -> dict[str, Any]:
     """Capture, self-calibrate, compare with the target-based calibration and the truth."""
     from rigcal.app.capture.session import Session
-    from rigcal.app.methods.registry import MethodInput
-    from rigcal.app.methods.selfcal import corner_tracks, selfcal
-    from rigcal.app.output.recording import Recording
-    from rigcal.app.services.inputs import calibrate_detections, detect_views, find_images, model_options, summary
+    from rigcal.app.methods.options import BoardOptions, SelfcalMethodOptions
+    from rigcal.app.methods.selfcal import corner_tracks
+    from rigcal.app.services.calibrate import CalibrateOptions, calibrate_session
 
     n = {"general": 5, "planar": 6}[kind] if req.poses is None else max(2, req.poses - 1)
     out = capture(req.out, kind, n, req.seed, progress=req.progress)
     session = Session.open(out)
     scene, rig = _scene_and_rig()
     target = scene.planes[0].target
-    recording = Recording(session.recording_path)
-    try:
-        views = find_images(str(out))
-        detections, sizes = detect_views(target, views, trace=recording)
-        # the scale: the first row of face 0 (corner ids 0 and 5, 5 squares apart)
-        length = f"0,{SQUARES - 2},{(SQUARES - 2) * SQUARE_M!r}"
-        args = argparse.Namespace(camera_model="p4", known_length=length, known_baseline=None,
-                                  features="corners", no_bundle=False, method="selfcal")
-        inp = MethodInput(args, target, detections, sizes, recording, out, f"session {out}")
-        cal = selfcal(inp)
-        # the paper's off-line reference: the same corners with the object's known 3-D geometry
-        _, tracks = corner_tracks(inp)
-        reference = object_calibration(scene, tracks, sizes["cam0"])
-        recording.calibration(cal, None)
-        from rigcal.calib.calibrate import CalibrationOptions
-
-        name, opts = model_options("pinhole")
-        board = calibrate_detections(detections, sizes, CalibrationOptions(model=name, model_options=opts),
-                                     target, trace=recording, source=f"session {out}")
-    finally:
-        recording.close()
     results = session.results_dir
-    write_calibration(cal, results / "calibration.yaml")
-    write_calibration(board, results / "calibration_target.yaml")
+    # the scale: the first row of face 0 (corner ids 0 and 5, 5 squares apart)
+    length = (0, SQUARES - 2, (SQUARES - 2) * SQUARE_M)
+    solved = calibrate_session(CalibrateOptions(
+        input=str(out), method="selfcal", method_options=SelfcalMethodOptions(known_length=length),
+        target=target.to_dict(), recording=session.recording_path))
+    cal = solved.calibration
+    # the paper's off-line reference: the same corners with the object's known 3-D geometry
+    _, tracks = corner_tracks(solved.inputs)
+    reference = object_calibration(scene, tracks, solved.inputs.sizes["cam0"])
+    # and the one-face calibration a board method makes of the same frames
+    board = calibrate_session(CalibrateOptions(
+        input=str(out), method="bundle", method_options=BoardOptions(model="pinhole"), target=target.to_dict(),
+        out=results / "calibration_target.yaml", record=False)).calibration
     validation = validate(cal, board, rig, reference)
     atomic_write_text(results / "validation.yaml", yaml.safe_dump(validation, sort_keys=False))
-    s = summary(cal)
+    s = dict(solved.summary)
     s.update(ok=validation["pass"], session=str(out), calibration=str(results / "calibration.yaml"),
              recording=str(session.recording_path), truth=str(session.truth_path), validation=validation)
     return s

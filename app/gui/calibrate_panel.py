@@ -40,9 +40,9 @@ class CalibratePanel(QWidget):
         lay = QVBoxLayout(self)
         form = QFormLayout()
         self.method = QComboBox()
-        for name, (_, help_text) in METHODS.items():
+        for name, spec in METHODS.items():
             self.method.addItem(name, name)
-            self.method.setItemData(self.method.count() - 1, help_text, 3)
+            self.method.setItemData(self.method.count() - 1, spec.help, 3)
         self.method.setCurrentText(self.cal.method)
         self.model = QComboBox()
         self.model.addItems(list(self.cal.models))

@@ -10,7 +10,7 @@ through :class:`GuiTrace`, logs every stage to ``results/calibration.rrd`` and w
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import shutil
 import subprocess
 import sys
@@ -22,12 +22,12 @@ from typing import Any
 import numpy as np
 
 from rigcal.app.capture.session import Session
-from rigcal.app.methods.registry import METHODS, MethodInput, run_method
-from rigcal.app.services.inputs import MODEL_ALIASES, detect_views, find_images, summary
+from rigcal.app.methods.options import MODEL_ALIASES
+from rigcal.app.methods.registry import METHODS, method_spec
+from rigcal.app.services.calibrate import CalibrateOptions, calibrate_session
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.errors import Cancelled, InputError
 from rigcal.calib.geometry import invert_T, transform_points
-from rigcal.calib.io.calibration_yaml import write_calibration
 from rigcal.calib.targets import Target, load_target
 
 from .errors import log
@@ -99,12 +99,13 @@ class CalibrationOutcome:
     stages: list[str] = field(default_factory=list)
 
 
-def method_namespace(method: str, model: str, **overrides: Any) -> argparse.Namespace:
-    """The arguments a method of ``app/methods/registry.py`` reads, with the command line's defaults."""
-    d = {"method": method, "model": model, "distortion": None, "fix": "", "fix_aspect_ratio": False,
-         "outliers": "reject", "fix_center": False, "detector": "auto"}
-    d.update(overrides)
-    return argparse.Namespace(**d)
+def method_options(method: str, model: str) -> Any:
+    """The options of ``method`` as the panel sets them: the spec's defaults, with the chosen
+    camera ``model`` for the methods that take one."""
+    options = method_spec(method).default_options()
+    if any(f.name == "model" for f in dataclasses.fields(options)):
+        options = dataclasses.replace(options, model=model)
+    return options
 
 
 def session_target(session: Session) -> Target:
@@ -160,29 +161,15 @@ class CalibrationState(Observable):
             raise InputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
         cancel = cancel or threading.Event()
         session = Session.open(session_dir)
-        target = session_target(session)
-        views = find_images(str(session.path))
-        results = session.results_dir
-        results.mkdir(parents=True, exist_ok=True)
-        from rigcal.app.output.recording import Recording
-
-        rec_path = results / "calibration.rrd"
-        recording = Recording(rec_path)
-        trace = GuiTrace(self, recording, cancel)
-        try:
-            detections, sizes = detect_views(target, views, trace=trace)
-            args = method_namespace(method, model)
-            cal = run_method(method, MethodInput(args, target, detections, sizes, trace, session.path, views.source))
-            recording.calibration(cal, target.corners()[1])
-        finally:
-            recording.close()
-        if cancel.is_set():
-            raise Cancelled("the calibration was cancelled; nothing was written")
-        path = results / "calibration.yaml"
-        write_calibration(cal, path)
+        session_target(session)  # a session without a target is refused before anything runs
+        trace = GuiTrace(self, None, cancel)
+        result = calibrate_session(CalibrateOptions(input=str(session.path), method=method,
+                                                    method_options=method_options(method, model)), trace)
+        cal = result.calibration
+        detections = result.inputs.detections if result.inputs is not None else {}
         outcome = CalibrationOutcome(
-            calibration=cal, path=path, recording=rec_path, summary=summary(cal), params=parameter_rows(cal),
-            view_rms=[(v.name, dict(v.rms_px)) for v in cal.views],
+            calibration=cal, path=result.files["calibration"], recording=result.files["recording"],
+            summary=result.summary, params=parameter_rows(cal), view_rms=[(v.name, dict(v.rms_px)) for v in cal.views],
             residuals=view_residuals(cal, detections), stages=list(trace.stages),
         )
         self.outcome = outcome

@@ -1,94 +1,136 @@
-"""The methods of ``rigcal calibrate --method NAME``: each turns detections into a Calibration.
+"""The methods of ``rigcal calibrate --method NAME``: each a registered :class:`MethodSpec`.
 
-A method is ``module:function`` taking a :class:`MethodInput` and returning a
-:class:`~rigcal.calib.calibration.Calibration`; it is imported only when chosen. Every solver
-issue adds its entry here (and a demo scenario in ``app/demos/scenarios.py``).
+A spec names its options dataclass, how the command line adds and reads its arguments, and its
+solver as ``"module:function"`` taking a :class:`MethodInput` and returning a
+:class:`~rigcal.calib.calibration.Calibration`. The solver is imported only when the method runs,
+so that building the parser imports no solver. Every solver issue adds its entry here (and a demo
+scenario in ``app/demos/scenarios.py``).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from rigcal.calib.calibration import Calibration
-from rigcal.calib.trace import Trace
+from rigcal.app.methods import options as o
+
+if TYPE_CHECKING:
+    from rigcal.app.capture.detections import ImageViews
+    from rigcal.calib.calibration import Calibration
+    from rigcal.calib.detect import Detection
+    from rigcal.calib.targets import Target
+    from rigcal.calib.trace import Trace
 
 
 @dataclass
 class MethodInput:
-    """What a method gets: the parsed arguments, the target, the detections per camera and view
-    (``detections[camera][view]``, each with ``ids``, ``q``, ``p_board``), image sizes per camera,
-    the session folder when the input is one, and the trace to report its stages to."""
+    """What a method gets: its options (the spec's ``options`` type), the target (None for a
+    self-matching method without one), the detections per camera and view
+    (``detections[camera][view]``), image sizes (width, height) per camera, the trace to report
+    its stages to, the session folder when the input is one, a description of the input, and the
+    image files per camera and view (``images``) for methods that read images themselves; ``method``
+    is set by :func:`run_method` (one solver serves several names). For a session with a stage,
+    ``stage_si`` holds each counted view's commanded position in SI (view -> axis -> radians or
+    metres) and ``axis_kinds`` each axis' kind (``rotary`` or ``linear``)."""
 
-    args: argparse.Namespace
-    target: Any
-    detections: dict[str, dict[str, Any]]
+    options: Any
+    target: Target | None
+    detections: dict[str, dict[str, Detection]]
     sizes: dict[str, tuple[int, int]]
     trace: Trace
     session: Path | None = None
     source: str = ""
+    images: ImageViews | None = None
+    method: str = ""
+    stage_si: dict[str, dict[str, float]] = field(default_factory=dict)
+    axis_kinds: dict[str, str] = field(default_factory=dict)
 
 
-#: name -> ("module:function", one-line help)
-METHODS: dict[str, tuple[str, str]] = {
-    "bundle": ("rigcal.app.methods.registry:board_bundle",
-               "bundle adjustment of every camera and board pose (one camera or a rig; the default)"),
-    "tsai": ("rigcal.app.methods.registry:point_method", "Tsai's method, seed 000 §10.2 (first camera)"),
-    "affine": ("rigcal.app.methods.registry:point_method",
-               "the affine method, seed 000 §10.3 (one view, no distortion)"),
-    "nonlinear": ("rigcal.app.methods.registry:point_method", "the nonlinear method, seed 000 §10.4 (first camera)"),
-    "generic-central": ("rigcal.app.methods.generic:generic_central",
-                        "generic central calibration, a ray per pixel, seed 002 §2 (first camera)"),
-    "generic-noncentral": ("rigcal.app.methods.generic:generic_noncentral",
-                           "generic non-central calibration, a line per pixel, seed 002 §3.1 (first camera)"),
-    "generic-auto": ("rigcal.app.methods.generic:generic_auto",
-                     "generic calibration, central or non-central by model selection, seed 002 §3.3"),
-    "selfcal": ("rigcal.app.methods.selfcal:selfcal",
-                "stereo self-calibration from rigid motions, seed 001 (no target geometry; a scene of several planes)"),
-    "stereo": ("rigcal.app.methods.stereo:stereo",
-               "stereo pair, seed 000 §10.5: joint rig refinement, rectification, epipolar and length figures, "
-               "the three approaches compared"),
-    "handeye": ("rigcal.app.methods.stereo:handeye",
-                "stage to rig from a session's commanded positions: turntable axis or linear stage axes, with σ"),
-}
+@dataclass(frozen=True)
+class MethodSpec:
+    """One ``--method``: its ``name``, one-line ``help``, ``solver`` (``"module:function"``), its
+    ``options`` dataclass, ``add_arguments(parser)`` (shared by methods of one options type: the
+    command line adds each once) and ``options_from_args(namespace) -> options``.
+    ``point_files``: also runs on ``--points FILE``; ``self_matching``: finds its own matches in
+    the images (no target detection beforehand)."""
 
-#: methods that also run on point-correspondence files (``--points FILE``)
-POINT_FILE_METHODS = ("tsai", "affine", "nonlinear")
+    name: str
+    help: str
+    solver: str
+    options: type
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    options_from_args: Callable[[argparse.Namespace], Any]
+    point_files: bool = False
+    self_matching: bool = False
 
-#: methods that find their own matches in the images (no target detection beforehand)
-SELF_MATCHING_METHODS = ("selfcal",)
+    def default_options(self) -> Any:
+        return self.options()
+
+
+def _board(name: str, solver: str, help_text: str) -> MethodSpec:
+    return MethodSpec(name, help_text, solver, o.BoardOptions, o.add_board_arguments, o.board_options_from_args)
+
+
+def _points(name: str, help_text: str) -> MethodSpec:
+    return MethodSpec(name, help_text, "rigcal.app.methods.board:point_method", o.PointOptions,
+                      o.add_point_method_arguments, o.point_options_from_args, point_files=True)
+
+
+def _generic(name: str, func: str, help_text: str) -> MethodSpec:
+    return MethodSpec(name, help_text, f"rigcal.app.methods.generic:{func}", o.GenericOptions,
+                      o.add_generic_arguments, o.generic_options_from_args)
+
+
+METHODS: dict[str, MethodSpec] = {s.name: s for s in (
+    _board("bundle", "rigcal.app.methods.board:board_bundle",
+           "bundle adjustment of every camera and board pose (one camera or a rig; the default)"),
+    _points("tsai", "Tsai's method, seed 000 §10.2 (first camera)"),
+    _points("affine", "the affine method, seed 000 §10.3 (one view, no distortion)"),
+    _points("nonlinear", "the nonlinear method, seed 000 §10.4 (first camera)"),
+    _generic("generic-central", "generic_central",
+             "generic central calibration, a ray per pixel, seed 002 §2 (first camera)"),
+    _generic("generic-noncentral", "generic_noncentral",
+             "generic non-central calibration, a line per pixel, seed 002 §3.1 (first camera)"),
+    _generic("generic-auto", "generic_auto",
+             "generic calibration, central or non-central by model selection, seed 002 §3.3"),
+    MethodSpec("selfcal", "stereo self-calibration from rigid motions, seed 001 (no target geometry; a scene of "
+               "several planes)", "rigcal.app.methods.selfcal:selfcal", o.SelfcalMethodOptions,
+               o.add_selfcal_arguments, o.selfcal_options_from_args, self_matching=True),
+    _board("stereo", "rigcal.app.methods.stereo:stereo",
+           "stereo pair, seed 000 §10.5: joint rig refinement, rectification, epipolar and length figures, "
+           "the three approaches compared"),
+    _board("handeye", "rigcal.app.methods.stereo:handeye",
+           "stage to rig from a session's commanded positions: turntable axis or linear stage axes, with σ"),
+)}
+
+
+def method_spec(name: str) -> MethodSpec:
+    """The spec of method ``name``; InputError listing the methods otherwise."""
+    from rigcal.calib.errors import InputError
+
+    if name not in METHODS:
+        raise InputError(f"method {name!r} is unknown; use one of {', '.join(METHODS)}")
+    return METHODS[name]
+
+
+def add_method_arguments(p: argparse.ArgumentParser) -> None:
+    """Every method's arguments, each options type's once, in registry order."""
+    added: set[Callable[..., Any]] = set()
+    for spec in METHODS.values():
+        if spec.add_arguments not in added:
+            added.add(spec.add_arguments)
+            spec.add_arguments(p)
 
 
 def run_method(name: str, inp: MethodInput) -> Calibration:
-    module, _, func = METHODS[name][0].partition(":")
+    """Import method ``name``'s solver and run it on ``inp``."""
+    spec = method_spec(name)
+    if inp.options is None:
+        inp.options = spec.default_options()
+    inp.method = name
+    module, _, func = spec.solver.partition(":")
     return getattr(importlib.import_module(module), func)(inp)
-
-
-def board_bundle(inp: MethodInput) -> Calibration:
-    """Zhang's start, then the bundle adjustment of ``calib/bundle.py`` over every camera."""
-    from rigcal.app.services.inputs import calibrate_detections, model_options
-    from rigcal.calib.calibrate import CalibrationOptions
-
-    a = inp.args
-    name, opts = model_options(a.model, a.distortion.split(",") if a.distortion else None)
-    options = CalibrationOptions(model=name, model_options=opts, fix=[f for f in a.fix.split(",") if f],
-                                 fix_aspect_ratio=a.fix_aspect_ratio, outliers=a.outliers)
-    return calibrate_detections(inp.detections, inp.sizes, options, inp.target, trace=inp.trace, source=inp.source)
-
-
-def point_method(inp: MethodInput) -> Calibration:
-    """Tsai / affine / nonlinear on the first camera's detected views (board points as world points)."""
-    from rigcal.calib.errors import DegenerateInputError
-    from rigcal.calib.point_methods import calibrate_points
-
-    a = inp.args
-    cam = next(iter(inp.detections))
-    views = [(d.p_board, d.q) for d in inp.detections[cam].values() if len(d) >= 6]
-    if not views:
-        raise DegenerateInputError(f"no view of {cam} has the 6 corners the {a.method} method needs")
-    cal = calibrate_points(a.method, views, inp.sizes[cam], None, fix_center=a.fix_center, trace=inp.trace)
-    cal.solve.update(target=inp.target.to_dict(), input=inp.source)
-    return cal

@@ -11,13 +11,13 @@ geometry. Matches come from
   across positions into tracks, or ``--features klt`` (Shi–Tomasi corners followed by Lucas–Kanade
   left→right and from position to position, ``klt_tracks.py``).
 
-Options: ``--camera-model p3|p4|p5``, ``--known-length ID_A,ID_B,METRES`` or
+Options (:class:`~rigcal.app.methods.options.SelfcalMethodOptions`): ``--camera-model p3|p4|p5``,
+``--known-length ID_A,ID_B,METRES`` or
 ``--known-baseline METRES`` for the scale, ``--no-bundle`` for the linear chain alone.
 """
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 from typing import Any
 
@@ -37,40 +37,6 @@ from rigcal.calib.selfcal.bundle import INTRINSIC_NAMES
 MIN_KLT_CARRIED = 50
 
 
-def add_selfcal_arguments(p: argparse.ArgumentParser) -> None:
-    """The options of ``--method selfcal`` (an argument group of ``rigcal calibrate``)."""
-    g = p.add_argument_group("self-calibration (--method selfcal)")
-    g.add_argument("--camera-model", choices=["p3", "p4", "p5"], default="p4",
-                   help="intrinsics of both cameras: p3 (α, u0, v0), p4 (α, kα, u0, v0; the default), "
-                   "p5 (with skew)")
-    g.add_argument("--known-length", metavar="ID_A,ID_B,METRES",
-                   help="the distance between two tracked points (corner ids) that fixes the scale")
-    g.add_argument("--known-baseline", type=float, metavar="METRES",
-                   help="the distance between the camera centres that fixes the scale")
-    g.add_argument("--features", choices=["corners", "orb", "sift", "klt"], default="corners",
-                   help="matches from the target's corner ids (default) or from natural features "
-                   "(klt: corners tracked by Lucas-Kanade; needs positions close enough to track between)")
-    g.add_argument("--no-bundle", action="store_true", help="the linear chain only (no bundle adjustment)")
-
-
-def parse_known_length(text: str | None) -> tuple[int, int, float] | None:
-    """``"12,47,0.2"`` -> (12, 47, 0.2); InputError naming the option otherwise."""
-    if text is None:
-        return None
-    parts = [s.strip() for s in str(text).split(",")]
-    try:
-        a, b, length = int(parts[0]), int(parts[1]), float(parts[2])
-        if len(parts) != 3:
-            raise ValueError
-    except (ValueError, IndexError):
-        raise InputError(
-            f"--known-length {text!r}: write ID_A,ID_B,METRES, e.g. 0,5,0.2 (two corner ids and their distance)"
-        ) from None
-    if not (np.isfinite(length) and length > 0):
-        raise InputError(f"--known-length {text!r}: the distance must be a positive number of metres")
-    return a, b, length
-
-
 def _scene_faces(session: Path | None) -> list[dict[str, Any]] | None:
     if session is None:
         return None
@@ -82,10 +48,19 @@ def _scene_faces(session: Path | None) -> list[dict[str, Any]] | None:
     return list(scene["faces"])
 
 
+def _stereo_images(inp: MethodInput) -> tuple[Any, list[str]]:
+    """The input's image files and its first two cameras; InputError unless it is a stereo session."""
+    if inp.session is None or inp.images is None:
+        raise InputError("--method selfcal needs a stereo session as INPUT (frames of two cameras)")
+    cams = list(inp.images.files)
+    if len(cams) < 2:
+        raise InputError(f"self-calibration needs a stereo session (two cameras), found {cams}")
+    return inp.images, cams
+
+
 def corner_tracks(inp: MethodInput) -> tuple[list[str], list[StereoView]]:
     """Stereo views (track ids = face id offset + corner id) of every pose, in pose order."""
-    from rigcal.app.services.inputs import find_images, read_image
-    from rigcal.calib.detect import detect
+    from rigcal.app.capture.detections import read_image, run_detection
     from rigcal.calib.targets import Target
 
     faces = _scene_faces(inp.session)
@@ -97,10 +72,7 @@ def corner_tracks(inp: MethodInput) -> tuple[list[str], list[StereoView]]:
             "planes, such as three ChArUco faces at right angles (rigcal demo --scenario selfcal-general), "
             "or use --features orb|sift on a textured scene"
         )
-    views = find_images(str(inp.session))
-    cams = list(views.files)
-    if len(cams) < 2:
-        raise InputError(f"self-calibration needs a stereo session (two cameras), found {cams}")
+    views, cams = _stereo_images(inp)
     targets = [(Target.from_dict(f["target"], source="session.yaml scene"), int(f.get("id_offset", 0))) for f in faces]
     names = sorted(set(views.files[cams[0]]) & set(views.files[cams[1]]), key=lambda s: (len(s), s))
     out = []
@@ -110,7 +82,7 @@ def corner_tracks(inp: MethodInput) -> tuple[list[str], list[StereoView]]:
             image = read_image(views.files[cam][name])
             ids, q = [], []
             for target, offset in targets:
-                d = detect(target, image)
+                d = run_detection(target, image)
                 if len(d):
                     ids.append(np.asarray(d.ids, np.int64) + offset)
                     q.append(np.asarray(d.q, float))
@@ -129,12 +101,9 @@ def feature_tracks(inp: MethodInput, kind: str) -> tuple[list[str], list[StereoV
     or (klt) Lucas–Kanade tracks (:func:`klt_tracks.klt_tracks`)."""
     import cv2
 
-    from rigcal.app.services.inputs import find_images, read_image
+    from rigcal.app.capture.detections import read_image
 
-    if inp.session is None:
-        raise InputError("--features needs a stereo session as INPUT")
-    views = find_images(str(inp.session))
-    cams = list(views.files)
+    views, cams = _stereo_images(inp)
     names = sorted(set(views.files[cams[0]]) & set(views.files[cams[1]]), key=lambda s: (len(s), s))
     if kind == "klt":
         grey_views = [[as_gray(read_image(views.files[c][n])) for n in names] for c in cams[:2]]
@@ -232,29 +201,20 @@ def to_calibration(r: SelfCalibration, names: list[str], sizes: tuple[tuple[int,
 
 
 def selfcal(inp: MethodInput) -> Calibration:
-    """The ``selfcal`` method of ``rigcal calibrate``."""
-    a = inp.args
-    features = getattr(a, "features", "corners")
-    names, views = feature_tracks(inp, features) if features in ("orb", "sift", "klt") else corner_tracks(inp)
-    cams = list(inp.sizes) if inp.sizes else ["cam0", "cam1"]
-    if len(cams) < 2:
-        from rigcal.app.services.inputs import find_images, read_image
-
-        files = find_images(str(inp.session)).files
-        cams = list(files)[:2]
-        sizes = tuple(tuple(read_image(next(iter(files[c].values()))).shape[1::-1]) for c in cams)
-    else:
-        sizes = (inp.sizes[cams[0]], inp.sizes[cams[1]])
-    opt = SelfCalOptions(
-        camera_model=getattr(a, "camera_model", "p4") or "p4",
-        bundle=not getattr(a, "no_bundle", False),
-        baseline_m=getattr(a, "known_baseline", None),
-        known_length=parse_known_length(getattr(a, "known_length", None)),
-        robust=True,
-    )
+    """The ``selfcal`` method of ``rigcal calibrate``: matches from ``inp.options.features``, image
+    sizes from ``inp.sizes`` (every camera of the session, as the calibrate service reads them)."""
+    o = inp.options
+    names, views = feature_tracks(inp, o.features) if o.features in ("orb", "sift", "klt") else corner_tracks(inp)
+    cams = list(inp.images.files)[:2]
+    missing = [c for c in cams if c not in inp.sizes]
+    if missing:
+        raise InputError(f"self-calibration needs the image size of {', '.join(missing)}")
+    sizes = (inp.sizes[cams[0]], inp.sizes[cams[1]])
+    opt = SelfCalOptions(camera_model=o.camera_model, bundle=o.bundle, baseline_m=o.known_baseline_m,
+                         known_length=o.known_length, robust=True)
     r = self_calibrate(views, sizes[0], sizes[1], opt, trace=inp.trace)
     cal = to_calibration(r, names, sizes, (cams[0], cams[1]))
-    cal.solve.update(method="selfcal", camera_model=opt.camera_model, features=features,
+    cal.solve.update(method="selfcal", camera_model=opt.camera_model, features=o.features,
                      known_length=list(opt.known_length) if opt.known_length else None,
                      known_baseline=opt.baseline_m, input=inp.source)
     if inp.target is not None:

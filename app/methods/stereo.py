@@ -3,9 +3,9 @@ and ``calib/handeye.py`` for the method registry (``app/methods/registry.py``).
 
 ``stereo`` calibrates the first two cameras (a session, or ``--left``/``--right`` image folders),
 writes the §10.5 figures into ``extra.stereo`` and logs the rectified pair and its disparity
-image of the first shared view. ``handeye`` needs a session: the commanded stage positions are
-in its ``poses.jsonl``; a single rotary axis gives the turntable axis in rig coordinates, linear
-axes give their directions.
+image of the first shared view. ``handeye`` needs a session: the commanded stage positions of its
+counted poses come in SI (``MethodInput.stage_si``, from the calibrate service); a single rotary
+axis gives the turntable axis in rig coordinates, linear axes give their directions.
 """
 
 from __future__ import annotations
@@ -18,21 +18,11 @@ from rigcal.app.methods.registry import MethodInput
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.errors import InputError
 
-#: metres per unit of a linear stage axis, as plans give them
-LINEAR_UNITS = {"mm": 1e-3, "m": 1.0, "um": 1e-6, "in": 0.0254}
-ROTARY_UNITS = {"deg": np.pi / 180.0, "rad": 1.0}
-
 
 def _options(inp: MethodInput) -> Any:
-    from rigcal.app.services.inputs import model_options
-    from rigcal.calib.calibrate import CalibrationOptions
+    from rigcal.app.methods.board import calibration_options
 
-    a = inp.args
-    name, opts = model_options(getattr(a, "model", "pinhole"),
-                               a.distortion.split(",") if getattr(a, "distortion", None) else None)
-    return CalibrationOptions(model=name, model_options=opts, fix=[f for f in getattr(a, "fix", "").split(",") if f],
-                              fix_aspect_ratio=getattr(a, "fix_aspect_ratio", False),
-                              outliers=getattr(a, "outliers", "reject"))
+    return calibration_options(inp.options)
 
 
 def stereo(inp: MethodInput) -> Calibration:
@@ -56,14 +46,13 @@ def stereo(inp: MethodInput) -> Calibration:
 def _rectified_views(inp: MethodInput, res: Any) -> dict[str, float]:
     """Rectify the first shared view's images, match them along rows (SGBM), log both and the
     disparity image, and compare SGBM's disparity at the corners with the corners' own."""
-    from rigcal.app.services.inputs import find_images, read_image
+    from rigcal.app.capture.detections import read_image
     from rigcal.calib.rectify import rectification_maps, rectify_image, rectify_points
     from rigcal.calib.stereo import conjugate_pairs, corner_disparity_check, disparity
 
-    a = inp.args
-    if not getattr(a, "input", None):
+    views = inp.images
+    if views is None:
         return {}
-    views = find_images(a.input, getattr(a, "left", None), getattr(a, "right", None))
     c0, c1 = res.cameras
     pairs = conjugate_pairs(inp.detections[c0], inp.detections[c1])
     pair = next((p for p in pairs if str(p.view) in views.files.get(c0, {}) and str(p.view) in views.files.get(c1, {})),
@@ -98,7 +87,6 @@ def _rectified_views(inp: MethodInput, res: Any) -> dict[str, float]:
 
 def handeye(inp: MethodInput) -> Calibration:
     """The stage in rig coordinates from a session's commanded positions and its board poses."""
-    from rigcal.app.capture.session import Session
     from rigcal.calib.bundle import BoardObservation
     from rigcal.calib.calibrate import calibrate_rig
     from rigcal.calib.handeye import fit_linear_axes, fit_stage_axis
@@ -107,25 +95,22 @@ def handeye(inp: MethodInput) -> Calibration:
         raise InputError(
             "--method handeye needs a session folder: its poses.jsonl holds the commanded stage positions"
         )
-    session = Session.open(inp.session)
-    commanded = {str(r.index): r.commanded for r in session.records() if r.ok}
+    commanded = inp.stage_si
     axes = sorted({k for c in commanded.values() for k in c})
     if not axes:
         raise InputError(f"session {inp.session}: no pose has a commanded stage position; capture with a stage")
-    plan_axes = ((session.meta.get("plan") or {}).get("stage") or {}).get("axes") or {}
-    units = {ax: str((plan_axes.get(ax) or {}).get("unit", "deg" if ax in "ABC" else "mm")) for ax in axes}
+    kinds = {ax: inp.axis_kinds.get(ax, "linear") for ax in axes}
     cal = calibrate_rig(inp.detections, inp.sizes, _options(inp), trace=inp.trace)
     cal.method = "handeye"
     views = {v.name: v.T_rig_board for v in cal.views if v.name in commanded}
     index = {name: i for i, name in enumerate(sorted(views, key=lambda n: (len(n), n)))}
-    if len(axes) == 1 and units[axes[0]] in ROTARY_UNITS:
+    if len(axes) == 1 and kinds[axes[0]] == "rotary":
         ax = axes[0]
-        scale = ROTARY_UNITS[units[ax]]
         obs = [BoardObservation(c, index[v], d.ids, d.q, d.p_board)
                for c, dets in inp.detections.items() for v, d in dets.items() if v in index and len(d) >= 6]
         res = fit_stage_axis(
             {c: r.model for c, r in cal.cameras.items()}, {c: r.T_rig_cam for c, r in cal.cameras.items()}, obs,
-            {index[v]: commanded[v][ax] * scale for v in index if ax in commanded[v]},
+            {index[v]: commanded[v][ax] for v in index if ax in commanded[v]},
             {index[v]: T for v, T in views.items()}, trace=inp.trace,
         )
         cal.extra["stage"] = {
@@ -135,9 +120,9 @@ def handeye(inp: MethodInput) -> Calibration:
             "angle_residual_rms_rad": float(np.sqrt(np.mean(res.angle_residuals_rad**2))),
         }
         return _with_source(cal, inp)
-    if all(units[a] in LINEAR_UNITS for a in axes):
+    if all(kinds[a] == "linear" for a in axes):
         names = sorted(views, key=lambda n: (len(n), n))
-        S = np.array([[commanded[n].get(a, np.nan) * LINEAR_UNITS[units[a]] for a in axes] for n in names])
+        S = np.array([[commanded[n].get(a, np.nan) for a in axes] for n in names])
         if not np.all(np.isfinite(S)):
             raise InputError("every pose must command every linear axis for the stage-axes fit")
         res = fit_linear_axes([views[n] for n in names], S, axes)
@@ -148,7 +133,7 @@ def handeye(inp: MethodInput) -> Calibration:
         }
         return _with_source(cal, inp)
     raise InputError(
-        f"session {inp.session}: axes {', '.join(f'{a} ({units[a]})' for a in axes)}; --method handeye solves one "
+        f"session {inp.session}: axes {', '.join(f'{a} ({kinds[a]})' for a in axes)}; --method handeye solves one "
         "rotary axis (a turntable) or linear axes; for a robot or tracker, give its poses to calib.handeye.hand_eye"
     )
 

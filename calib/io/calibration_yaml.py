@@ -22,13 +22,20 @@ The top of the file keeps to the shape of DESIGN.md (``schema_version``, ``metho
     - {name: '000', T_rig_board: [[...]], rms_px: {cam0: 0.3}, points: {cam0: 54}}
     outliers:
     - {view: '003', camera: cam1, corner_id: 17, residual_px: 4.2}
-    solve: {...}
+    solve:
+      inputs: {method: bundle, options: {...}, detector: {method: auto, version: 0.1.0},
+               target: {...}, input: /bench/session-7, views: ['0', '1', ...]}   # a SolveRecord
+      ...
     extra: {...}
 
 Floats are written with ``repr`` precision and read back bit for bit. Statistics that were
 not determined (NaN in memory: ``rms_px``, ``sigma``, ``residual_px``) are written as
 ``null``; everything else must be finite. A numpy array inside ``solve`` or ``extra`` is
 stored as ``{__ndarray__: dtype, shape: [...], data: [...]}`` and read back as an array.
+
+``solve.inputs`` is the :class:`SolveRecord`: what the result was solved from (method and its
+options, the detector, the target, the input and the views used), as mrcal's ``.cameramodel``
+carries its ``optimization_inputs``; :func:`solve_record` reads it back, exactly.
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ from __future__ import annotations
 import inspect
 import math
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -57,6 +65,67 @@ _ARRAY_TAG = "__ndarray__"
 _ARRAY_DTYPES = ("float64", "float32", "int64", "int32", "int16", "int8", "uint8", "uint16", "uint32", "bool")
 #: Tolerance (metres) between ``rig.baseline_m`` and the baseline of the cameras' transforms.
 _BASELINE_TOL_M = 1e-9
+
+
+# --- what a result was solved from ------------------------------------------------------------
+SOLVE_RECORD_KEY = "inputs"
+
+
+@dataclass(frozen=True)
+class SolveRecord:
+    """What a calibration was solved from, enough to solve it again.
+
+    ``method`` the calibration method (``rigcal calibrate --method``) and ``options`` its options
+    as plain data; ``detector`` what found the points (``{method, version}``; None when the method
+    matched the images itself); ``target`` the target's spec mapping (None: none used); ``input``
+    the input reference (a session folder, an image folder or glob, a bag); ``views`` the names of
+    the views used (a session's pose indices as text), in order.
+    """
+
+    method: str
+    options: dict[str, Any] = field(default_factory=dict)
+    detector: dict[str, Any] | None = None
+    target: dict[str, Any] | None = None
+    input: str = ""
+    views: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"method": self.method, "options": _plain(self.options, "solve.inputs.options"),
+                "detector": _plain(self.detector, "solve.inputs.detector"),
+                "target": _plain(self.target, "solve.inputs.target"), "input": self.input,
+                "views": list(self.views)}
+
+    @classmethod
+    def from_dict(cls, d: Any, path: str = "solve.inputs") -> SolveRecord:
+        """The record of ``solve.inputs``; FileFormatError naming the key when a field has the wrong type."""
+        d = F.mapping(d, path)
+        unknown = [k for k in d if k not in ("method", "options", "detector", "target", "input", "views")]
+        if unknown:
+            raise FileFormatError(f"{F.join(path, unknown[0])}: unknown key of the solve record")
+
+        def optional_mapping(key: str) -> dict[str, Any] | None:
+            v = d.get(key)
+            return None if v is None else F.mapping(v, F.join(path, key))
+
+        views = d.get("views") or []
+        if not isinstance(views, list):
+            raise FileFormatError(f"{F.join(path, 'views')}: expected a list of view names, got {F.describe(views)}")
+        return cls(method=F.text(F.require(d, "method", path), F.join(path, "method")),
+                   options=F.mapping(d.get("options") or {}, F.join(path, "options")),
+                   detector=optional_mapping("detector"), target=optional_mapping("target"),
+                   input=F.text(d.get("input", ""), F.join(path, "input")) if d.get("input") else "",
+                   views=tuple(F.text(v, F.join(F.join(path, "views"), i)) for i, v in enumerate(views)))
+
+
+def solve_record(cal: Calibration) -> SolveRecord | None:
+    """The :class:`SolveRecord` of ``cal`` (``solve.inputs``), or None when the result has none."""
+    raw = cal.solve.get(SOLVE_RECORD_KEY)
+    return None if raw is None else SolveRecord.from_dict(raw)
+
+
+def set_solve_record(cal: Calibration, record: SolveRecord) -> None:
+    """Keep ``record`` in ``cal.solve`` (as plain data, as the file stores it)."""
+    cal.solve[SOLVE_RECORD_KEY] = record.to_dict()
 
 
 # --- writing ------------------------------------------------------------------------------

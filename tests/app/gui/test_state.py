@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
+from rigcal.app.capture.detections import DETECTION_COUNTER
 from rigcal.app.capture.plan import PlanError
 from rigcal.app.capture.session import Session
 from rigcal.app.gui_state.app_state import AppState
@@ -212,9 +213,12 @@ def test_calibrate_validate_export(captured_session, tmp_path):
     cal_state = CalibrationState()
     progress = []
     cal_state.subscribe(lambda e, d: progress.append(d["message"]) if e == "progress" else None)
+    DETECTION_COUNTER.reset()
     o = cal_state.run(session, method="bundle", model="pinhole")
     assert o.path == session / "results" / "calibration.yaml" and o.recording.is_file()
-    assert any("detecting" in m for m in progress) and progress[-1] == "done"
+    # the capture stored every pose's corners: the calibration reads them and detects none
+    assert DETECTION_COUNTER.count == 0
+    assert sum("stored" in m for m in progress) == 2 * POSES and progress[-1] == "done"
     cal = read_calibration(o.path)
     truth = yaml.safe_load((session / "truth.yaml").read_text())
     for cam in ("cam0", "cam1"):
@@ -253,6 +257,17 @@ def test_calibrate_validate_export(captured_session, tmp_path):
     with pytest.raises(Exception, match="--approximate|approximate"):
         exp.export(o.path, ["kalibr"])  # pinhole k1 k2 p1 p2 k3 does not fit Kalibr exactly
     assert exp.export(o.path, ["kalibr"], approximate=True) and exp.refits["kalibr/cam0"] < 2.0
+
+
+def test_a_stereo_calibration_from_the_desktop_checks_the_disparity(captured_session, tmp_path):
+    """The panel's options go through the same service as ``rigcal calibrate --method stereo``:
+    the rectified pair is matched by SGBM and its disparity at the corners compared."""
+    session = tmp_path / "s"
+    shutil.copytree(captured_session, session)
+    o = CalibrationState().run(session, method="stereo", model="pinhole4")
+    quality = o.calibration.extra["stereo"]["quality"]
+    assert quality["sgbm_view"] == "0" and quality["sgbm_corner_valid_fraction"] > 0.5
+    assert o.calibration.cameras["cam0"].model.distortion_names == ("k1", "k2", "p1", "p2")
 
 
 def test_cancelled_calibration_writes_nothing(captured_session, tmp_path):

@@ -3,8 +3,6 @@ by circle fits (§5, Table 4)."""
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 import pytest
 
@@ -75,7 +73,7 @@ def test_generic_method_from_detections():
         q = cam.project(CORNERS @ R.T + t)
         keep = np.all((q > 0) & (q < np.array(cam.image_size) - 1), axis=1)
         dets[f"{v:03d}"] = Detection(np.flatnonzero(keep), q[keep], CORNERS[keep])
-    inp = MethodInput(argparse.Namespace(), None, {"cam0": dets}, {"cam0": cam.image_size}, NULL_TRACE)
+    inp = MethodInput(None, None, {"cam0": dets}, {"cam0": cam.image_size}, NULL_TRACE)  # the spec's defaults
     cal = run_method("generic-central", inp)
     assert cal.method == "generic-central" and cal.cameras["cam0"].model.name == "generic-central"
     g = cal.extra["generic"]

@@ -75,7 +75,7 @@ def sim_fisheye_rig() -> SimRig:
 @pytest.fixture(scope="session")
 def chessboard(shared_data: Path):
     """(detections, sizes) of the OpenCV stereo sample with the classic detector."""
-    from rigcal.app.services.inputs import detect_views, find_images
+    from rigcal.app.capture.detections import detect_views, find_images
     from rigcal.calib.targets import load_target
 
     folder = shared_data / "opencv_stereo_chessboard_9x6"

@@ -8,7 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from rigcal.app.cli.points_args import add_point_arguments, run_points
+from rigcal.app.cli.points_args import run_points
+from rigcal.app.methods.options import add_point_method_arguments
 from rigcal.calib.errors import FileFormatError, InputError
 from rigcal.calib.io.calibration_yaml import read_calibration
 from rigcal.calib.io.points import guess_format, read_points, read_sensor
@@ -89,7 +90,7 @@ def _parser():
     p.add_argument("--out")
     p.add_argument("--recording")
     p.add_argument("--method", choices=["tsai", "affine", "nonlinear"])  # rigcal calibrate's own option
-    add_point_arguments(p)
+    add_point_method_arguments(p)
     return p
 
 

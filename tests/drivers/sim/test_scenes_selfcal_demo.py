@@ -2,20 +2,26 @@
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 import pytest
 import yaml
 
+from rigcal.app.capture.detections import find_images
 from rigcal.app.demos.scenarios import SCENARIOS, DemoRequest
 from rigcal.app.demos.selfcal import capture, run_selfcal_demo
+from rigcal.app.methods.options import SelfcalMethodOptions, parse_known_length
 from rigcal.app.methods.registry import METHODS, MethodInput
-from rigcal.app.methods.selfcal import corner_tracks, parse_known_length, selfcal
+from rigcal.app.methods.selfcal import corner_tracks, selfcal
 from rigcal.calib.errors import DegenerateInputError, InputError
 from rigcal.calib.io.calibration_yaml import read_calibration
 from rigcal.calib.targets import load_target
 from rigcal.calib.trace import NULL_TRACE
+
+
+def _input(options, target, session):
+    """What the calibrate service gives the method for a session of two 640x480 cameras."""
+    return MethodInput(options, target, {}, {"cam0": (640, 480), "cam1": (640, 480)}, NULL_TRACE, session, "s",
+                       find_images(str(session)))
 
 
 @pytest.mark.slow
@@ -44,10 +50,8 @@ def test_selfcal_general_demo(tmp_path):
 
 def test_method_on_a_session_and_its_refusals(tmp_path):
     session = capture(tmp_path / "p", "planar", 3, seed=4)
-    args = argparse.Namespace(camera_model="p3", known_length=None, known_baseline=0.12, features="corners",
-                              no_bundle=False, method="selfcal")
     target = load_target("charuco:7x7:0.04:0.03:DICT_4X4_50")
-    inp = MethodInput(args, target, {}, {"cam0": (640, 480), "cam1": (640, 480)}, NULL_TRACE, session, "s")
+    inp = _input(SelfcalMethodOptions(camera_model="p3", known_baseline_m=0.12), target, session)
     names, views = corner_tracks(inp)
     assert names == ["0", "1", "2", "3"]
     # the three faces' ids: offsets 0, 1000, 2000
@@ -77,9 +81,7 @@ def test_natural_features_on_textured_planes(tmp_path):
     assert "target" not in meta and meta["scene"]["kind"] == "textured-planes"
     rig = bench_rig((640, 480), distance_m=0.8, baseline_m=0.12)
     for features, tolerance, rms in (("sift", 0.015, 0.6),):
-        args = argparse.Namespace(camera_model="p4", known_length=None, known_baseline=0.12, features=features,
-                                  no_bundle=False, method="selfcal")
-        inp = MethodInput(args, None, {}, {"cam0": (640, 480), "cam1": (640, 480)}, NULL_TRACE, session, "s")
+        inp = _input(SelfcalMethodOptions(features=features, known_baseline_m=0.12), None, session)
         cal = selfcal(inp)
         for cam in ("cam0", "cam1"):
             K, K_true = cal.cameras[cam].model.K(), rig.cameras[cam][0].K()
@@ -96,9 +98,7 @@ def test_klt_tracks_on_small_motions_and_the_refusal_of_large_ones(tmp_path):
 
     session = capture(tmp_path / "k", "general", 4, seed=3, textured=True, angle_deg=(5.0, 8.0))
     rig = bench_rig((640, 480), distance_m=0.8, baseline_m=0.12)
-    args = argparse.Namespace(camera_model="p4", known_length=None, known_baseline=0.12, features="klt",
-                              no_bundle=False, method="selfcal")
-    inp = MethodInput(args, None, {}, {"cam0": (640, 480), "cam1": (640, 480)}, NULL_TRACE, session, "s")
+    inp = _input(SelfcalMethodOptions(features="klt", known_baseline_m=0.12), None, session)
     cal = selfcal(inp)
     for cam in ("cam0", "cam1"):
         K, K_true = cal.cameras[cam].model.K(), rig.cameras[cam][0].K()
@@ -106,5 +106,6 @@ def test_klt_tracks_on_small_motions_and_the_refusal_of_large_ones(tmp_path):
         assert cal.cameras[cam].rms_px < 0.5  # 0.36–0.39 px seen
     assert cal.residuals.points > 2000 and cal.residuals.outliers >= 1  # a tracker slip was dropped
     inp.session = capture(tmp_path / "w", "general", 3, seed=3, textured=True)
+    inp.images = find_images(str(inp.session))
     with pytest.raises(DegenerateInputError, match="KLT followed only .* capture positions closer"):
         selfcal(inp)

@@ -1,0 +1,185 @@
+"""The options of each calibration method, as dataclasses, and their command-line arguments.
+
+Every method of ``rigcal calibrate --method`` takes one of these option types; the command line
+fills it from its arguments (``*_from_args``), the desktop program from its widgets, a script or
+a demo by constructing it. Nothing here imports a solver (nor numpy): building the parser
+stays instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from typing import Any
+
+from rigcal.calib.errors import InputError
+
+#: short model names of the command line -> (registered model, structural options)
+MODEL_ALIASES: dict[str, tuple[str, dict[str, Any]]] = {
+    "pinhole": ("pinhole-opencv", {"distortion": ["k1", "k2", "p1", "p2", "k3"]}),
+    "pinhole4": ("pinhole-opencv", {"distortion": ["k1", "k2", "p1", "p2"]}),
+    "rational": ("pinhole-opencv", {"distortion": ["k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"]}),
+    "fisheye": ("kannala-brandt", {}),
+}
+
+
+def _csv(text: str | None) -> tuple[str, ...]:
+    return tuple(s.strip() for s in (text or "").split(",") if s.strip())
+
+
+# ---- board methods: bundle, stereo, handeye ---------------------------------------------------
+@dataclass(frozen=True)
+class BoardOptions:
+    """The camera model and solver flags of the board methods (bundle, stereo, handeye).
+
+    ``model``: a short name of :data:`MODEL_ALIASES` or a registered model name; ``distortion``
+    the pinhole-opencv terms (None: the model's); ``fix`` parameters held at their start value;
+    ``fix_aspect_ratio`` holds fx/fy = 1; ``outliers`` ``reject`` or ``keep``.
+    """
+
+    model: str = "pinhole"
+    distortion: tuple[str, ...] | None = None
+    fix: tuple[str, ...] = ()
+    fix_aspect_ratio: bool = False
+    outliers: str = "reject"
+
+
+def add_board_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", default="pinhole",
+                   help="pinhole (k1 k2 p1 p2 k3), pinhole4, rational, fisheye, or a model name "
+                   "(pinhole-opencv, kannala-brandt)")
+    p.add_argument("--distortion", help="comma-separated distortion terms of pinhole-opencv, e.g. k1,k2,p1,p2")
+    p.add_argument("--fix", default="", help="comma-separated parameters held at their start value")
+    p.add_argument("--fix-aspect-ratio", action="store_true", help="hold fx/fy = 1 (OpenCV's CALIB_FIX_ASPECT_RATIO)")
+    p.add_argument("--outliers", choices=["reject", "keep"], default="reject",
+                   help="reject corners far off the fit (default), or keep all (plain least squares, as OpenCV)")
+
+
+def board_options_from_args(a: argparse.Namespace) -> BoardOptions:
+    return BoardOptions(model=a.model, distortion=_csv(a.distortion) if a.distortion else None, fix=_csv(a.fix),
+                        fix_aspect_ratio=bool(a.fix_aspect_ratio), outliers=a.outliers)
+
+
+# ---- point methods: tsai, affine, nonlinear ----------------------------------------------------
+@dataclass(frozen=True)
+class PointOptions:
+    """The point methods' one flag: ``fix_center`` holds the image centre at the sensor's nominal one."""
+
+    fix_center: bool = False
+
+
+def add_point_method_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of the point-correspondence methods (seed 000 §10.2–10.4)."""
+    g = p.add_argument_group("point correspondences (Tsai, affine, nonlinear methods)")
+    g.add_argument("--points", metavar="FILE",
+                   help="point file: Willson 'xw yw zw Xf Yf', OpenCV calib1.dat, Zhang Model.txt (+ dataN.txt), "
+                   "or CSV x,y,z,u,v[,view]")
+    g.add_argument("--points-format", choices=["willson", "calib1", "zhang", "csv"],
+                   help="format of --points (default: from the file name)")
+    g.add_argument("--points-unit", choices=["m", "mm", "cm", "in"],
+                   help="length unit of the world points (default: the format's: willson mm, calib1 cm, "
+                   "zhang in, csv m)")
+    g.add_argument("--sensor", metavar="SENSOR.yaml",
+                   help="sensor constants: dx, dy, ncx, nfx, image_size [, cx, cy] (default: pixel units)")
+    g.add_argument("--sensor-dx", type=float, help="sensor element spacing in x (sensor unit), overrides SENSOR.yaml")
+    g.add_argument("--sensor-dy", type=float, help="sensor element spacing in y (sensor unit)")
+    g.add_argument("--ncx", type=float, help="sensor elements in x")
+    g.add_argument("--nfx", type=float, help="pixels in a frame line")
+    g.add_argument("--image-size", metavar="WxH", help="image size, e.g. 640x480 (when the files do not state it)")
+    g.add_argument("--fix-center", action="store_true",
+                   help="hold the image centre at the sensor's nominal one (cx, cy of SENSOR.yaml or the middle)")
+
+
+def point_options_from_args(a: argparse.Namespace) -> PointOptions:
+    return PointOptions(fix_center=bool(a.fix_center))
+
+
+# ---- generic methods --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class GenericOptions:
+    """``lattice_step``: pixel spacing of the calibrated rays (None: 1/40 of the width, at least 4 px)."""
+
+    lattice_step: float | None = None
+
+
+def add_generic_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--lattice-step", type=float,
+                   help="generic methods: pixel lattice step of the calibrated rays (default: 1/40 of the width)")
+
+
+def generic_options_from_args(a: argparse.Namespace) -> GenericOptions:
+    return GenericOptions(lattice_step=a.lattice_step)
+
+
+# ---- self-calibration -------------------------------------------------------------------------
+FEATURES = ("corners", "orb", "sift", "klt")
+CAMERA_MODELS = ("p3", "p4", "p5")
+
+
+@dataclass(frozen=True)
+class SelfcalMethodOptions:
+    """``--method selfcal``: intrinsics ``camera_model`` (p3, p4, p5), the matches (``features``:
+    corner ids of a several-face scene, or orb, sift, klt), the scale (``known_length`` (id_a, id_b,
+    metres) or ``known_baseline_m``), and ``bundle`` (False: the linear chain alone)."""
+
+    camera_model: str = "p4"
+    features: str = "corners"
+    known_length: tuple[int, int, float] | None = None
+    known_baseline_m: float | None = None
+    bundle: bool = True
+
+    def __post_init__(self) -> None:
+        if self.camera_model not in CAMERA_MODELS:
+            raise InputError(f"camera model {self.camera_model!r}: use one of {', '.join(CAMERA_MODELS)}")
+        if self.features not in FEATURES:
+            raise InputError(f"features {self.features!r}: use one of {', '.join(FEATURES)}")
+
+
+def add_selfcal_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``--method selfcal`` (an argument group of ``rigcal calibrate``)."""
+    g = p.add_argument_group("self-calibration (--method selfcal)")
+    g.add_argument("--camera-model", choices=list(CAMERA_MODELS), default="p4",
+                   help="intrinsics of both cameras: p3 (α, u0, v0), p4 (α, kα, u0, v0; the default), "
+                   "p5 (with skew)")
+    g.add_argument("--known-length", metavar="ID_A,ID_B,METRES",
+                   help="the distance between two tracked points (corner ids) that fixes the scale")
+    g.add_argument("--known-baseline", type=float, metavar="METRES",
+                   help="the distance between the camera centres that fixes the scale")
+    g.add_argument("--features", choices=list(FEATURES), default="corners",
+                   help="matches from the target's corner ids (default) or from natural features "
+                   "(klt: corners tracked by Lucas-Kanade; needs positions close enough to track between)")
+    g.add_argument("--no-bundle", action="store_true", help="the linear chain only (no bundle adjustment)")
+
+
+def parse_known_length(text: str | None) -> tuple[int, int, float] | None:
+    """``"12,47,0.2"`` -> (12, 47, 0.2); InputError naming the option otherwise."""
+    import math
+
+    if text is None:
+        return None
+    parts = [s.strip() for s in str(text).split(",")]
+    try:
+        if len(parts) != 3:
+            raise ValueError
+        a, b, length = int(parts[0]), int(parts[1]), float(parts[2])
+    except (ValueError, IndexError):
+        raise InputError(
+            f"--known-length {text!r}: write ID_A,ID_B,METRES, e.g. 0,5,0.2 (two corner ids and their distance)"
+        ) from None
+    if not (math.isfinite(length) and length > 0):
+        raise InputError(f"--known-length {text!r}: the distance must be a positive number of metres")
+    return a, b, length
+
+
+def selfcal_options_from_args(a: argparse.Namespace) -> SelfcalMethodOptions:
+    return SelfcalMethodOptions(camera_model=a.camera_model, features=a.features,
+                                known_length=parse_known_length(a.known_length), known_baseline_m=a.known_baseline,
+                                bundle=not a.no_bundle)
+
+
+def options_dict(options: Any) -> dict[str, Any]:
+    """A method's options as plain data (tuples as lists), for the file's provenance record."""
+    from dataclasses import asdict
+
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(options).items()}
+

@@ -1,0 +1,258 @@
+"""The calibrate job behind ``rigcal calibrate``, the desktop program and the demos: find the
+images, take the detections (stored ones reused), solve with the chosen method, write the result.
+
+:func:`calibrate_session` takes a :class:`CalibrateOptions` and returns a
+:class:`CalibrateResult`. For a session, the poses that count are those of
+:func:`~rigcal.app.services.views.select_views` (gates passed, frames whole), with their stage
+positions in SI; the detections the capture stored are read back when they were found with the
+same target and detector method, and the poses without any are detected and stored. The
+calibration records what it was solved from as a :class:`~rigcal.calib.io.calibration_yaml.SolveRecord`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rigcal.app.capture.detections import (
+    BagInputOptions,
+    ImageViews,
+    detect_bag_views,
+    detect_views,
+    find_images,
+    image_size,
+    session_views,
+)
+from rigcal.app.capture.session import Session
+from rigcal.app.methods.options import options_dict
+from rigcal.app.methods.registry import MethodInput, method_spec, run_method
+from rigcal.app.services.views import SelectedViews, select_views, unit_of
+from rigcal.calib.calibration import Calibration
+from rigcal.calib.errors import Cancelled, InputError
+from rigcal.calib.io.atomic import check_output_file, output_error
+from rigcal.calib.io.calibration_yaml import SolveRecord, set_solve_record, write_calibration
+from rigcal.calib.targets import Target, load_target
+from rigcal.calib.trace import NULL_TRACE, Trace
+from rigcal.calib.units import axis_kind
+
+#: models with more parameters than this (generic ray tables) are summarised by their count
+MAX_LISTED_PARAMS = 40
+
+
+@dataclass(frozen=True)
+class CalibrateOptions:
+    """One calibration job.
+
+    ``input``: a session folder, an image folder, an image glob or (with ``bag``) a ROS bag;
+    ``left``/``right`` globs of a stereo pair inside an image folder. ``method`` a registered
+    method and ``method_options`` its options dataclass (None: its defaults). ``target`` a target
+    file, short form or spec mapping (None: the session's). ``detector`` the ``calib.detect``
+    method. ``out`` the calibration.yaml to write (None: ``SESSION/results/calibration.yaml``,
+    else ``./calibration.yaml``); ``recording`` the rerun recording (None: a session's
+    ``results/calibration.rrd``, no recording otherwise; ``record=False``: none at all).
+    """
+
+    input: str
+    method: str = "bundle"
+    method_options: Any = None
+    target: str | dict[str, Any] | None = None
+    detector: str = "auto"
+    left: str | None = None
+    right: str | None = None
+    bag: BagInputOptions | None = None
+    out: Path | None = None
+    recording: Path | None = None
+    record: bool = True
+
+
+@dataclass
+class CalibrateResult:
+    """The calibration, its ``summary`` (the ``--json`` figures) and ``text`` (what a person
+    reads), the ``files`` written (``calibration``, ``recording``), and what the method was given
+    (``inputs``: detections, sizes, images), the session's ``selection`` and a bag's record."""
+
+    calibration: Calibration
+    summary: dict[str, Any]
+    text: str
+    files: dict[str, Path] = field(default_factory=dict)
+    inputs: MethodInput | None = None
+    selection: SelectedViews | None = None
+    bag_record: dict[str, Any] | None = None
+
+
+class _Both:
+    """A trace that reports to the caller's trace and to the recording alike."""
+
+    def __init__(self, first: Trace, second: Trace) -> None:
+        self.first, self.second = first, second
+
+    def stage(self, name: str, **data: Any) -> None:
+        self.first.stage(name, **data)
+        self.second.stage(name, **data)
+
+    def scalar(self, name: str, value: float, step: int) -> None:
+        self.first.scalar(name, value, step)
+        self.second.scalar(name, value, step)
+
+    def progress(self, done: int, total: int, message: str = "") -> None:
+        self.first.progress(done, total, message)
+        self.second.progress(done, total, message)
+
+    def cancelled(self) -> bool:
+        return self.first.cancelled() or self.second.cancelled()
+
+
+def resolve_target(spec: str | dict[str, Any] | None) -> Target | None:
+    """A target file or short form through ``load_target``, a spec mapping as a Target, None as None."""
+    if spec is None:
+        return None
+    return load_target(spec) if isinstance(spec, str) else Target.from_dict(spec, source="session.yaml target")
+
+
+def calibrate_session(options: CalibrateOptions, trace: Trace | None = None) -> CalibrateResult:
+    """Calibrate ``options.input`` with ``options.method``; writes calibration.yaml (and the
+    recording) and returns the result. InputError for what the user must change, DetectionError
+    when the target is found nowhere, Cancelled (nothing written) when ``trace`` is cancelled."""
+    spec = method_spec(options.method)
+    method_options = spec.default_options() if options.method_options is None else options.method_options
+    if not isinstance(method_options, spec.options):
+        raise InputError(f"--method {spec.name} takes {spec.options.__name__}, not {type(method_options).__name__}")
+    if spec.self_matching and options.bag is not None:
+        raise InputError(f"--method {spec.name} reads a session's image files, not a bag; give a session folder")
+    session = Session.open(options.input) if (Path(options.input) / "session.yaml").is_file() else None
+    selection = select_views(session) if session is not None else None
+    views: ImageViews | None = None
+    if session is not None:
+        if not selection.views:
+            raise InputError(f"session {session.path}: no captured pose counts ({_excluded(selection)})")
+        views = session_views(session, selection.names)
+    elif options.bag is None:
+        views = find_images(options.input, options.left, options.right)
+    target_spec = options.target if options.target is not None else (
+        session.target_spec if session is not None else None)
+    if target_spec is None and not spec.self_matching:
+        raise InputError("give the target: --target FILE.yaml or a short form such as chessboard:10x7:0.030")
+    target = resolve_target(target_spec)
+    out = Path(options.out) if options.out else (
+        session.path / "results" / "calibration.yaml" if session is not None else Path("calibration.yaml"))
+    rec_path = None
+    if options.record:
+        rec_path = Path(options.recording) if options.recording else (
+            session.path / "results" / "calibration.rrd" if session is not None else None)
+    # a path that cannot take the result is refused before the calibration runs, not after
+    check_output_file(out)
+    if rec_path is not None:
+        check_output_file(rec_path, "--recording")
+    recording = None
+    if rec_path is not None:
+        from rigcal.app.output.recording import Recording
+
+        recording = Recording(rec_path)
+    outer = trace if trace is not None else NULL_TRACE
+    bag_record = None
+    try:
+        run_trace: Trace = outer if recording is None else (recording if trace is None else _Both(outer, recording))
+        if spec.self_matching:  # the method matches the images itself: it needs only their sizes
+            detections = {}
+            sizes = {cam: image_size(next(iter(files.values()))) for cam, files in views.files.items() if files}
+        elif options.bag is not None:
+            detections, sizes, bag_record = detect_bag_views(target, options.input, options.bag, trace=run_trace,
+                                                             method=options.detector)
+        else:
+            detections, sizes = detect_views(target, views, trace=run_trace, method=options.detector)
+        stage_si, kinds = _stage_positions(selection)
+        source = f"bag {options.input}" if views is None else views.source
+        inp = MethodInput(method_options, target, detections, sizes, run_trace, session.path if session else None,
+                          source, views, stage_si=stage_si, axis_kinds=kinds)
+        cal = run_method(spec.name, inp)
+        if bag_record is not None:
+            cal.extra["bag"] = bag_record
+        if recording is not None:
+            recording.calibration(cal, None if target is None else target.corners()[1])
+    finally:
+        if recording is not None:
+            recording.close()
+    if outer.cancelled():
+        raise Cancelled("the calibration was cancelled; nothing was written")
+    set_solve_record(cal, _record(spec.name, method_options, options, target, session, views, detections))
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise output_error(e, out.parent, "the calibration was not written") from None
+    write_calibration(cal, out)
+    files = {"calibration": out}
+    if rec_path is not None:
+        files["recording"] = rec_path
+    return CalibrateResult(cal, summary(cal), human_summary(cal), files, inp, selection, bag_record)
+
+
+def _excluded(selection: SelectedViews) -> str:
+    return "; ".join(f"{k}: {v}" for k, v in selection.excluded.items()) or "none captured"
+
+
+def _stage_positions(selection: SelectedViews | None) -> tuple[dict[str, dict[str, float]], dict[str, str]]:
+    """Commanded stage positions of the counted views in SI, and each axis' kind."""
+    if selection is None:
+        return {}, {}
+    stage_si = {v.name: dict(v.commanded_si) for v in selection.views if v.commanded_si}
+    axes = {a for pos in stage_si.values() for a in pos}
+    return stage_si, {a: axis_kind(unit_of(a, selection.units)) for a in axes}
+
+
+def _record(method: str, method_options: Any, options: CalibrateOptions, target: Target | None,
+            session: Session | None, views: ImageViews | None, detections: dict[str, Any]) -> SolveRecord:
+    from rigcal.app import __version__
+
+    if views is not None:
+        names = sorted({v for files in views.files.values() for v in files}, key=lambda n: (len(n), n))
+    else:
+        names = sorted({v for dets in detections.values() for v in dets}, key=lambda n: (len(n), n))
+    detector = None if not detections else {"method": options.detector, "version": __version__}
+    return SolveRecord(method=method, options=options_dict(method_options), detector=detector,
+                       target=None if target is None else target.to_dict(),
+                       input=str(session.path) if session is not None else options.input, views=tuple(names))
+
+
+def summary(cal: Calibration) -> dict[str, Any]:
+    """The figures a script wants from a calibration (the ``--json`` object)."""
+    out: dict[str, Any] = {
+        "method": cal.method,
+        "rms_px": cal.residuals.rms_px,
+        "views": cal.residuals.views,
+        "points": cal.residuals.points,
+        "outliers": cal.residuals.outliers,
+        "cameras": {},
+    }
+    for name, cam in cal.cameras.items():
+        entry: dict[str, Any] = {"model": cam.model.name, "rms_px": cam.rms_px}
+        if len(cam.model.param_names) <= MAX_LISTED_PARAMS:
+            entry.update(params=cam.model.params_dict(), sigma=cam.sigma)
+        else:  # a ray table: thousands of values belong in the file, not the summary
+            entry["parameters"] = len(cam.model.param_names)
+        out["cameras"][name] = entry
+    if cal.baseline_m is not None:
+        out["baseline_m"] = cal.baseline_m
+    return out
+
+
+def human_summary(cal: Calibration) -> str:
+    """The calibration as a person reads it: RMS, parameters ± σ, baseline, the worst rejected corners."""
+    lines = [f"{cal.method}: rms {cal.residuals.rms_px:.4f} px, {cal.residuals.views} views, "
+             f"{cal.residuals.points} corners, {cal.residuals.outliers} outliers rejected"]
+    for name, cam in cal.cameras.items():
+        if len(cam.model.param_names) > MAX_LISTED_PARAMS:
+            ps = f"{len(cam.model.param_names)} parameters (see the file)"
+        else:
+            ps = "  ".join(
+                f"{n} {v:.6g} ± {cam.sigma.get(n, float('nan')):.2g}" for n, v in cam.model.params_dict().items()
+            )
+        lines.append(f"  {name} ({cam.model.name}, rms {cam.rms_px:.4f} px): {ps}")
+    if cal.baseline_m is not None:
+        lines.append(f"  baseline {cal.baseline_m * 1000:.3f} mm")
+    if cal.outliers:
+        worst = sorted(cal.outliers, key=lambda o: -o.residual_px)[:8]
+        lines.append("  rejected corners (view/camera/id: px): " + ", ".join(
+            f"{o.view}/{o.camera}/{o.corner_id}: {o.residual_px:.2f}" for o in worst
+        ) + (" …" if len(cal.outliers) > 8 else ""))
+    return "\n".join(lines)
