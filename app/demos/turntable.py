@@ -10,22 +10,21 @@ against the true axis.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 
-from rigcal.app.capture.detections import detect_views, find_images
+from rigcal.app.capture.session import Session
 from rigcal.app.demos.scenarios import DemoRequest
-from rigcal.app.methods.board import calibrate_detections, model_options
-from rigcal.app.output.recording import Recording
+from rigcal.app.methods.options import BoardOptions
 from rigcal.app.services.calibrate import summary
 from rigcal.app.services.validate import ValidateOptions, validate_session
-from rigcal.calib.calibrate import CalibrationOptions
+from rigcal.calib.calibration import Calibration
 from rigcal.calib.errors import InputError
 from rigcal.calib.io.atomic import atomic_write_text
-from rigcal.calib.io.calibration_yaml import write_calibration
 
 
 def demo_plan(world: Any, poses: int | None) -> dict[str, Any]:
@@ -53,54 +52,68 @@ def demo_plan(world: Any, poses: int | None) -> dict[str, Any]:
 def run_turntable_demo(
     req: DemoRequest, *, step_error_deg: float = 0.0, scenario: str = "turntable-stereo"
 ) -> dict[str, Any]:
-    from rigcal.app.capture.engine import run_plan
-    from rigcal.app.capture.plan import load_plan
-    from rigcal.app.capture.session import Session
-    from rigcal.app.output.progress import ProgressBar
+    """Capture the sweep into ``req.out``, calibrate it and validate it through the services the
+    command line and the desktop program use (``run_capture``, ``calibrate_session``,
+    ``validate_session``); every stage goes to the session's one ``recording.rrd``. Returns the
+    calibration summary with the session's files and ``validation``, the comparison with
+    ``truth.yaml`` (its ``pass`` is the summary's ``ok``)."""
     from rigcal.drivers.sim.devices import set_world
     from rigcal.drivers.sim.world import turntable_stereo_world
-    from rigcal.drivers.specs import open_camera, open_stage
 
     out = Path(req.out)
     if out.exists() and any(out.iterdir()):
         raise InputError(f"{out} exists and is not empty; choose another --out or remove it")
     world = turntable_stereo_world(model=req.model, seed=req.seed, step_error_deg=step_error_deg)
     set_world(world)
-    plan_dict = demo_plan(world, req.poses)
-    plan = load_plan(plan_dict)
-    session = Session.create(out, meta={"plan": plan_dict, "target": world.target_spec, "scenario": scenario,
-                                        "camera": "sim:stereo", "stage": "sim:turntable"})
-    atomic_write_text(session.truth_path, yaml.safe_dump(world.truth_dict(), sort_keys=False))
-    camera = open_camera("sim:stereo")
-    stage = open_stage("sim:turntable")
-    recording = Recording(session.recording_path)
-    try:
-        progress = ProgressBar() if req.progress else None
-        run = run_plan(plan, camera, stage, session, target=world.target, recorder=recording, progress=progress)
-        if not run.ok:
-            raise InputError(f"the capture did not complete: {run.to_dict()}")
-        # again after the capture: the truth now holds every true and commanded stage position
-        atomic_write_text(session.truth_path, yaml.safe_dump(world.truth_dict(), sort_keys=False))
-        views = find_images(str(out))
-        detections, sizes = detect_views(world.target, views, trace=recording)
-        name, opts = model_options(req.model)
-        cal = calibrate_detections(detections, sizes, CalibrationOptions(model=name, model_options=opts),
-                                   world.target, trace=recording, source=f"session {out}")
-        recording.calibration(cal, world.target.corners()[1])
-    finally:
-        recording.close()
-    results = session.results_dir
-    results.mkdir(parents=True, exist_ok=True)
-    write_calibration(cal, results / "calibration.yaml")
-    # the validation every user runs (rigcal validate, the desktop program), with the truth.yaml
-    # comparison that a simulated session adds
+    capture_session(out, demo_plan(world, req.poses), world.truth_dict, progress=req.progress)
+    Session.open(out).update_meta(scenario=scenario)
+    cal = calibrate_captured(out, BoardOptions(model=req.model))
     validation = validate_session(ValidateOptions(out)).truth
     if validation is None:
-        raise InputError(f"{session.truth_path} was not written; the demo cannot compare with the truth")
+        raise InputError(f"{out / 'truth.yaml'} was not written; the demo cannot compare with the truth")
+    results = out / "results"
     atomic_write_text(results / "validation.yaml", yaml.safe_dump(validation, sort_keys=False))
     out_summary = summary(cal)
     out_summary.update(
         ok=validation["pass"], session=str(out), calibration=str(results / "calibration.yaml"),
-        recording=str(session.recording_path), truth=str(session.truth_path), validation=validation,
+        recording=str(out / "recording.rrd"), truth=str(out / "truth.yaml"), validation=validation,
     )
     return out_summary
+
+
+def capture_session(out: Path, plan: dict[str, Any], truth: Callable[[], dict[str, Any]], *,
+                    progress: bool = False) -> None:
+    """Capture ``plan`` on the simulated devices into the new session ``out`` through the capture
+    service, with ``truth.yaml`` from ``truth``; InputError when the run did not complete."""
+    from rigcal.app.services.capture import CaptureObserver, CaptureOptions, run_capture
+
+    class Progress(CaptureObserver):
+        def __init__(self) -> None:
+            from rigcal.app.output.progress import ProgressBar
+
+            self.bar = ProgressBar()
+
+        def progress(self, done: int, total: int, message: str = "") -> None:
+            self.bar.progress(done, total, message)
+
+    run = run_capture(CaptureOptions(plan=plan, out=out, camera="sim:stereo", stage="sim:turntable", truth=truth),
+                      Progress() if progress else None)
+    if not run.ok:
+        raise InputError(f"the capture did not complete: {run.to_dict()}")
+
+
+def calibrate_captured(session_dir: Path, options: BoardOptions) -> Calibration:
+    """Calibrate a captured session with the ``bundle`` method through the calibrate service,
+    continuing the session's ``recording.rrd`` with the solver's stages and the result."""
+    from rigcal.app.output.session_recording import open_session_recording
+    from rigcal.app.services.calibrate import CalibrateOptions, calibrate_session
+
+    session = Session.open(session_dir)
+    recording = open_session_recording(session)
+    try:
+        result = calibrate_session(CalibrateOptions(str(session_dir), "bundle", options, record=False), recording)
+        target = result.inputs.target if result.inputs is not None else None
+        recording.calibration(result.calibration, None if target is None else target.corners()[1])
+    finally:
+        recording.close()
+    return result.calibration
