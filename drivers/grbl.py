@@ -46,7 +46,7 @@ import math
 import re
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -63,6 +63,7 @@ from .errors import (
 from .protocols import Axis, StageReference
 from .serial_link import split_query
 from .serial_stage import SerialStage
+from .spec_axis import merge_spec_axis
 
 #: GRBL 1.1 error codes -> (v1.0 short message, description), from error_codes_en_US.csv
 GRBL_ERRORS: dict[int, tuple[str, str]] = {
@@ -971,6 +972,13 @@ _SPEC_OPTIONS: dict[str, type] = {
 _AXIS_KEYS = ("axis", "letter", "unit", "min", "max", "scale")
 
 
+def _same_setting(key: str, plan: Any, spec: Any) -> bool:
+    """A plan's and a spec's value of ``key`` agree: scale as numbers, letter and unit in any case."""
+    if key == "scale":
+        return float(plan) == float(spec)
+    return str(plan).upper() == str(spec).upper()
+
+
 def open_grbl_stage(where: str, **options: Any) -> GrblStage:
     """Factory for ``grbl:WHERE[?key=value&…]`` specs (see ``drivers/specs.py``).
 
@@ -992,31 +1000,6 @@ def open_grbl_stage(where: str, **options: Any) -> GrblStage:
         if limits:
             opts["spec_limits"] = {name: (limits.get("min", -math.inf), limits.get("max", math.inf))}
     elif axis:
-        opts["axes"], opts["spec_limits"] = _merge_spec_axis(spec, dict(plan_axes), axis)
+        name = axis.pop("axis", None)
+        opts["axes"], opts["spec_limits"] = merge_spec_axis(spec, plan_axes, name, axis, _same_setting)
     return GrblStage(port, device=spec, **opts)
-
-
-def _merge_spec_axis(spec: str, plan_axes: dict[str, Any], axis: dict[str, Any]) -> tuple[dict, dict]:
-    """The plan's axes with the spec's letter/unit/scale filled in, and the spec's limits."""
-    name = axis.pop("axis", None)
-    if name is None:
-        if len(plan_axes) != 1:
-            raise DeviceSpecError(f"{spec}: the plan has axes {', '.join(plan_axes)}; name the one the spec's "
-                                  "limits are for with axis=NAME")
-        name = next(iter(plan_axes))
-    if name not in plan_axes:
-        raise DeviceSpecError(f"{spec}: axis={name} is not one of the plan's axes ({', '.join(plan_axes)})")
-    given = plan_axes[name]
-    mine = dict(given if isinstance(given, Mapping) else vars(given))
-    for k in ("letter", "unit", "scale"):
-        if k in axis:
-            same: Callable[[Any, Any], bool] = (lambda a, b: float(a) == float(b)) if k == "scale" else (
-                lambda a, b: str(a).upper() == str(b).upper())
-            if k in mine and not same(mine[k], axis[k]):
-                raise DeviceSpecError(f"{spec}: {k}={axis[k]} disagrees with the plan's {k} {mine[k]!r} for "
-                                      f"axis {name}; give it in one place")
-            mine[k] = axis[k]
-    plan_axes[name] = mine
-    limits = {name: (float(axis.get("min", -math.inf)), float(axis.get("max", math.inf)))} \
-        if ("min" in axis or "max" in axis) else {}
-    return plan_axes, limits

@@ -47,6 +47,7 @@ from .errors import (
 from .protocols import Axis, StageReference
 from .serial_link import split_query
 from .serial_stage import SerialStage
+from .spec_axis import merge_spec_axis
 
 #: warning flags -> meaning (Zaber ASCII protocol manual, "Warning Flags")
 ZABER_FLAGS: dict[str, str] = {
@@ -603,35 +604,9 @@ _SPEC_OPTIONS: dict[str, type] = {
 _AXIS_KEYS = ("axis", "address", "axis_number", "unit", "min", "max", "per_microstep")
 
 
-def _merge_spec_axis(spec: str, axes: Mapping[str, Any], given: dict[str, Any]) -> tuple[dict[str, Any], dict]:
-    """The plan's ``axes`` with what the spec says of one of them (``given``: its axis keys).
-
-    Returns (axes, spec_limits). ``min``/``max`` become limits intersected with the plan's; the
-    other keys fill in what the plan leaves out and must agree with what it says."""
-    name = given.pop("axis", None)
-    if not given:
-        return dict(axes), {}
-    if name is None:
-        if len(axes) != 1:
-            raise DeviceSpecError(f"{spec!r}: the plan has axes {', '.join(axes)}; say which one the spec's "
-                                  "options are for with axis=NAME")
-        name = next(iter(axes))
-    if name not in axes:
-        raise DeviceSpecError(f"{spec!r}: axis={name} is not one of the plan's axes {', '.join(axes)}")
-    out = dict(axes)
-    a = out[name]
-    d = {k: v for k, v in vars(a).items() if k != "name"} if isinstance(a, ZaberAxis) else dict(a)
-    if "axis_number" in given:
-        given["axis"] = given.pop("axis_number")
-    limits = {k: float(given.pop(k)) for k in ("min", "max") if k in given}
-    for k, v in given.items():
-        if k in d and d[k] is not None and str(d[k]) != str(v) and not _same_number(d[k], v):
-            raise DeviceSpecError(f"{spec!r}: {k}={v} disagrees with the plan's axis {name} ({k}: {d[k]}); "
-                                  "give it in one place")
-        d[k] = v
-    out[name] = d
-    spec_limits = {name: (limits.get("min", -math.inf), limits.get("max", math.inf))} if limits else {}
-    return out, spec_limits
+def _same_value(key: str, plan: Any, spec: Any) -> bool:
+    """A plan's and a spec's value of ``key`` agree: the plan gives none, or as text, or as numbers."""
+    return plan is None or str(plan) == str(spec) or _same_number(plan, spec)
 
 
 def _same_number(a: Any, b: Any) -> bool:
@@ -655,7 +630,12 @@ def open_zaber_stage(where: str, **options: Any) -> ZaberStage:
     opts.update(options)
     axis = {k: opts.pop(k) for k in _AXIS_KEYS if k in opts}
     if opts.get("axes"):
-        opts["axes"], spec_limits = _merge_spec_axis(spec, opts["axes"], axis)
+        name = axis.pop("axis", None)
+        if "axis_number" in axis:
+            axis["axis"] = axis.pop("axis_number")
+        spec_limits: dict[str, tuple[float, float]] = {}
+        if axis:  # a spec naming only the axis leaves the plan's axes as they are
+            opts["axes"], spec_limits = merge_spec_axis(spec, opts["axes"], name, axis, _same_value)
         return ZaberStage(port, device=spec, spec_limits=spec_limits, **opts)
     opts.pop("axes", None)
     name = str(axis.pop("axis", "A"))
