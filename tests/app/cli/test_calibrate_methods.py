@@ -1,0 +1,169 @@
+"""Every ``rigcal calibrate --method`` through ``main([...])``, the user's path, on sessions the
+simulator wrote: a captured turntable sweep (8 poses, 640x400, corners stored at capture) and the
+session ``rigcal demo --scenario selfcal-general`` writes. Both are made once per module."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rigcal.app.capture.detections import DETECTION_COUNTER, detections_path, load_detections
+from rigcal.app.capture.session import Session
+from rigcal.app.cli import main
+from rigcal.app.methods.registry import METHODS
+from rigcal.calib.io.calibration_yaml import read_calibration, solve_record
+from rigcal.testing.report_sessions import shared_session
+
+POSES = 8
+
+
+def run_json(capsys, *argv: str) -> tuple[int, dict]:
+    status = main([*argv, "--json"])
+    lines = capsys.readouterr().out.strip().splitlines()
+    return status, json.loads(lines[-1])
+
+
+@pytest.fixture(scope="module")
+def captured(tmp_path_factory) -> tuple[Path, dict]:
+    """A copy of the shared captured session (the tests write their results into it) and its truth."""
+    shared = shared_session(poses=POSES)
+    root = tmp_path_factory.mktemp("captured") / "session"
+    shutil.copytree(shared["session"], root)
+    return root, shared["world"].truth_dict()
+
+
+@pytest.fixture(scope="module")
+def selfcal_session(tmp_path_factory) -> Path:
+    """The session ``rigcal demo --scenario selfcal-general`` writes (3 positions, 640x480)."""
+    out = tmp_path_factory.mktemp("selfcal") / "s"
+    assert main(["demo", "--scenario", "selfcal-general", "--out", str(out), "--poses", "4", "--no-progress",
+                 "--json"]) == 0
+    return out
+
+
+def _fx_error(cal, truth, cam="cam0", name="fx") -> float:
+    return abs(cal.cameras[cam].model.param(name) - truth["cameras"][cam]["intrinsics"]["fx"]) / \
+        truth["cameras"][cam]["intrinsics"]["fx"]
+
+
+def test_every_method_has_a_test_here():
+    tested = {"bundle", "stereo", "handeye", "tsai", "affine", "nonlinear", "selfcal", "generic-central",
+              "generic-noncentral", "generic-auto"}
+    assert set(METHODS) == tested
+
+
+def test_calibrating_a_captured_session_detects_nothing_again(captured, capsys, tmp_path):
+    root, truth = captured
+    DETECTION_COUNTER.reset()
+    status, s = run_json(capsys, "calibrate", str(root), "--out", str(tmp_path / "c.yaml"), "--recording",
+                         str(tmp_path / "c.rrd"))
+    assert status == 0 and DETECTION_COUNTER.count == 0  # all 16 frames' corners came from detections/
+    assert s["views"] == POSES and s["rms_px"] < 0.15
+    cal = read_calibration(tmp_path / "c.yaml")
+    assert _fx_error(cal, truth) < 0.002
+    record = solve_record(cal)
+    assert record.method == "bundle" and record.input == str(root)
+    assert record.views == tuple(str(i) for i in range(POSES))
+    assert record.detector["method"] == "auto" and record.target == cal.solve["target"]
+    assert record.options == {"model": "pinhole", "distortion": None, "fix": [], "fix_aspect_ratio": False,
+                              "outliers": "reject"}
+
+
+def test_only_the_poses_without_stored_corners_are_detected(captured, capsys, tmp_path):
+    root, _ = captured
+    session = tmp_path / "s"
+    shutil.copytree(root, session)
+    s = Session.open(session)
+    detections_path(s, 2).unlink()
+    detections_path(s, 5).write_bytes(b"not an npz")  # damaged: detected again, not trusted
+    DETECTION_COUNTER.reset()
+    status, out = run_json(capsys, "calibrate", str(session), "--recording", str(tmp_path / "c.rrd"))
+    assert status == 0 and DETECTION_COUNTER.count == 4  # 2 poses x 2 cameras
+    assert out["views"] == POSES
+    assert set(load_detections(s, 2)) == {"cam0", "cam1"} and len(load_detections(s, 5)["cam1"]) > 20
+    DETECTION_COUNTER.reset()
+    assert main(["calibrate", str(session), "--recording", str(tmp_path / "c.rrd")]) == 0
+    assert DETECTION_COUNTER.count == 0  # stored the first time round
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize("method", ["tsai", "nonlinear"])
+def test_point_methods_on_the_first_camera(captured, capsys, tmp_path, method):
+    root, truth = captured
+    status, s = run_json(capsys, "calibrate", str(root), "--method", method, "--out", str(tmp_path / "c.yaml"),
+                         "--recording", str(tmp_path / "c.rrd"))
+    assert status == 0 and s["method"] == method and s["views"] == POSES
+    assert s["rms_px"] < 0.3  # 0.20 px seen
+    cal = read_calibration(tmp_path / "c.yaml")
+    assert _fx_error(cal, truth, name="f" if method == "tsai" else "fx") < 0.003  # 0.12 % seen
+
+
+def test_affine_method_on_a_board_is_refused_in_one_line(captured, capsys, tmp_path):
+    """The affine method needs world points off one plane in one view (it runs on point files,
+    tests/calib/tsai); on a board session it says what to do instead, with exit status 2."""
+    root, _ = captured
+    status, s = run_json(capsys, "calibrate", str(root / "frames" / "cam0" / "000003.png"), "--method", "affine",
+                         "--target", str(Session.open(root).target_spec), "--out", str(tmp_path / "a.yaml"))
+    assert status == 2 and "not all in one plane" in s["error"] and "--method tsai" in s["error"]
+    status, s = run_json(capsys, "calibrate", str(root), "--method", "affine", "--out", str(tmp_path / "b.yaml"))
+    assert status == 2 and "got 8 views" in s["error"] and "--method tsai or nonlinear" in s["error"]
+    assert not (tmp_path / "a.yaml").exists() and not (tmp_path / "b.yaml").exists()
+
+
+def test_stereo_method_on_the_captured_session(captured, capsys, tmp_path):
+    root, truth = captured
+    status, s = run_json(capsys, "calibrate", str(root), "--method", "stereo", "--model", "pinhole4",
+                         "--out", str(tmp_path / "st.yaml"), "--recording", str(tmp_path / "st.rrd"))
+    assert status == 0 and s["method"] == "stereo"
+    assert abs(s["baseline_m"] / truth["rig"]["baseline_m"] - 1) < 0.005
+    q = read_calibration(tmp_path / "st.yaml").extra["stereo"]["quality"]
+    assert q["sgbm_view"] == "0" and q["sgbm_corner_valid_fraction"] > 0.5
+
+
+def test_handeye_on_the_captured_session_reads_the_axis_in_si(captured, capsys, tmp_path):
+    root, truth = captured
+    status, s = run_json(capsys, "calibrate", str(root), "--method", "handeye", "--out", str(tmp_path / "he.yaml"),
+                         "--recording", str(tmp_path / "he.rrd"))
+    assert status == 0 and s["method"] == "handeye"
+    stage = read_calibration(tmp_path / "he.yaml").extra["stage"]
+    d = np.asarray(stage["direction_rig"])
+    true_d = np.asarray(truth["stage"]["axis_rig"])
+    assert stage["kind"] == "rotary" and stage["poses"] == POSES
+    assert np.degrees(np.arccos(min(1.0, abs(float(d @ true_d))))) < 0.3
+
+
+@pytest.mark.parametrize("method", ["generic-central", "generic-auto"])
+def test_generic_methods_on_the_captured_session(captured, capsys, tmp_path, method):
+    root, _ = captured
+    status, s = run_json(capsys, "calibrate", str(root), "--method", method, "--lattice-step", "16",
+                         "--out", str(tmp_path / "g.yaml"), "--recording", str(tmp_path / "g.rrd"))
+    assert status == 0 and s["method"] == "generic-central"  # the auto selection keeps the central model
+    assert s["views"] == POSES and s["rms_px"] < 0.15 and s["cameras"]["cam0"]["parameters"] > 100
+    assert (tmp_path / "g.rrd").stat().st_size > 0
+
+
+def test_generic_noncentral_refuses_a_central_camera_in_one_line(captured, capsys, tmp_path):
+    root, _ = captured
+    status, s = run_json(capsys, "calibrate", str(root), "--method", "generic-noncentral",
+                         "--out", str(tmp_path / "g.yaml"), "--recording", str(tmp_path / "g.rrd"))
+    assert status == 2 and "try generic-central" in s["error"]
+    assert not (tmp_path / "g.yaml").exists()
+
+
+@pytest.mark.parametrize("features", ["corners", "sift"])
+def test_selfcal_on_the_demo_session(selfcal_session, capsys, tmp_path, features):
+    """Where the command line used to stop with KeyError 'cam0': no image sizes reached the method."""
+    status, s = run_json(capsys, "calibrate", str(selfcal_session), "--method", "selfcal", "--features", features,
+                         "--known-baseline", "0.12", "--out", str(tmp_path / "sc.yaml"))
+    assert status == 0 and s["method"] == "selfcal" and s["views"] == 4
+    assert s["baseline_m"] == pytest.approx(0.12, rel=1e-9)
+    for cam in ("cam0", "cam1"):
+        assert abs(s["cameras"][cam]["params"]["fx"] - 702.3) / 702.3 < 0.02  # 0.5-1 % seen
+    cal = read_calibration(tmp_path / "sc.yaml")
+    record = solve_record(cal)
+    assert record.options["features"] == features and record.options["known_baseline_m"] == 0.12
+    assert record.detector is None and record.views == ("0", "1", "2", "3")
