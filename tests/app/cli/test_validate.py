@@ -6,6 +6,7 @@ import json
 import math
 
 import numpy as np
+import pytest
 import yaml
 
 from rigcal.app.cli import validate as validate_command
@@ -72,3 +73,19 @@ def test_tolerances_written_in_the_session_apply(capsys, tmp_path):
     assert _json(capsys)["tolerances"]["step_deg"] == 0.2
     # the command line still overrides the session
     assert command(validate_command, [str(copy), "--tolerance", "step_deg=0.05", "--json"]) == 1
+
+
+def test_a_rad_axis_and_a_pose_whose_gates_failed_are_read_as_the_plan_says(capsys, tmp_path):
+    from rigcal.testing.session_variants import session_variant
+
+    s = session_variant(shared_session(0.0)["session"], tmp_path / "rad", unit="rad", failed_pose=3)
+    rc = command(validate_command, [str(s), "--json"])
+    d = _json(capsys)
+    assert rc == 0 and d["unit"] == "rad" and d["views"] == ["0", "1", "2", "4", "5", "6", "7"]
+    assert d["turntable"]["commanded_deg"][-1] == pytest.approx(50.0, abs=1e-9)
+    assert d["turntable"]["step_error_max_abs_deg"] < 0.05  # a rad value read as degrees would be off by ~14 deg
+    assert command(validate_command, [str(s)]) == 0
+    text = capsys.readouterr().out
+    assert "on 7 poses of axis A" in text
+    assert "left out: pose 3 (failed its gates (cam1: 3 corners, fewer than 6))" in text
+    assert "PASS  step_deg:" in text and "(limit 0.05)" in text
