@@ -277,8 +277,8 @@ def _plan_and_session(options: CaptureOptions) -> tuple[Plan, Session | None, di
         raise PlanError(f"session {options.resume} has no plan in session.yaml; it cannot be resumed")
     plan = load_plan(raw)
     if given is not None and step_keys(given) != step_keys(plan):
-        raise PlanError(f"--plan {options.plan} differs from the plan stored in {options.resume}; "
-                        "resume without --plan, or capture a new session")
+        raise PlanError(f"the plan {given.source} differs from the plan stored in {options.resume}; "
+                        "resume with the stored plan (no --plan), or capture a new session")
     devices = session.meta.get("devices")
     return plan, session, devices if isinstance(devices, dict) else {}
 

@@ -108,8 +108,10 @@ def test_a_resume_with_another_plan_is_refused_before_anything_moves(world, capt
 
     other = tmp_path / "other.yaml"
     other.write_text(yaml.safe_dump(demo_plan(world, POSES + 1), sort_keys=False))
-    with pytest.raises(PlanError, match="differs from the plan stored in"):
+    before = (captured["session"] / POSES_FILE).read_text()
+    with pytest.raises(PlanError, match=f"the plan {other} differs from the plan stored in"):
         run_capture(CaptureOptions(plan=other, resume=captured["session"]))
+    assert (captured["session"] / POSES_FILE).read_text() == before
 
 
 def test_dry_run_of_the_sweep_checks_the_simulated_turntable(world, captured):
