@@ -13,9 +13,12 @@ import yaml
 from rigcal.calib.errors import FileFormatError
 from rigcal.calib.io.atomic import OutputError
 from rigcal.calib.io.calibration_yaml import (
+    SolveRecord,
     calibration_from_dict,
     calibration_to_dict,
     read_calibration,
+    set_solve_record,
+    solve_record,
     write_calibration,
 )
 from rigcal.calib.models.tsai import TsaiModel
@@ -249,3 +252,33 @@ def test_truth_files_with_more_top_level_keys_read_when_not_strict(tmp_path, ste
     with pytest.raises(FileFormatError, match="stage_motions: unknown top-level key"):
         read_calibration(path)
     assert_same_calibration(stereo_cal, read_calibration(path, strict=False))
+
+
+def test_the_solve_record_round_trips_exactly(tmp_path, stereo_cal):
+    """What a result was solved from (as mrcal's optimization_inputs) reads back equal, field by field."""
+    record = SolveRecord(method="selfcal",
+                         options={"camera_model": "p4", "features": "sift", "known_length": [0, 5, 0.2],
+                                  "known_baseline_m": 0.1 + 0.2, "bundle": True},
+                         detector={"method": "auto", "version": "0.1.0"},
+                         target={"type": "charuco", "cols": 7, "rows": 7, "square_m": 0.04},
+                         input="/bench/session-7", views=("0", "2", "10"))
+    assert solve_record(stereo_cal) is None
+    set_solve_record(stereo_cal, record)
+    write_calibration(stereo_cal, tmp_path / "c.yaml")
+    back = solve_record(read_calibration(tmp_path / "c.yaml"))
+    assert back == record
+    assert _bits(back.options["known_baseline_m"]) == _bits(0.1 + 0.2)
+    assert yaml.safe_load((tmp_path / "c.yaml").read_text())["solve"]["inputs"]["views"] == ["0", "2", "10"]
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda r: r.pop("method"), "solve.inputs.method: missing"),
+    (lambda r: r.update(views="0,1"), "solve.inputs.views: expected a list of view names"),
+    (lambda r: r.update(seed=3), "solve.inputs.seed: unknown key of the solve record"),
+])
+def test_a_damaged_solve_record_names_the_key(stereo_cal, edit, message):
+    set_solve_record(stereo_cal, SolveRecord(method="bundle", input="s", views=("0",)))
+    d = calibration_to_dict(stereo_cal)
+    edit(d["solve"]["inputs"])
+    with pytest.raises(FileFormatError, match=re.escape(message)):
+        solve_record(calibration_from_dict(d))
