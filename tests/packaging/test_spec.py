@@ -123,7 +123,7 @@ def test_every_source_module_is_a_hidden_import():
     from rigcal.app.methods.registry import METHODS
     from rigcal.drivers.specs import CAMERA_KINDS, STAGE_KINDS
 
-    named = {m for m, _ in COMMANDS.values()} | {v[0].partition(":")[0] for v in METHODS.values()}
+    named = {m for m, _ in COMMANDS.values()} | {s.solver.partition(":")[0] for s in METHODS.values()}
     named |= {v.partition(":")[0] for v in (*CAMERA_KINDS.values(), *STAGE_KINDS.values())}
     assert named <= hidden, f"named in a table but not collected: {sorted(named - hidden)}"
     assert {"rigcal.calib.models.pinhole", "rigcal.calib.models.kannala_brandt", "rigcal.calib.models.tsai",
