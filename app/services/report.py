@@ -72,12 +72,9 @@ class ReportResult:
                 "recording": str(self.recording) if self.recording else None, **self.inputs.summary()}
 
 
-def report_paths(options: ReportOptions) -> tuple[Path, Path, Path | None]:
-    """The calibration to report, the page and its recording (None without ``record``); refuses
-    a session folder without session.yaml, a missing calibration, a distance that is not
-    positive, and outputs that cannot be written (before the work, which takes a while)."""
-    from rigcal.calib.io.atomic import check_output_file
-
+def calibration_path(options: ReportOptions) -> Path:
+    """The calibration to report; refuses a session folder without session.yaml, a missing
+    calibration and a distance that is not positive."""
     session = Path(options.session) if options.session is not None else None
     if session is not None and not (session / "session.yaml").is_file():
         raise FileFormatError(f"{session} is not a session folder (no session.yaml)")
@@ -92,24 +89,32 @@ def report_paths(options: ReportOptions) -> tuple[Path, Path, Path | None]:
                               "or give --calibration")
     if not (options.distance_m > 0):
         raise InputError(f"--distance {options.distance_m}: give a positive distance in metres")
+    return cal
+
+
+def output_paths(options: ReportOptions, calibration: Path) -> tuple[Path, Path | None]:
+    """The page and its recording (None without ``record``), refused when they cannot be
+    written: before the work, which takes a while (cross-validation)."""
+    from rigcal.calib.io.atomic import check_output_file
+
     if options.out is not None:
         out = Path(options.out)
-    elif session is not None:
-        out = session / "results" / "report.html"
+    elif options.session is not None:
+        out = Path(options.session) / "results" / "report.html"
     else:
-        out = cal.with_name("report.html")
+        out = calibration.with_name("report.html")
     recording = out.with_suffix(".rrd") if options.record else None
     check_output_file(out)
     if recording is not None:
         check_output_file(recording, "--out (its recording)")
-    return cal, out, recording
+    return out, recording
 
 
 def write_report(options: ReportOptions, trace: Trace | None = None) -> ReportResult:
     """Gather, render and write the report of ``options``; ``trace`` gets the progress."""
     from rigcal.app.output.recording import log_report
 
-    _cal, out, recording = report_paths(options)
+    out, recording = output_paths(options, calibration_path(options))
     inp = gather_report(options, trace)
     page, figures = write_html(inp, out)
     if recording is not None:
@@ -128,8 +133,7 @@ def gather_report(options: ReportOptions, trace: Trace | None = None,
     from rigcal.calib.validate import cross_validate, observed_pixels
 
     tr = trace if trace is not None else NULL_TRACE
-    cal_path, _out, _rec = report_paths(ReportOptions(options.session, options.calibration, options.out,
-                                                      record=False, distance_m=options.distance_m))
+    cal_path = calibration_path(options)
     cal = read_calibration(cal_path)
     step = options.grid_step_px
     inp = ReportInputs(title="Calibration report", calibration=cal, calibration_path=cal_path,
