@@ -43,6 +43,7 @@ from .geometry import (
 )
 from .lsq import LeastSquaresResult, solve_least_squares
 from .models.base import CameraModel
+from .models.pinhole import PinholeOpenCV
 from .schur import Linearization, ResidualFamily, SchurLayout, solve_least_squares_schur
 from .trace import NULL_TRACE, Trace
 
@@ -179,6 +180,48 @@ def _cross_rows(v: np.ndarray, a: np.ndarray) -> np.ndarray:
     return out
 
 
+#: r @ _SKEW is [r]× (3, 3) flattened row by row, for many r (V, 3) in one product
+_SKEW = np.zeros((3, 9))
+_SKEW[2, 1], _SKEW[1, 2], _SKEW[2, 3] = -1.0, 1.0, 1.0
+_SKEW[0, 5], _SKEW[1, 6], _SKEW[0, 7] = -1.0, -1.0, 1.0
+
+
+def _rotations_and_left_jacobians(rv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotations R (V, 3, 3) and left Jacobians J_l (V, 3, 3) of rotation vectors rv (V, 3), together.
+
+    With θ = |r|, K = [r]× and K² = r rᵀ − θ² I:
+
+        R   = I + (sin θ / θ) K + ((1 − cos θ) / θ²) K²        (Rodrigues)
+        J_l = I + ((1 − cos θ) / θ²) K + ((θ − sin θ) / θ³) K²
+
+    with 1 − cos θ = 2 sin²(θ/2) (no cancellation) and the series 1 − θ²/6 + θ⁴/120,
+    ½ − θ²/24 + θ⁴/720, ⅙ − θ²/120 + θ⁴/5040 below θ = 10⁻² (truncation < 10⁻¹⁵ relative):
+    the values of :func:`~rigcal.calib.geometry.rotations_from_rvecs` and
+    :func:`~rigcal.calib.geometry.left_jacobians_so3` to rounding, in a dozen array operations.
+    """
+    t2 = np.einsum("ij,ij->i", rv, rv)
+    th = np.sqrt(t2)
+    small = th < 1e-2
+    if small.any():
+        safe = np.where(small, 1.0, th)
+        s, h = np.sin(safe), np.sin(0.5 * safe) / safe
+        t4 = t2 * t2
+        a = np.where(small, 1.0 - t2 / 6.0 + t4 / 120.0, s / safe)
+        b = np.where(small, 0.5 - t2 / 24.0 + t4 / 720.0, 2.0 * h * h)
+        c = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t4 / 5040.0, (safe - s) / (safe * t2 + small))
+    else:
+        s, h = np.sin(th), np.sin(0.5 * th) / th
+        a, b, c = s / th, 2.0 * h * h, (th - s) / (th * t2)
+    K = (rv @ _SKEW).reshape(-1, 3, 3)
+    rr = rv[:, :, None] * rv[:, None, :]
+    R = a[:, None, None] * K + b[:, None, None] * rr
+    Jl = b[:, None, None] * K + c[:, None, None] * rr
+    d = np.arange(3)
+    R[:, d, d] += (1.0 - b * t2)[:, None]
+    Jl[:, d, d] += (1.0 - c * t2)[:, None]
+    return R, Jl
+
+
 class _Boxes:
     """The corners of each camera stacked observation by observation into a padded box.
 
@@ -199,6 +242,8 @@ class _Boxes:
                  layout: _Layout, pz: dict[str, IntrinsicsParameterization],
                  T_cam_rig0: dict[str, np.ndarray]) -> None:
         self.cams, self.layout, self.T_cam_rig0, self.ref = cams, layout, T_cam_rig0, cams[0]
+        self._at: np.ndarray | None = None  # the x of the cached points
+        self._cache: dict[int, tuple] = {}
         self.sizes = [o.ids.size for o in observations]
         self.v0 = min((s.start for s in layout.view.values()), default=layout.size)
         self.index: list[list[int]] = []
@@ -220,9 +265,18 @@ class _Boxes:
             self.p.append(p)
             self.q.append(q)
             self.valid.append(valid)
-        # the free-intrinsics map of each camera, skipped when it is the identity
-        self.A = {c: (None if pz[c].A.shape[0] == pz[c].A.shape[1] and np.array_equal(pz[c].A, np.eye(pz[c].A.shape[0]))
-                      else pz[c].A) for c in cams}
+        # the free-intrinsics map of each camera, skipped when it is the identity; ``used`` the
+        # parameters it reads (None: all), ``A_used`` its rows of them (None: the identity)
+        self.A: dict[str, np.ndarray | None] = {}
+        self.used: dict[str, np.ndarray | None] = {}
+        self.A_used: dict[str, np.ndarray | None] = {}
+        for c in cams:
+            A = pz[c].A
+            self.A[c] = None if A.shape[0] == A.shape[1] and np.array_equal(A, np.eye(A.shape[0])) else A
+            used = np.flatnonzero(np.any(A != 0, axis=1))
+            self.used[c] = used if used.size < A.shape[0] else None
+            Au = A[used]
+            self.A_used[c] = None if Au.shape[0] == Au.shape[1] and np.array_equal(Au, np.eye(Au.shape[0])) else Au
 
     def families(self, masks: list[np.ndarray]) -> list[ResidualFamily]:
         """One family per camera: its global columns (free intrinsics, then its rig transform)."""
@@ -239,29 +293,41 @@ class _Boxes:
         return out
 
     def _points(self, x: np.ndarray, ci: int):
-        """p_rig's rotated part R_v p (O, L, 3), p_cam (O, L, 3), R_c (or None), R_c p_rig, poses (O, 6)."""
+        """p_rig's rotated part R_v p (O, L, 3), p_cam (O, L, 3), R_c (or None), R_c p_rig, poses (O, 6),
+        J_l of the poses (O, 3, 3), J_l of the rig rotation (3, 3) or None.
+
+        Kept for the last ``x``: the solver linearizes at the point whose residuals it has just
+        evaluated, which then costs no second transformation of the points.
+        """
+        if self._at is None or not np.array_equal(self._at, x):
+            self._at, self._cache = x.copy(), {}
+        if ci in self._cache:
+            return self._cache[ci]
         c = self.cams[ci]
         pose = x[self.v0:].reshape(-1, 6)[self.views[ci]]
-        Rv = rotations_from_rvecs(pose[:, :3])
+        Rv, Jv = _rotations_and_left_jacobians(pose[:, :3])
         Rp = np.matmul(self.p[ci], Rv.transpose(0, 2, 1))
         p_rig = Rp + pose[:, None, 3:]
         if c == self.ref:
-            return Rp, p_rig, None, None, pose
-        if c not in self.layout.rig:
+            out = Rp, p_rig, None, None, pose, Jv, None
+        elif c not in self.layout.rig:
             Tcr = self.T_cam_rig0[c]
             Rcp = p_rig @ Tcr[:3, :3].T
-            return Rp, Rcp + Tcr[:3, 3], Tcr[:3, :3], Rcp, pose
-        rs = x[self.layout.rig[c]]
-        Rc = rotations_from_rvecs(rs[:3])[0]
-        Rcp = p_rig @ Rc.T
-        return Rp, Rcp + rs[3:], Rc, Rcp, pose
+            out = Rp, Rcp + Tcr[:3, 3], Tcr[:3, :3], Rcp, pose, Jv, None
+        else:
+            rs = x[self.layout.rig[c]]
+            Rc, Jc = _rotations_and_left_jacobians(rs[None, :3])
+            Rcp = p_rig @ Rc[0].T
+            out = Rp, Rcp + rs[3:], Rc[0], Rcp, pose, Jv, Jc[0]
+        self._cache[ci] = out
+        return out
 
     def residuals(self, x: np.ndarray, models: dict[str, CameraModel]) -> list[np.ndarray]:
         """Residuals r (O_c, L_c, 2) px of every camera's box."""
         out = []
         for ci, c in enumerate(self.cams):
             O, L = self.valid[ci].shape
-            _, p_cam, _, _, _ = self._points(x, ci)
+            p_cam = self._points(x, ci)[1]
             out.append(models[c].project(p_cam.reshape(-1, 3)).reshape(O, L, 2) - self.q[ci])
         return out
 
@@ -271,13 +337,18 @@ class _Boxes:
         out = []
         for ci, c in enumerate(self.cams):
             O, L = self.valid[ci].shape
-            Rp, p_cam, Rc, Rcp, pose = self._points(x, ci)
-            q, Jp, Jk = models[c].project_jacobians(p_cam.reshape(-1, 3))
+            Rp, p_cam, Rc, Rcp, pose, Jl, Jl_rig = self._points(x, ci)
+            A = self.A[c]
+            if self.used[c] is not None and isinstance(models[c], PinholeOpenCV):
+                # only the columns of the parameters that move (or are tied to one that does)
+                q, Jp, Jk = models[c].project_jacobians(p_cam.reshape(-1, 3), self.used[c])
+                A = self.A_used[c]
+            else:
+                q, Jp, Jk = models[c].project_jacobians(p_cam.reshape(-1, 3))
             r = q.reshape(O, L, 2) - self.q[ci]
             # d q / d p_rig (O L, 2, 3); products with one 3×3 matrix go observation by
             # observation, (2L, 3) @ (3, 3), not as O L tiny (2, 3) @ (3, 3) products
             JpM = Jp if Rc is None else (Jp.reshape(O, 2 * L, 3) @ Rc).reshape(O * L, 2, 3)
-            A = self.A[c]
             F = Jk.shape[2] if A is None else A.shape[1]
             Gf = F + (6 if c in layout.rig else 0)
             J = np.empty((O * L, 2, Gf + 6))  # [free intrinsics, rig rv, rig t, view rv, view t]
@@ -286,12 +357,11 @@ class _Boxes:
             else:
                 J[:, :, :F] = (Jk.reshape(O, 2 * L, -1) @ A).reshape(O * L, 2, F)
             if c in layout.rig:
-                rs = x[layout.rig[c]]
                 Cr = _cross_rows(Rcp.reshape(-1, 3), Jp).reshape(O, 2 * L, 3)
-                J[:, :, F:F + 3] = (Cr @ left_jacobians_so3(rs[:3])[0]).reshape(O * L, 2, 3)
+                J[:, :, F:F + 3] = (Cr @ Jl_rig).reshape(O * L, 2, 3)
                 J[:, :, F + 3:Gf] = Jp
             C = _cross_rows(Rp.reshape(-1, 3), JpM).reshape(O, 2 * L, 3)
-            J[:, :, Gf:Gf + 3] = np.matmul(C, left_jacobians_so3(pose[:, :3])).reshape(O * L, 2, 3)
+            J[:, :, Gf:Gf + 3] = np.matmul(C, Jl).reshape(O * L, 2, 3)
             J[:, :, Gf + 3:] = JpM
             out.append(Linearization(r=r, J=J.reshape(O, L, 2, Gf + 6)))
         return out

@@ -222,6 +222,7 @@ def solve_least_squares_schur(
     ftol: float = 1e-15,
     xtol: float = 1e-12,
     covariance: bool = True,
+    trial_jacobians: bool = True,
     trace: Trace = NULL_TRACE,
     trace_name: str = "lsq",
 ) -> LeastSquaresResult:
@@ -231,7 +232,11 @@ def solve_least_squares_schur(
     :class:`Linearization`; ``x0`` (K,) laid out as ``layout``. Loss, damping, acceptance and
     stopping are those of :func:`rigcal.calib.lsq.solve_least_squares` with ``residual_group=2``.
     ``covariance``: the (G, G) covariance of the global parameters (``sigma`` is NaN for the
-    blocks). ``residuals`` of the result are the active corners' (2M,), family by family;
+    blocks). ``trial_jacobians``: a trial step is evaluated by ``linearize`` (its residuals
+    decide, its Jacobian is kept when the step is accepted, as almost every step is) instead of
+    by ``residuals`` and a second evaluation of the accepted point; the two give the same path
+    when ``linearize``'s residuals are ``residuals``' bit for bit. ``residuals`` of the result
+    are the active corners' (2M,), family by family;
     ``jacobian`` is None (the Jacobian is never assembled). Raises as the general solver does.
     """
     if loss not in LOSSES:
@@ -304,7 +309,11 @@ def solve_least_squares_schur(
             da, db = y[0] / sa, y[1] / sb
             d = np.concatenate([da, db.reshape(-1)])
             x_new = x + d
-            rs_new = residuals(x_new)
+            if trial_jacobians:
+                lins_new = linearize(x_new)
+                rs_new = [lin.r for lin in lins_new]
+            else:
+                rs_new = residuals(x_new)
             cost_new, _ = cost_of(rs_new)
             if cost_new < cost:
                 g_d = float(n.ga @ da) + float(np.sum(n.gb * db))
@@ -327,7 +336,7 @@ def solve_least_squares_schur(
         rel_drop = (cost - cost_new) / max(cost, 1e-300)
         step_small = np.sqrt(np.sum(d * d)) <= xtol * (np.sqrt(np.sum(x * x)) + xtol)
         x, cost = x_new, cost_new
-        lins = linearize(x)
+        lins = lins_new if trial_jacobians else linearize(x)
         rs = [lin.r for lin in lins]
         ra = active_r(rs)
         history.append(0.5 * float(np.sum(ra * ra)))

@@ -87,21 +87,35 @@ def distort(xn: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Eqs. (D1, D2): normalised (N, 2) -> distorted normalised (N, 2), coefficients c (12,).
 
     The operations follow OpenCV's own order (cvProjectPoints2Internal) so that the results
-    agree to the last few bits.
+    agree to the last few bits; a group of terms whose coefficients are all zero (tangential,
+    rational, thin prism) is skipped, which leaves the result unchanged (it would add 0 or
+    divide by 1).
     """
     x, y = xn[:, 0], xn[:, 1]
     k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = c
     r2 = x * x + y * y
     r4 = r2 * r2
     r6 = r4 * r2
-    a1 = 2 * x * y
-    a2 = r2 + 2 * x * x
-    a3 = r2 + 2 * y * y
     cdist = 1 + k1 * r2 + k2 * r4 + k3 * r6
-    icdist2 = 1.0 / (1 + k4 * r2 + k5 * r4 + k6 * r6)
-    xd = x * cdist * icdist2 + p1 * a1 + p2 * a2 + s1 * r2 + s2 * r4
-    yd = y * cdist * icdist2 + p1 * a3 + p2 * a1 + s3 * r2 + s4 * r4
-    return np.stack([xd, yd], axis=1)
+    if k4 or k5 or k6:
+        icdist2 = 1.0 / (1 + k4 * r2 + k5 * r4 + k6 * r6)
+        xd = x * cdist * icdist2
+        yd = y * cdist * icdist2
+    else:
+        xd = x * cdist
+        yd = y * cdist
+    if p1 or p2:
+        a1 = 2 * x * y
+        a2 = r2 + 2 * x * x
+        a3 = r2 + 2 * y * y
+        xd = xd + p1 * a1 + p2 * a2
+        yd = yd + p1 * a3 + p2 * a1
+    if s1 or s2 or s3 or s4:
+        xd = xd + s1 * r2 + s2 * r4
+        yd = yd + s3 * r2 + s4 * r4
+    out = np.empty((x.shape[0], 2))
+    out[:, 0], out[:, 1] = xd, yd
+    return out
 
 
 def distort_jacobians(xn: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -329,10 +343,14 @@ class PinholeOpenCV(CameraModel):
 
     # --- geometry ---------------------------------------------------------------------
     def _normalise(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """x' = X/Z, y' = Y/Z (N, 2) and 1/Z (N,), NaN where z <= 0."""
         z = p[:, 2]
         front = z > 0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            iz = np.where(front, 1.0 / np.where(front, z, 1.0), np.nan)
+        if front.all():
+            iz = 1.0 / z
+        else:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                iz = np.where(front, 1.0 / np.where(front, z, 1.0), np.nan)
         return p[:, :2] * iz[:, None], iz
 
     def project(self, p_cam: np.ndarray) -> np.ndarray:
@@ -361,20 +379,20 @@ class PinholeOpenCV(CameraModel):
         chained with ∂(x', y')/∂(X, Y, Z) = [[1, 0, −x'], [0, 1, −y']] / Z and scaled by fx, fy
         (eq. D3); the parameter columns are ∂u/∂fx = x'', ∂v/∂fy = y'', ∂u/∂cx = ∂v/∂cy = 1 and
         fx, fy times ∂(x'', y'')/∂(term), e.g. ∂x''/∂k1 = x' r² / den, ∂x''/∂k4 = −x' ρ r² / den.
-        Terms absent from the model are not computed; no (N, 2, 12) intermediate is formed.
+        Groups of terms absent from the model or at zero are left out of the sums, and only the
+        asked-for columns are formed: no (N, 2, 12) intermediate.
         """
         p = as_points(p_cam, 3, "p_cam")
         names = self.param_names
         cols = range(len(names)) if columns is None else [int(j) for j in columns]
-        z = p[:, 2]
-        front = z > 0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            iz = np.where(front, 1.0 / np.where(front, z, 1.0), np.nan)
-        x, y = p[:, 0] * iz, p[:, 1] * iz
+        front = p[:, 2] > 0
+        xn, iz = self._normalise(p)
+        x, y = xn[:, 0], xn[:, 1]
         fx, fy, cx, cy = self._params[:4]
         k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = self._c
-        present = set(self._distortion)
-        tangential, rational, prism = "p1" in present, "k4" in present, "s1" in present
+        # a group whose coefficients are all zero adds nothing to the values or ∂/∂(x', y')
+        tangential, rational = bool(p1 or p2), bool(k4 or k5 or k6)
+        prism = bool(s1 or s2 or s3 or s4)
         xx, yy, xy = x * x, y * y, x * y
         r2 = xx + yy
         r4 = r2 * r2
@@ -425,8 +443,7 @@ class PinholeOpenCV(CameraModel):
         dq_dk = np.zeros((p.shape[0], 2, len(cols)))
         fxi = fx * x * icdist2 if rational else fx * x  # ∂u/∂k1 = fx x' r² / den, …
         fyi = fy * y * icdist2 if rational else fy * y
-        if rational:
-            fxr, fyr = -fxi * radial, -fyi * radial  # ∂u/∂k4 = −fx x' ρ r² / den, …
+        fxr = fyr = None  # ∂u/∂k4 = −fx x' ρ r² / den, …, formed when asked for
         for j, c in enumerate(cols):
             n = names[c]
             if n == "fx":
@@ -443,6 +460,8 @@ class PinholeOpenCV(CameraModel):
                 dq_dk[:, 1, j] = fyi * rp
             elif n in ("k4", "k5", "k6"):
                 rp = r2 if n == "k4" else r4 if n == "k5" else r6
+                if fxr is None:
+                    fxr, fyr = -fxi * radial, -fyi * radial
                 dq_dk[:, 0, j] = fxr * rp
                 dq_dk[:, 1, j] = fyr * rp
             elif n == "p1":
