@@ -50,9 +50,12 @@ class ValidationOutcome:
 
 
 def report_markdown(session: Session, cal: Calibration, checks: list[CheckRow], passed: bool,
-                    truth: dict[str, Any] | None) -> str:
+                    truth: dict[str, Any] | None, axis: str = "A", views: int = 0,
+                    excluded: dict[int, str] | None = None) -> str:
+    """The short validation report of the panel: verdict, calibration, checks (degrees, mm),
+    the poses left out and why, and the truth comparison of a simulated session."""
     lines = [f"# Validation of {session.path.name}", "",
-             f"Result: **{'PASS' if passed else 'FAIL'}**", "",
+             f"Result: **{'PASS' if passed else 'FAIL'}** on {views} poses of axis {axis}", "",
              f"Calibration: {cal.method}, RMS {cal.residuals.rms_px:.4f} px over {cal.residuals.points} corners "
              f"in {cal.residuals.views} views, {cal.residuals.outliers} outliers.", ""]
     if cal.baseline_m is not None:
@@ -61,6 +64,8 @@ def report_markdown(session: Session, cal: Calibration, checks: list[CheckRow], 
     for c in checks:
         lines.append(f"| {c.name} ({c.description}) | {c.value:.5g} {c.unit} | {c.limit:g} {c.unit} | "
                      f"{'pass' if c.passed else 'FAIL'} |")
+    if excluded:
+        lines += ["", "Left out: " + "; ".join(f"pose {k} ({why})" for k, why in excluded.items())]
     if truth is not None:
         t = truth["turntable"]
         lines += ["", "Against the simulated truth:",
@@ -99,7 +104,8 @@ class ValidationState(Observable):
         figures["pass"] = passed
         path = session.results_dir / "validation.yaml"
         atomic_write_text(path, yaml.safe_dump(plain_data(figures), sort_keys=False))
-        text = report_markdown(session, cal, checks, passed, result.truth)
+        text = report_markdown(session, cal, checks, passed, result.truth, result.axis, len(report.views),
+                               result.views.excluded)
         report_path = session.results_dir / "report.md"
         atomic_write_text(report_path, text)
         outcome = ValidationOutcome(passed, checks, figures, result.truth, path, report_path, text)

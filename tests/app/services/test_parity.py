@@ -53,7 +53,8 @@ def three_ways(tmp_path_factory) -> dict[str, dict]:
 
     CalibrationState().run(s["gui"], method="bundle", model="pinhole")
     outcome = ValidationState().validate(s["gui"])
-    out["gui"] = {"status": 0 if outcome.passed else 1, "figures": outcome.figures, "rows": outcome.checks}
+    out["gui"] = {"status": 0 if outcome.passed else 1, "figures": outcome.figures, "rows": outcome.checks,
+                  "text": outcome.report_text}
 
     calibrate_captured(s["demo"], BoardOptions(model="pinhole"))
     result = validate_session(ValidateOptions(s["demo"]))
@@ -104,6 +105,9 @@ def test_the_three_validations_give_one_verdict_and_the_same_figures(three_ways)
     rows = three_ways["gui"]["rows"]
     assert [(r.name, r.value, r.limit, r.unit, r.passed) for r in rows] == [
         (c["name"], c["value"], c["limit"], c["unit"], c["pass"]) for c in ref["checks"]]
+    text = three_ways["gui"]["text"]
+    assert "Result: **FAIL** on 7 poses of axis A" in text
+    assert "Left out: pose 3 (failed its gates (cam1: 3 corners, fewer than 6))" in text
     step = next(r for r in rows if r.name == "step_deg")
     assert step.unit == "deg" and step.limit == 0.08 and step.value == pytest.approx(t["step_error_max_abs_deg"])
     assert math.isfinite(ref["truth"]["turntable"]["axis_error_deg"])
