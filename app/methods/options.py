@@ -8,11 +8,13 @@ stays instant.
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rigcal.calib.errors import InputError
+
+if TYPE_CHECKING:  # the command line hands its parser and namespace in; nothing here parses
+    import argparse
 
 #: short model names of the command line -> (registered model, structural options)
 MODEL_ALIASES: dict[str, tuple[str, dict[str, Any]]] = {

@@ -9,7 +9,6 @@ scenario in ``app/demos/scenarios.py``).
 
 from __future__ import annotations
 
-import argparse
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -19,6 +18,8 @@ from typing import TYPE_CHECKING, Any
 from rigcal.app.methods import options as o
 
 if TYPE_CHECKING:
+    import argparse
+
     from rigcal.app.capture.detections import ImageViews
     from rigcal.calib.calibration import Calibration
     from rigcal.calib.detect import Detection
