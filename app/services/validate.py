@@ -102,10 +102,11 @@ def plan_tolerances(meta: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def session_tolerances(session: Session, overrides: Mapping[str, Any] = (), source: str = "tolerances") -> Tolerances:
-    """The defaults, then the session's plan, then ``overrides``: in SI."""
+def session_tolerances(session: Session, overrides: Mapping[str, Any] | None = None,
+                       source: str = "tolerances") -> Tolerances:
+    """The defaults, then the session's plan, then ``overrides`` (by the names people write): in SI."""
     tol = Tolerances().updated(plan_tolerances(session.meta), f"{session.path / 'session.yaml'} tolerances")
-    return tol.updated(dict(overrides), source)
+    return tol.updated(dict(overrides or {}), source)
 
 
 def validation_target(session: Session, cal: Calibration) -> Target:
