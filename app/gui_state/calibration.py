@@ -35,23 +35,20 @@ from .observable import Observable
 
 
 class GuiTrace:
-    """A solver Trace: stages and scalars go on to ``inner`` (the rerun recording), progress to
-    ``state`` as ``progress`` events, and ``cancelled()`` reads ``cancel``."""
+    """A solver Trace for the panel: stage names are kept (``stages``), progress goes to ``state``
+    as ``progress`` events, and ``cancelled()`` reads ``cancel``. The calibrate service sends the
+    stages on to the rerun recording too."""
 
-    def __init__(self, state: Observable, inner: Any, cancel: threading.Event) -> None:
+    def __init__(self, state: Observable, cancel: threading.Event) -> None:
         self.state = state
-        self.inner = inner
         self.cancel = cancel
         self.stages: list[str] = []
 
     def stage(self, name: str, **data: Any) -> None:
         self.stages.append(name)
-        if self.inner is not None:
-            self.inner.stage(name, **data)
 
     def scalar(self, name: str, value: float, step: int) -> None:
-        if self.inner is not None:
-            self.inner.scalar(name, value, step)
+        pass  # iterations belong to the recording; the panel shows progress and the result
 
     def progress(self, done: int, total: int, message: str = "") -> None:
         self.state.notify("progress", done=done, total=total, message=message)
@@ -162,7 +159,7 @@ class CalibrationState(Observable):
         cancel = cancel or threading.Event()
         session = Session.open(session_dir)
         session_target(session)  # a session without a target is refused before anything runs
-        trace = GuiTrace(self, None, cancel)
+        trace = GuiTrace(self, cancel)
         result = calibrate_session(CalibrateOptions(input=str(session.path), method=method,
                                                     method_options=method_options(method, model)), trace)
         cal = result.calibration
