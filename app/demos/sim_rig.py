@@ -8,18 +8,20 @@ outside ``app/demos`` imports ``rigcal.drivers.sim``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 from rigcal.drivers.sim.devices import current_world, set_world
 from rigcal.drivers.sim.world import SimWorld, turntable_stereo_world
 
 
-@dataclass(frozen=True)
 class SimulatedRig:
-    """A simulated world and what the desktop program asks of it."""
+    """The simulated world that this process' ``sim:`` specs open, and what the desktop program
+    asks of it. The world is looked up at each use: a spec with another ``model`` or ``seed``
+    (``sim:stereo?model=fisheye``) makes a new one, and the truth must be that one's."""
 
-    world: SimWorld
+    @property
+    def world(self) -> SimWorld:
+        return current_world()
 
     @property
     def params(self) -> dict[str, Any]:
@@ -47,4 +49,4 @@ def simulated_rig(params: dict[str, Any] | None = None) -> SimulatedRig:
     from them (``turntable_stereo_world``); without, the one they open now."""
     if params is not None:
         set_world(turntable_stereo_world(**params))
-    return SimulatedRig(current_world())
+    return SimulatedRig()
