@@ -181,3 +181,49 @@ def test_unknown_solver_is_refused_by_name():
     m = _truth()
     with pytest.raises(InputError, match="solver must be 'schur' or 'sparse'"):
         bundle_adjust({"cam0": m}, {"cam0": np.eye(4)}, {}, [], solver="dense")
+
+
+def test_trial_steps_evaluated_by_the_linearization_follow_the_same_path():
+    """r = a0 exp(a1 t) + B b_v − y (B fixed random), nonlinear in a: evaluating each trial step by
+    ``linearize`` (and keeping its Jacobian) or by ``residuals`` gives the same iterates bit for bit."""
+    rng = np.random.default_rng(2)
+    O, L = 6, 7
+    t = rng.uniform(0.0, 1.0, (O, L, 2))
+    basis = rng.normal(size=(O, L, 2, 6))
+    a_true, b_true = np.array([1.5, -0.8]), rng.normal(0.0, 0.1, (O, 6))
+    y = a_true[0] * np.exp(a_true[1] * t) + np.einsum("olkj,oj->olk", basis, b_true) + 0.01 * rng.normal(size=t.shape)
+
+    def res(x):
+        b = x[2:].reshape(O, 6)
+        return [x[0] * np.exp(x[1] * t) + np.einsum("olkj,oj->olk", basis, b) - y]
+
+    def lin(x):
+        e = np.exp(x[1] * t)
+        J = np.concatenate([e[..., None], (x[0] * t * e)[..., None], basis], axis=3)
+        return [Linearization(res(x)[0], J)]
+
+    layout = SchurLayout(2, O, 6, [ResidualFamily(np.arange(2), np.arange(O), np.ones((O, L), dtype=bool))])
+    x0 = np.r_[1.0, 0.0, np.zeros(6 * O)]
+    a = solve_least_squares_schur(res, lin, x0, layout, trial_jacobians=True)
+    b = solve_least_squares_schur(res, lin, x0, layout, trial_jacobians=False)
+    assert a.converged and a.iterations == b.iterations >= 3
+    np.testing.assert_array_equal(a.x, b.x)
+    assert a.cost_history == b.cost_history
+    np.testing.assert_allclose(a.x[:2], a_true, atol=0.05)
+
+
+def test_rotations_and_left_jacobians_of_all_poses_match_the_geometry_functions():
+    """From 3 rad down to 0, through the series' switch at 10⁻² rad: R to 1e-15, J_l to 1e-14
+    (the geometry function's own cancellation below 10⁻³ rad is larger, so 1e-12 there)."""
+    from rigcal.calib.bundle import _rotations_and_left_jacobians
+    from rigcal.calib.geometry import left_jacobians_so3, rotations_from_rvecs
+
+    rng = np.random.default_rng(1)
+    for angle, tol_j in ((3.0, 1e-14), (1.0, 1e-14), (0.0101, 1e-14), (0.0099, 1e-14), (1e-3, 1e-12),
+                         (1e-9, 1e-14), (0.0, 0.0)):
+        axis = rng.normal(size=(20, 3))
+        rv = axis / np.linalg.norm(axis, axis=1, keepdims=True) * angle
+        R, Jl = _rotations_and_left_jacobians(rv)
+        assert np.abs(R - rotations_from_rvecs(rv)).max() <= 1e-15
+        assert np.abs(Jl - left_jacobians_so3(rv)).max() <= tol_j
+        np.testing.assert_allclose(R @ R.transpose(0, 2, 1), np.broadcast_to(np.eye(3), R.shape), atol=1e-15)

@@ -239,3 +239,44 @@ def test_bad_opencv_inputs_raise():
         PinholeOpenCV.from_values(
             SIZE, {"fx": 1, "fy": 1, "cx": 0, "cy": 0, "k1": 0.1, "p1": 0, "p2": 0}, distortion=("k1",)
         )
+
+
+@pytest.mark.parametrize("terms", COMBOS, ids=lambda t: "-".join(t) or "none")
+def test_jacobian_pixels_are_project_bit_for_bit_and_asked_columns_are_the_full_ones(terms):
+    """The pixels project_jacobians returns are project's exactly (the solver compares costs of
+    both); ``columns`` gives exactly those columns of the full parameter Jacobian, in the order asked."""
+    model = random_model(terms, seed=500 + COMBOS.index(terms))
+    p = in_view_points(model, 3000, seed=13)
+    p[:3, 2] *= -1.0  # behind the camera: NaN rows in every column
+    q, dq_dp, dq_dk = model.project_jacobians(p)
+    np.testing.assert_array_equal(q, model.project(p))
+    P = len(model.param_names)
+    rng = np.random.default_rng(COMBOS.index(terms))
+    for cols in ([], [0], list(range(P))[::-1], list(rng.permutation(P)[: max(1, P // 2)])):
+        q2, dp2, dk2 = model.project_jacobians(p, cols)
+        assert dk2.shape == (3000, 2, len(cols))
+        np.testing.assert_array_equal(dk2, dq_dk[:, :, cols])
+        np.testing.assert_array_equal(dp2, dq_dp)
+        np.testing.assert_array_equal(q2, q)
+    assert np.all(np.isnan(dq_dk[:3])) and np.all(np.isfinite(dq_dk[3:]))
+
+
+def test_zero_terms_leave_projection_and_jacobians_as_if_absent():
+    """A model carrying k4..k6, s1..s4 at zero projects and differentiates like one without them:
+    the same pixels and pose Jacobian bit for bit, the shared parameter columns equal."""
+    full = random_model(("k1", "k2", "p1", "p2", "k3"), seed=21)
+    wide = PinholeOpenCV(SIZE, np.r_[full.params, np.zeros(7)], OPENCV_TERMS)
+    p = in_view_points(full, 2000, seed=14)
+    qa, pa, ka = full.project_jacobians(p)
+    qb, pb, kb = wide.project_jacobians(p)
+    np.testing.assert_array_equal(qa, qb)
+    np.testing.assert_array_equal(pa, pb)
+    np.testing.assert_array_equal(ka, kb[:, :, :9])
+    # ∂u/∂k4 = −fx x' ρ r² at k4..k6 = 0, ∂u/∂s1 = fx r²
+    x, y = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]
+    r2 = x * x + y * y
+    k1, k2, _, _, k3 = full.params[4:]
+    rho = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
+    np.testing.assert_allclose(kb[:, 0, 9], -full.params[0] * x * rho * r2, rtol=1e-12)
+    np.testing.assert_allclose(kb[:, 0, 12], full.params[0] * r2, rtol=1e-12)
+    np.testing.assert_array_equal(kb[:, 1, 12], 0.0)
