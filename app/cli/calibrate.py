@@ -54,19 +54,12 @@ def calibrate_options(args: argparse.Namespace) -> CalibrateOptions:
 
 def run(args: argparse.Namespace) -> int:
     from rigcal.app.cli import emit
-    from rigcal.app.methods.registry import method_spec
     from rigcal.app.services.calibrate import calibrate_session
     from rigcal.calib.errors import InputError
 
-    spec = method_spec(args.method)
     if args.points:
         if args.input:
             raise InputError("give either INPUT (images or a session) or --points FILE, not both")
-        if not spec.point_files:
-            from rigcal.app.methods.registry import METHODS
-
-            names = [n for n, s in METHODS.items() if s.point_files]
-            raise InputError(f"--points goes with --method {'|'.join(names)}")
         from rigcal.app.cli.points_args import run_points
 
         return run_points(args)

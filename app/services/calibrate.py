@@ -26,7 +26,7 @@ from rigcal.app.capture.detections import (
 )
 from rigcal.app.capture.session import Session
 from rigcal.app.methods.options import options_dict
-from rigcal.app.methods.registry import MethodInput, method_spec, run_method
+from rigcal.app.methods.registry import METHODS, MethodInput, method_spec, run_method
 from rigcal.app.services.views import SelectedViews, select_views, unit_of
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.errors import Cancelled, InputError
@@ -64,6 +64,23 @@ class CalibrateOptions:
     out: Path | None = None
     recording: Path | None = None
     record: bool = True
+    points: PointsInput | None = None
+
+
+@dataclass(frozen=True)
+class PointsInput:
+    """A point-correspondence file as the input of a point method (``--points``): its ``path``,
+    ``format`` (willson, calib1, zhang, csv; None: from the name) and world length ``unit``
+    (None: the format's); the sensor constants from ``sensor`` (a SENSOR.yaml; None: pixel units)
+    with ``sensor_overrides`` (dx, dy, ncx, nfx) on top; ``image_size`` (width, height) when the
+    files do not state it."""
+
+    path: str
+    format: str | None = None
+    unit: str | None = None
+    sensor: str | None = None
+    sensor_overrides: dict[str, float] = field(default_factory=dict)
+    image_size: tuple[int, int] | None = None
 
 
 @dataclass
@@ -118,6 +135,10 @@ def calibrate_session(options: CalibrateOptions, trace: Trace | None = None) -> 
     method_options = spec.default_options() if options.method_options is None else options.method_options
     if not isinstance(method_options, spec.options):
         raise InputError(f"--method {spec.name} takes {spec.options.__name__}, not {type(method_options).__name__}")
+    if options.points is not None:
+        if not spec.point_files:
+            raise InputError(f"--points goes with --method {'|'.join(n for n, m in METHODS.items() if m.point_files)}")
+        return _calibrate_points(spec.name, method_options, options, trace)
     if spec.self_matching and options.bag is not None:
         raise InputError(f"--method {spec.name} reads a session's image files, not a bag; give a session folder")
     session = Session.open(options.input) if (Path(options.input) / "session.yaml").is_file() else None
@@ -185,6 +206,75 @@ def calibrate_session(options: CalibrateOptions, trace: Trace | None = None) -> 
     if rec_path is not None:
         files["recording"] = rec_path
     return CalibrateResult(cal, summary(cal), human_summary(cal), files, inp, selection, bag_record)
+
+
+def _calibrate_points(method: str, method_options: Any, options: CalibrateOptions,
+                      trace: Trace | None) -> CalibrateResult:
+    """A point method on a point-correspondence file (seed 000 §10.2–10.4)."""
+    import dataclasses
+
+    from rigcal.calib.io.points import read_points, read_sensor
+    from rigcal.calib.point_methods import calibrate_points
+    from rigcal.calib.tsai import Sensor
+
+    pin = options.points
+    pts = read_points(pin.path, pin.format, unit=pin.unit)
+    sensor = read_sensor(pin.sensor) if pin.sensor else Sensor()
+    if pin.sensor_overrides:
+        sensor = dataclasses.replace(sensor, **pin.sensor_overrides)
+    size = pin.image_size or sensor.image_size or pts.image_size
+    out = Path(options.out) if options.out else Path("calibration.yaml")
+    rec_path = Path(options.recording) if options.record and options.recording else None
+    recording = None
+    if rec_path is not None:
+        from rigcal.app.output.recording import Recording
+
+        recording = Recording(rec_path)
+    outer = trace if trace is not None else NULL_TRACE
+    try:
+        run_trace: Trace = outer if recording is None else (recording if trace is None else _Both(outer, recording))
+        cal = calibrate_points(method, pts.views, size, sensor, fix_center=method_options.fix_center, trace=run_trace)
+        if recording is not None:
+            recording.calibration(cal)
+    finally:
+        if recording is not None:
+            recording.close()
+    cal.solve.update(points=str(pts.source), points_format=pts.format)
+    set_solve_record(cal, SolveRecord(method=method, options=options_dict(method_options), input=str(pts.source),
+                                      views=tuple(str(i) for i in range(len(pts.views)))))
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise output_error(e, out.parent, "the calibration was not written") from None
+    write_calibration(cal, out)
+    files = {"calibration": out} | ({"recording": rec_path} if rec_path is not None else {})
+    return CalibrateResult(cal, points_summary(cal), points_text(cal), files)
+
+
+def points_summary(cal: Calibration) -> dict[str, Any]:
+    """The ``--json`` figures of a point method: the one camera's model, intrinsics and σ, the
+    residuals, and the method's notes (pinhole equivalent, limitation, origin moved, conversion)."""
+    cam = cal.cameras["cam0"]
+    out = {"method": cal.method, "model": cam.model.name, "intrinsics": cam.model.params_dict(), "sigma": cam.sigma,
+           "rms_px": cal.residuals.rms_px, "views": cal.residuals.views, "points": cal.residuals.points}
+    for key in ("pinhole_equivalent", "limitation", "origin_moved", "conversion_max_px"):
+        if key in cal.extra:
+            out[key] = cal.extra[key]
+    if "opencv_conversion" in cal.extra:
+        out["conversion_max_px"] = cal.extra["opencv_conversion"]["max_diff_px"]
+    return out
+
+
+def points_text(cal: Calibration) -> str:
+    cam = cal.cameras["cam0"]
+    vals = ", ".join(f"{k} {v:.6g}" for k, v in cam.model.params_dict().items())
+    text = (f"{cal.method}: {cam.model.name} {vals}; RMS {cal.residuals.rms_px:.4f} px over "
+            f"{cal.residuals.points} points in {cal.residuals.views} view(s)")
+    if "limitation" in cal.extra:
+        text += f"\nnote: {cal.extra['limitation']}"
+    if any(cal.extra.get("origin_moved", [])):
+        text += "\nnote: the world origin was moved out of view for Tsai's linear step (§10.2 conditions)"
+    return text
 
 
 def _excluded(selection: SelectedViews) -> str:

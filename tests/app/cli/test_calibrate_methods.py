@@ -167,3 +167,8 @@ def test_selfcal_on_the_demo_session(selfcal_session, capsys, tmp_path, features
     record = solve_record(cal)
     assert record.options["features"] == features and record.options["known_baseline_m"] == 0.12
     assert record.detector is None and record.views == ("0", "1", "2", "3")
+
+
+def test_point_files_go_with_the_point_methods_only(capsys, tmp_path):
+    status, s = run_json(capsys, "calibrate", "--points", str(tmp_path / "p.csv"), "--method", "bundle")
+    assert status == 2 and s["error"] == "--points goes with --method tsai|affine|nonlinear"
