@@ -165,15 +165,11 @@ def calibrate_session(options: CalibrateOptions, trace: Trace | None = None) -> 
     check_output_file(out)
     if rec_path is not None:
         check_output_file(rec_path, "--recording")
-    recording = None
-    if rec_path is not None:
-        from rigcal.app.output.recording import Recording
-
-        recording = Recording(rec_path)
+    recording = _open_recording(rec_path)
     outer = trace if trace is not None else NULL_TRACE
     bag_record = None
     try:
-        run_trace: Trace = outer if recording is None else (recording if trace is None else _Both(outer, recording))
+        run_trace = _tee(trace, recording)
         if spec.self_matching:  # the method matches the images itself: it needs only their sizes
             detections = {}
             sizes = {cam: image_size(next(iter(files.values()))) for cam, files in views.files.items() if files}
@@ -197,15 +193,34 @@ def calibrate_session(options: CalibrateOptions, trace: Trace | None = None) -> 
     if outer.cancelled():
         raise Cancelled("the calibration was cancelled; nothing was written")
     set_solve_record(cal, _record(spec.name, method_options, options, target, session, views, detections))
+    files = _write(cal, out, rec_path)
+    return CalibrateResult(cal, summary(cal), human_summary(cal), files, inp, selection, bag_record)
+
+
+def _open_recording(path: Path | None) -> Any:
+    """The rerun recording at ``path`` (None: none)."""
+    if path is None:
+        return None
+    from rigcal.app.output.recording import Recording
+
+    return Recording(path)
+
+
+def _tee(trace: Trace | None, recording: Any) -> Trace:
+    """The trace a solver reports to: the caller's, the recording's, or both."""
+    if recording is None:
+        return trace if trace is not None else NULL_TRACE
+    return recording if trace is None else _Both(trace, recording)
+
+
+def _write(cal: Calibration, out: Path, recording: Path | None) -> dict[str, Path]:
+    """Write calibration.yaml at ``out``; the files of the result."""
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise output_error(e, out.parent, "the calibration was not written") from None
     write_calibration(cal, out)
-    files = {"calibration": out}
-    if rec_path is not None:
-        files["recording"] = rec_path
-    return CalibrateResult(cal, summary(cal), human_summary(cal), files, inp, selection, bag_record)
+    return {"calibration": out} | ({"recording": recording} if recording is not None else {})
 
 
 def _calibrate_points(method: str, method_options: Any, options: CalibrateOptions,
@@ -225,14 +240,12 @@ def _calibrate_points(method: str, method_options: Any, options: CalibrateOption
     size = pin.image_size or sensor.image_size or pts.image_size
     out = Path(options.out) if options.out else Path("calibration.yaml")
     rec_path = Path(options.recording) if options.record and options.recording else None
-    recording = None
+    check_output_file(out)
     if rec_path is not None:
-        from rigcal.app.output.recording import Recording
-
-        recording = Recording(rec_path)
-    outer = trace if trace is not None else NULL_TRACE
+        check_output_file(rec_path, "--recording")
+    recording = _open_recording(rec_path)
     try:
-        run_trace: Trace = outer if recording is None else (recording if trace is None else _Both(outer, recording))
+        run_trace = _tee(trace, recording)
         cal = calibrate_points(method, pts.views, size, sensor, fix_center=method_options.fix_center, trace=run_trace)
         if recording is not None:
             recording.calibration(cal)
@@ -242,13 +255,7 @@ def _calibrate_points(method: str, method_options: Any, options: CalibrateOption
     cal.solve.update(points=str(pts.source), points_format=pts.format)
     set_solve_record(cal, SolveRecord(method=method, options=options_dict(method_options), input=str(pts.source),
                                       views=tuple(str(i) for i in range(len(pts.views)))))
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise output_error(e, out.parent, "the calibration was not written") from None
-    write_calibration(cal, out)
-    files = {"calibration": out} | ({"recording": rec_path} if rec_path is not None else {})
-    return CalibrateResult(cal, points_summary(cal), points_text(cal), files)
+    return CalibrateResult(cal, points_summary(cal), points_text(cal), _write(cal, out, rec_path))
 
 
 def points_summary(cal: Calibration) -> dict[str, Any]:
