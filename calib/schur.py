@@ -232,10 +232,11 @@ def solve_least_squares_schur(
     :class:`Linearization`; ``x0`` (K,) laid out as ``layout``. Loss, damping, acceptance and
     stopping are those of :func:`rigcal.calib.lsq.solve_least_squares` with ``residual_group=2``.
     ``covariance``: the (G, G) covariance of the global parameters (``sigma`` is NaN for the
-    blocks). ``trial_jacobians``: a trial step is evaluated by ``linearize`` (its residuals
-    decide, its Jacobian is kept when the step is accepted, as almost every step is) instead of
-    by ``residuals`` and a second evaluation of the accepted point; the two give the same path
-    when ``linearize``'s residuals are ``residuals``' bit for bit. ``residuals`` of the result
+    blocks). ``trial_jacobians``: the first trial step of an iteration is evaluated by
+    ``linearize`` (its residuals decide, its Jacobian is kept when the step is accepted, as the
+    first one mostly is) instead of by ``residuals`` and a second evaluation of the accepted
+    point; trials after a rejection (the damping growing, as at the end) by ``residuals``. Both
+    give the same path when ``linearize``'s residuals are ``residuals``' bit for bit. ``residuals`` of the result
     are the active corners' (2M,), family by family;
     ``jacobian`` is None (the Jacobian is never assembled). Raises as the general solver does.
     """
@@ -298,6 +299,7 @@ def solve_least_squares_schur(
         n = _normal_equations(layout, lins, weights(rs))
         s, sa, sb = _scaled(n, None)
         accepted = False
+        tries = 0
         while not accepted:
             y = _damped_step(s, lam)
             if y is None:
@@ -309,10 +311,12 @@ def solve_least_squares_schur(
             da, db = y[0] / sa, y[1] / sb
             d = np.concatenate([da, db.reshape(-1)])
             x_new = x + d
-            if trial_jacobians:
+            tries += 1
+            if trial_jacobians and tries == 1:
                 lins_new = linearize(x_new)
                 rs_new = [lin.r for lin in lins_new]
-            else:
+            else:  # after a rejection the next trial is likely rejected too: residuals only
+                lins_new = None
                 rs_new = residuals(x_new)
             cost_new, _ = cost_of(rs_new)
             if cost_new < cost:
@@ -336,7 +340,7 @@ def solve_least_squares_schur(
         rel_drop = (cost - cost_new) / max(cost, 1e-300)
         step_small = np.sqrt(np.sum(d * d)) <= xtol * (np.sqrt(np.sum(x * x)) + xtol)
         x, cost = x_new, cost_new
-        lins = lins_new if trial_jacobians else linearize(x)
+        lins = lins_new if lins_new is not None else linearize(x)
         rs = [lin.r for lin in lins]
         ra = active_r(rs)
         history.append(0.5 * float(np.sum(ra * ra)))
