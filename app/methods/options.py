@@ -47,13 +47,14 @@ class BoardOptions:
 
 
 def add_board_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--model", default="pinhole",
+    g = p.add_argument_group("camera model and solver (--method bundle, stereo, handeye)")
+    g.add_argument("--model", default="pinhole",
                    help="pinhole (k1 k2 p1 p2 k3), pinhole4, rational, fisheye, or a model name "
                    "(pinhole-opencv, kannala-brandt)")
-    p.add_argument("--distortion", help="comma-separated distortion terms of pinhole-opencv, e.g. k1,k2,p1,p2")
-    p.add_argument("--fix", default="", help="comma-separated parameters held at their start value")
-    p.add_argument("--fix-aspect-ratio", action="store_true", help="hold fx/fy = 1 (OpenCV's CALIB_FIX_ASPECT_RATIO)")
-    p.add_argument("--outliers", choices=["reject", "keep"], default="reject",
+    g.add_argument("--distortion", help="comma-separated distortion terms of pinhole-opencv, e.g. k1,k2,p1,p2")
+    g.add_argument("--fix", default="", help="comma-separated parameters held at their start value")
+    g.add_argument("--fix-aspect-ratio", action="store_true", help="hold fx/fy = 1 (OpenCV's CALIB_FIX_ASPECT_RATIO)")
+    g.add_argument("--outliers", choices=["reject", "keep"], default="reject",
                    help="reject corners far off the fit (default), or keep all (plain least squares, as OpenCV)")
 
 
@@ -105,8 +106,9 @@ class GenericOptions:
 
 
 def add_generic_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--lattice-step", type=float,
-                   help="generic methods: pixel lattice step of the calibrated rays (default: 1/40 of the width)")
+    g = p.add_argument_group("generic calibration (--method generic-central, generic-noncentral, generic-auto)")
+    g.add_argument("--lattice-step", type=float,
+                   help="pixel lattice step of the calibrated rays (default: 1/40 of the width)")
 
 
 def generic_options_from_args(a: argparse.Namespace) -> GenericOptions:
