@@ -15,6 +15,7 @@ from rigcal.app.capture.detections import DETECTION_COUNTER, detections_path, lo
 from rigcal.app.capture.session import Session
 from rigcal.app.cli import main
 from rigcal.app.methods.registry import METHODS
+from rigcal.app.output.recording import recorded_entities
 from rigcal.calib.io.calibration_yaml import read_calibration, solve_record
 from rigcal.testing.report_sessions import shared_session
 
@@ -143,7 +144,10 @@ def test_generic_methods_on_the_captured_session(captured, capsys, tmp_path, met
                          "--out", str(tmp_path / "g.yaml"), "--recording", str(tmp_path / "g.rrd"))
     assert status == 0 and s["method"] == "generic-central"  # the auto selection keeps the central model
     assert s["views"] == POSES and s["rms_px"] < 0.15 and s["cameras"]["cam0"]["parameters"] > 100
-    assert (tmp_path / "g.rrd").stat().st_size > 0
+    # the rays and grid poses are drawn by the recording (app/output/recording.py)
+    drawn = recorded_entities(tmp_path / "g.rrd")
+    assert {"/generic/rays/rays", "/generic/rays/grid_points"} <= drawn
+    assert any(e.startswith("/generic/poses/") for e in drawn)
 
 
 def test_generic_noncentral_refuses_a_central_camera_in_one_line(captured, capsys, tmp_path):
