@@ -416,29 +416,51 @@ class PinholeOpenCV(CameraModel):
         radial = cdist * icdist2
         dnum = k1 + 2 * k2 * r2 + 3 * k3 * r4
         dradial = (dnum - radial * (k4 + 2 * k5 * r2 + 3 * k6 * r4)) * icdist2 if rational else dnum
-        two_xy_d = 2 * xy * dradial
-        j00 = radial + 2 * xx * dradial
-        j01 = two_xy_d
-        j10 = two_xy_d
-        j11 = radial + 2 * yy * dradial
+        # ∂(x'', y'')/∂(x', y') row by row, built in place in one (4, N) scratch array
+        jac = np.empty((4, p.shape[0]))
+        j00, j01, j10, j11 = jac
+        tmp = np.empty(p.shape[0])
+        np.multiply(xy, dradial, out=j01)
+        j01 *= 2.0
+        np.multiply(xx, dradial, out=j00)
+        j00 *= 2.0
+        j00 += radial
+        np.multiply(yy, dradial, out=j11)
+        j11 *= 2.0
+        j11 += radial
         if tangential:
-            cross = 2 * p1 * x + 2 * p2 * y
-            j00 = j00 + 2 * p1 * y + 6 * p2 * x
-            j01 = j01 + cross
-            j10 = j10 + cross
-            j11 = j11 + 6 * p1 * y + 2 * p2 * x
+            np.multiply(x, 2.0 * p1, out=tmp)
+            tmp += (2.0 * p2) * y
+            j01 += tmp  # 2 p1 x' + 2 p2 y'
+            j00 += (2.0 * p1) * y
+            j00 += (6.0 * p2) * x
+            j11 += (6.0 * p1) * y
+            j11 += (2.0 * p2) * x
+        j10[:] = j01
         if prism:
             dsx = s1 + 2 * s2 * r2
             dsy = s3 + 2 * s4 * r2
-            j00 = j00 + 2 * x * dsx
-            j01 = j01 + 2 * y * dsx
-            j10 = j10 + 2 * x * dsy
-            j11 = j11 + 2 * y * dsy
-        fiz, giz = fx * iz, fy * iz
-        a00, a01, a10, a11 = j00 * fiz, j01 * fiz, j10 * giz, j11 * giz
+            j00 += 2 * x * dsx
+            j01 += 2 * y * dsx
+            j10 += 2 * x * dsy
+            j11 += 2 * y * dsy
+        # scaled by fx/Z, fy/Z: the first two columns of dq/dp; the third is −(x' a0 + y' a1)
+        np.multiply(iz, fx, out=tmp)
+        j00 *= tmp
+        j01 *= tmp
+        np.multiply(iz, fy, out=tmp)
+        j10 *= tmp
+        j11 *= tmp
         dq_dp = np.empty((p.shape[0], 2, 3))
-        dq_dp[:, 0, 0], dq_dp[:, 0, 1], dq_dp[:, 0, 2] = a00, a01, -(a00 * x + a01 * y)
-        dq_dp[:, 1, 0], dq_dp[:, 1, 1], dq_dp[:, 1, 2] = a10, a11, -(a10 * x + a11 * y)
+        dq_dp[:, 0, 0], dq_dp[:, 0, 1], dq_dp[:, 1, 0], dq_dp[:, 1, 1] = j00, j01, j10, j11
+        np.multiply(j00, x, out=tmp)
+        j01 *= y
+        tmp += j01
+        np.negative(tmp, out=dq_dp[:, 0, 2])
+        np.multiply(j10, x, out=tmp)
+        j11 *= y
+        tmp += j11
+        np.negative(tmp, out=dq_dp[:, 1, 2])
 
         dq_dk = np.zeros((p.shape[0], 2, len(cols)))
         fxi = fx * x * icdist2 if rational else fx * x  # ∂u/∂k1 = fx x' r² / den, …
@@ -456,24 +478,24 @@ class PinholeOpenCV(CameraModel):
                 dq_dk[:, 1, j] = 1.0
             elif n in ("k1", "k2", "k3"):
                 rp = r2 if n == "k1" else r4 if n == "k2" else r6
-                dq_dk[:, 0, j] = fxi * rp
-                dq_dk[:, 1, j] = fyi * rp
+                np.multiply(fxi, rp, out=dq_dk[:, 0, j])
+                np.multiply(fyi, rp, out=dq_dk[:, 1, j])
             elif n in ("k4", "k5", "k6"):
                 rp = r2 if n == "k4" else r4 if n == "k5" else r6
                 if fxr is None:
                     fxr, fyr = -fxi * radial, -fyi * radial
-                dq_dk[:, 0, j] = fxr * rp
-                dq_dk[:, 1, j] = fyr * rp
+                np.multiply(fxr, rp, out=dq_dk[:, 0, j])
+                np.multiply(fyr, rp, out=dq_dk[:, 1, j])
             elif n == "p1":
-                dq_dk[:, 0, j] = (2 * fx) * xy
-                dq_dk[:, 1, j] = fy * (r2 + 2 * yy)
+                np.multiply(xy, 2 * fx, out=dq_dk[:, 0, j])
+                np.multiply(r2 + 2 * yy, fy, out=dq_dk[:, 1, j])
             elif n == "p2":
-                dq_dk[:, 0, j] = fx * (r2 + 2 * xx)
-                dq_dk[:, 1, j] = (2 * fy) * xy
+                np.multiply(r2 + 2 * xx, fx, out=dq_dk[:, 0, j])
+                np.multiply(xy, 2 * fy, out=dq_dk[:, 1, j])
             elif n in ("s1", "s2"):
-                dq_dk[:, 0, j] = fx * (r2 if n == "s1" else r4)
+                np.multiply(r2 if n == "s1" else r4, fx, out=dq_dk[:, 0, j])
             else:  # s3, s4
-                dq_dk[:, 1, j] = fy * (r2 if n == "s3" else r4)
+                np.multiply(r2 if n == "s3" else r4, fy, out=dq_dk[:, 1, j])
         if not front.all():
             dq_dk[~front] = np.nan
         return q, dq_dp, dq_dk
