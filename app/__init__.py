@@ -1,8 +1,16 @@
-"""rigcal's application layer: command line, GUI, sequencer, sessions, recordings, reports."""
+"""rigcal's application layer: command line, desktop program, services, capture, outputs, demos."""
 
-from importlib.metadata import PackageNotFoundError, version
+from typing import Any
 
-try:
-    __version__ = version("rigcal")
-except PackageNotFoundError:  # running from a source tree that is not installed
-    __version__ = "0+unknown"
+
+def __getattr__(name: str) -> Any:
+    # the version is read from the installed distribution only when asked for: reading package
+    # metadata costs more than the rest of the command line's start-up
+    if name == "__version__":
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            return version("rigcal")
+        except PackageNotFoundError:  # running from a source tree that is not installed
+            return "0+unknown"
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -14,22 +14,48 @@ from collections.abc import Sequence
 from typing import Any
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from rigcal.app import __version__
+class _VersionAction(argparse.Action):
+    """``--version``: the installed distribution's version, read only when asked for (reading
+    package metadata costs more than the rest of the start-up)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS, **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS,
+                         help="show the version and exit", **kwargs)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        from rigcal.app import __version__
+
+        print(f"rigcal {__version__}")
+        parser.exit()
+
+
+def build_parser(commands: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The ``rigcal`` parser. Every subcommand is listed with its help; only those named in
+    ``commands`` (default: all) get their arguments, so that running one command imports that
+    command's module alone."""
     from rigcal.app.cli.commands import COMMANDS
 
     parser = argparse.ArgumentParser(
         prog="rigcal", description="Calibrate camera rigs on the bench."
     )
-    parser.add_argument("--version", action="version", version=f"rigcal {__version__}")
+    parser.add_argument("--version", action=_VersionAction)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
-        p.add_argument("--json", action="store_true", help="print the result summary as one JSON object")
-        mod = importlib.import_module(module)
-        mod.add_arguments(p)
         p.set_defaults(_module=module)
+        if commands is None or name in commands:
+            p.add_argument("--json", action="store_true", help="print the result summary as one JSON object")
+            importlib.import_module(module).add_arguments(p)
     return parser
+
+
+def _command_named(argv: Sequence[str]) -> list[str]:
+    """The subcommand ``argv`` runs (its first word that is not an option), as a list of at most one."""
+    from rigcal.app.cli.commands import COMMANDS
+
+    first = next((a for a in argv if not a.startswith("-")), None)
+    return [first] if first in COMMANDS else []
 
 
 def emit(args: argparse.Namespace, summary: dict[str, Any], human: str) -> None:
@@ -53,7 +79,8 @@ def _json_default(o: Any) -> Any:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one command; every failure ends as one line on stderr and an exit status (see
     :mod:`rigcal.app.cli.failures`), and as ``{"ok": false, ...}`` on stdout under ``--json``."""
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(_command_named(argv))
     args = parser.parse_args(argv)
     if not args.command:
         parser.print_help()

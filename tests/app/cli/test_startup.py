@@ -1,5 +1,5 @@
-"""``rigcal --help``, ``rigcal --version`` and ``rigcal calibrate --help`` build the whole parser
-(every subcommand, every method's arguments) without importing a solver: no cv2, scipy, rerun."""
+"""``rigcal --help``, ``rigcal --version`` and ``rigcal calibrate --help`` start without importing a
+solver (no cv2, scipy, rerun) or any command module but the one run."""
 
 from __future__ import annotations
 
@@ -30,6 +30,27 @@ def test_building_the_parser_imports_no_solver(argv):
     out = subprocess.run([sys.executable, "-c", PROBE.format(argv=argv, heavy=HEAVY)], capture_output=True,
                          text=True, check=True).stdout
     assert json.loads(out.strip().splitlines()[-1]) == []
+
+
+MODULES_PROBE = """
+import contextlib, io, json, sys
+from rigcal.app.cli import main
+with contextlib.redirect_stdout(io.StringIO()):
+    try:
+        main({argv!r})
+    except SystemExit:
+        pass
+print(json.dumps(sorted(m for m in sys.modules if m.startswith("rigcal.app.cli.") and m not in
+                        ("rigcal.app.cli.run", "rigcal.app.cli.commands"))))
+"""
+
+
+@pytest.mark.parametrize(("argv", "loaded"), [(["--help"], []), (["--version"], []),
+                                              (["calibrate", "--help"], ["rigcal.app.cli.calibrate"])])
+def test_only_the_command_run_is_imported(argv, loaded):
+    out = subprocess.run([sys.executable, "-c", MODULES_PROBE.format(argv=argv)], capture_output=True,
+                         text=True, check=True).stdout
+    assert json.loads(out.strip().splitlines()[-1]) == loaded
 
 
 def test_calibrate_help_lists_every_method_and_its_options():
