@@ -1,7 +1,7 @@
 """Our bundle adjustment against cv2.calibrateCamera on identical detections (20 … 1000 views).
 
 Everything is timed side by side in this process, alternately, the faster of two runs of each
-kept. ``ours_s`` is :func:`rigcal.calib.calibrate.calibrate_rig` from the detections (Zhang's
+kept. ``ours_s`` is :func:`rigcal.calib.rig_from_boards.calibrate_rig` from the detections (Zhang's
 start and every view's pose from the same homographies, batched; the bundle with σ and
 covariance of the intrinsics); ``opencv_s`` is
 ``cv2.calibrateCamera`` (its own start and Levenberg–Marquardt, no σ), ``time_ratio`` theirs.
@@ -25,9 +25,15 @@ import cv2
 import numpy as np
 
 from rigcal.calib.bundle import BoardObservation, BundleResult, bundle_adjust
-from rigcal.calib.calibrate import CalibrationOptions, calibrate_rig, initial_model, initial_poses, planar_homographies
 from rigcal.calib.geometry import T_from_rvec_tvec, transform_points
 from rigcal.calib.models.pinhole import PinholeOpenCV
+from rigcal.calib.rig_from_boards import (
+    CalibrationOptions,
+    calibrate_rig,
+    initial_model,
+    initial_poses,
+    planar_homographies,
+)
 
 SIZE = (1280, 800)
 VIEWS = (20, 100, 400, 1000)

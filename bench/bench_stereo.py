@@ -2,7 +2,7 @@
 conjugate corners: RMS, baseline, rotation difference, rectified rows, time ratio.
 
 Two tables: the real data sets (the whole stereo calibration with its quality figures), and the
-rig bundle on synthetic pairs (20 and 200): :func:`rigcal.calib.calibrate.calibrate_rig` of two
+rig bundle on synthetic pairs (20 and 200): :func:`rigcal.calib.rig_from_boards.calibrate_rig` of two
 cameras (each camera alone, then the joint bundle of both, their rig transform and every pose)
 against ``cv2.calibrateCamera`` of each camera then ``cv2.stereoCalibrate``, timed side by side
 in this process (alternately, the faster of two runs each). ``joint_bundle_s`` is the joint rig
@@ -18,10 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from rigcal.calib.calibrate import CalibrationOptions, calibrate_rig
 from rigcal.calib.geometry import T_from_rvec_tvec, invert_T, rotation_angle, transform_points
 from rigcal.calib.io.stereo_points import read_niftycal_points, read_opencv_fisheye_stereo
 from rigcal.calib.models.pinhole import PinholeOpenCV
+from rigcal.calib.rig_from_boards import CalibrationOptions, calibrate_rig
 from rigcal.calib.stereo import calibrate_stereo, conjugate_pairs, opencv_stereo
 
 from .bench_bundle import Det, side_by_side

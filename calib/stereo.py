@@ -36,7 +36,6 @@ import cv2
 import numpy as np
 
 from .absolute_orientation import Similarity, absolute_orientation
-from .calibrate import MIN_CORNERS, CalibrationOptions, DetectionLike, calibrate_rig
 from .calibration import Calibration
 from .errors import DegenerateInputError, InputError
 from .geometry import invert_T, make_T, rotation_angle, rotation_from_rvec, rvec_from_rotation, skew
@@ -44,6 +43,7 @@ from .init import homography, mean_transform
 from .lsq import solve_least_squares
 from .models.base import CameraModel
 from .rectify import Rectification, rectify_any, rectify_points
+from .rig_from_boards import MIN_CORNERS, CalibrationOptions, DetectionLike, calibrate_rig
 from .trace import NULL_TRACE, Trace
 from .triangulate import triangulate, triangulate_linear
 

@@ -17,10 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from .calibrate import CalibrationOptions, calibrate_rig
 from .calibration import Calibration
 from .compare import PixelGrid, ProjectionDifference, coverage_mask, projection_difference
 from .errors import DegenerateInputError, InputError
+from .rig_from_boards import CalibrationOptions, calibrate_rig
 from .trace import NULL_TRACE, Trace
 from .turntable import LinearStageValidation, TurntableValidation, validate_linear_stage, validate_turntable
 

@@ -21,9 +21,9 @@ from rigcal.app.capture.plan import load_plan
 from rigcal.app.capture.session import Session
 from rigcal.app.demos.turntable import demo_plan
 from rigcal.app.methods.board import calibrate_detections, model_options
-from rigcal.calib.calibrate import CalibrationOptions
 from rigcal.calib.io.atomic import atomic_write_text
 from rigcal.calib.io.calibration_yaml import write_calibration
+from rigcal.calib.rig_from_boards import CalibrationOptions
 from rigcal.drivers.sim.devices import set_world
 from rigcal.drivers.sim.world import RenderOptions, turntable_stereo_world
 from rigcal.drivers.specs import open_camera, open_stage

@@ -28,7 +28,7 @@ from .plan_run import RunProgress
 #: modules the forkserver imports once, so that every host after the first starts in a fraction of a second
 PRELOAD = ["rigcal.app.gui_state.host", "rigcal.app.gui_state.devices", "rigcal.app.gui_state.plan_run",
            "rigcal.app.gui_state.calibration", "rigcal.app.gui_state.validation", "rigcal.app.output.recording",
-           "rigcal.calib.detect", "rigcal.calib.calibrate", "rigcal.app.demos.sim_rig"]
+           "rigcal.calib.detect", "rigcal.calib.rig_from_boards", "rigcal.app.demos.sim_rig"]
 
 
 class HostError(RuntimeError):

@@ -8,9 +8,9 @@ from typing import Any
 
 from rigcal.app.methods.options import MODEL_ALIASES, BoardOptions
 from rigcal.app.methods.registry import MethodInput
-from rigcal.calib.calibrate import CalibrationOptions, calibrate_rig
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.detect import Detection
+from rigcal.calib.rig_from_boards import CalibrationOptions, calibrate_rig
 from rigcal.calib.targets import Target
 from rigcal.calib.trace import NULL_TRACE, Trace
 

@@ -88,8 +88,8 @@ def _rectified_views(inp: MethodInput, res: Any) -> dict[str, float]:
 def handeye(inp: MethodInput) -> Calibration:
     """The stage in rig coordinates from a session's commanded positions and its board poses."""
     from rigcal.calib.bundle import BoardObservation
-    from rigcal.calib.calibrate import calibrate_rig
     from rigcal.calib.handeye import fit_linear_axes, fit_stage_axis
+    from rigcal.calib.rig_from_boards import calibrate_rig
 
     if inp.session is None:
         raise InputError(

@@ -22,9 +22,9 @@ import numpy as np
 
 from rigcal.app.capture.session import Session
 from rigcal.app.output.report import ReportInputs, write_html
-from rigcal.calib.calibrate import CalibrationOptions
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.errors import FileFormatError, InputError, RigcalError
+from rigcal.calib.rig_from_boards import CalibrationOptions
 from rigcal.calib.trace import NULL_TRACE, Trace
 from rigcal.calib.validate import ValidationReport
 

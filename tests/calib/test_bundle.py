@@ -8,10 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
-from rigcal.calib.calibrate import CalibrationOptions, calibrate_rig
 from rigcal.calib.errors import DegenerateInputError
 from rigcal.calib.geometry import T_from_rvec_tvec, invert_T, rotation_angle, transform_points
 from rigcal.calib.models.pinhole import PinholeOpenCV
+from rigcal.calib.rig_from_boards import CalibrationOptions, calibrate_rig
 
 SIZE = (1280, 800)
 

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 
 from rigcal.calib.bundle import BoardObservation, bundle_adjust
-from rigcal.calib.calibrate import CalibrationOptions, calibrate_rig, initial_model
 from rigcal.calib.errors import InputError
 from rigcal.calib.geometry import T_from_rvec_tvec, invert_T
 from rigcal.calib.init import pose_from_rays
 from rigcal.calib.models.pinhole import PinholeOpenCV
+from rigcal.calib.rig_from_boards import CalibrationOptions, calibrate_rig, initial_model
 from rigcal.calib.schur import Linearization, ResidualFamily, SchurLayout, solve_least_squares_schur
 
 from .test_bundle import SIZE, board, observe, opencv_calibrate, random_views

@@ -13,11 +13,17 @@ import cv2
 import numpy as np
 import pytest
 
-from rigcal.calib.calibrate import CalibrationOptions, calibrate_rig, initial_model, initial_poses, planar_homographies
 from rigcal.calib.errors import DegenerateInputError
 from rigcal.calib.geometry import transform_points
 from rigcal.calib.init import homographies, intrinsics_from_homographies, pose_from_rays, poses_from_homographies
 from rigcal.calib.models.pinhole import PinholeOpenCV
+from rigcal.calib.rig_from_boards import (
+    CalibrationOptions,
+    calibrate_rig,
+    initial_model,
+    initial_poses,
+    planar_homographies,
+)
 
 from .test_bundle import SIZE, Det, board, observe, opencv_calibrate, random_views
 

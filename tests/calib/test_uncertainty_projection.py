@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rigcal.calib.calibrate import CalibrationOptions, calibrate_rig
 from rigcal.calib.compare import PixelGrid, coverage_mask, projection_difference
 from rigcal.calib.errors import InputError
+from rigcal.calib.rig_from_boards import CalibrationOptions, calibrate_rig
 from rigcal.calib.uncertainty import calibration_uncertainty, camera_covariance
 from rigcal.calib.validate import observed_pixels
 from rigcal.testing.synthetic_sweeps import PINHOLE, synthetic_sweep

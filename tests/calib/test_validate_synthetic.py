@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from rigcal.calib.calibrate import CalibrationOptions, calibrate_rig
 from rigcal.calib.errors import DegenerateInputError, InputError
+from rigcal.calib.rig_from_boards import CalibrationOptions, calibrate_rig
 from rigcal.calib.turntable import axis_angle_error_rad
 from rigcal.calib.validate import (
     Tolerances,

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from rigcal.calib.bundle import BoardObservation
-from rigcal.calib.calibrate import CalibrationOptions, calibrate_rig
 from rigcal.calib.errors import DegenerateInputError
 from rigcal.calib.geometry import (
     invert_T,
@@ -21,6 +20,7 @@ from rigcal.calib.geometry import (
 from rigcal.calib.handeye import HandEyeInputError, check_motions, fit_linear_axes, fit_stage_axis, hand_eye
 from rigcal.calib.init import pose_from_rays
 from rigcal.calib.io.stereo_points import read_niftycal_tracked
+from rigcal.calib.rig_from_boards import CalibrationOptions, calibrate_rig
 from rigcal.calib.turntable import axis_angle_error_rad, axis_distance_m
 
 KEEP = CalibrationOptions(outliers="keep")

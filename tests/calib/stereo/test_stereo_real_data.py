@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rigcal.calib.calibrate import CalibrationOptions, calibrate_rig
 from rigcal.calib.geometry import rotation_angle, rvec_from_rotation
 from rigcal.calib.io.stereo_points import read_niftycal_points, read_opencv_fisheye_stereo
 from rigcal.calib.rectify import rectification_maps, rectify_image, rectify_points
+from rigcal.calib.rig_from_boards import CalibrationOptions, calibrate_rig
 from rigcal.calib.stereo import (
     calibrate_stereo,
     conjugate_pairs,

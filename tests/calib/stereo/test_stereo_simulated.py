@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rigcal.calib.calibrate import CalibrationOptions, calibrate_rig
 from rigcal.calib.errors import DegenerateInputError
 from rigcal.calib.geometry import invert_T, make_T, rotation_angle, rotation_from_rvec, rvec_from_rotation
+from rigcal.calib.rig_from_boards import CalibrationOptions, calibrate_rig
 from rigcal.calib.stereo import calibrate_stereo
 
 KEEP = CalibrationOptions(outliers="keep")

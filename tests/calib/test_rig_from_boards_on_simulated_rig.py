@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rigcal.calib.calibrate import CalibrationOptions, calibrate_rig
 from rigcal.calib.geometry import transform_points
+from rigcal.calib.rig_from_boards import CalibrationOptions, calibrate_rig
 from rigcal.drivers.sim.world import turntable_stereo_world
 
 NOISE_PX = 0.2
