@@ -21,7 +21,7 @@ from ..io.ray_table import read_ray_table, write_ray_table
 from ..models import GenericCentral, GenericNoncentral
 from ..models.base import CameraModel
 from .matches import GridMatches, Observations
-from .rig_from_boards import GenericCalibration
+from .calibrate import GenericCalibration
 
 
 def camera_model(cal: GenericCalibration) -> CameraModel:

@@ -17,7 +17,7 @@ import numpy as np
 from ..turntable import validate_turntable
 from .matches import GenericInputError, GridView, scene_size
 from .pose import ransac_pose
-from .rig_from_boards import GenericCalibration
+from .calibrate import GenericCalibration
 
 
 def pose_grid(cal: GenericCalibration, grid: GridView, rng: np.random.Generator, *,
