@@ -14,12 +14,12 @@ import cv2
 import numpy as np
 import pytest
 from rosbags.rosbag1 import Writer as Writer1
-from rosbags.rosbag2 import StoragePlugin
-from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_typestore
 
 from rigcal.app.cli import main
 from rigcal.calib.io.calibration_yaml import read_calibration
+from rigcal.testing.bags import COMPRESSED, IMAGE, raw, write_messages
+from rigcal.testing.bags import compressed as png_message
 
 TOPICS = ("/left/image_raw", "/right/image_raw")
 T0_NS = 1_734_500_000_000_000_000  # a wall-clock stamp, as a recorder writes
@@ -30,32 +30,15 @@ TARGET = "charuco:11x8:0.030:0.022:DICT_5X5_100"
 def write_bag(path: Path, kind: str, frames: list[list[np.ndarray]], *, compressed: bool = False,
               skew_ns: int = 200_000) -> Path:
     """A bag of ``kind`` (ros1, db3, mcap) with one topic per camera: frame set k stamped
-    T0 + k/30 s, the right frame ``skew_ns`` later; raw mono8 Image, or PNG CompressedImage."""
-    ros1 = kind == "ros1"
-    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
-    msgtype = "sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image"
-    Msg, Header, Time = (ts.types[n] for n in (msgtype, "std_msgs/msg/Header", "builtin_interfaces/msg/Time"))
-    writer = Writer1(path) if ros1 else Writer2(
-        path, version=9, storage_plugin=StoragePlugin.SQLITE3 if kind == "db3" else StoragePlugin.MCAP)
-    with writer:
-        conns = [writer.add_connection(t, msgtype, typestore=ts) for t in TOPICS]
-        for k, images in enumerate(frames):
-            for c, (conn, img) in enumerate(zip(conns, images)):
-                t = T0_NS + k * PERIOD_NS + c * skew_ns
-                stamp = Time(sec=t // 10**9, nanosec=t % 10**9)
-                header = Header(seq=k, stamp=stamp, frame_id=f"cam{c}") if ros1 else Header(stamp=stamp,
-                                                                                          frame_id=f"cam{c}")
-                if compressed:
-                    png = np.frombuffer(cv2.imencode(".png", img)[1].tobytes(), np.uint8)
-                    msg = Msg(header=header, format="mono8; png compressed ", data=png)
-                else:
-                    msg = Msg(header=header, height=img.shape[0], width=img.shape[1], encoding="mono8",
-                              is_bigendian=0, step=img.shape[1], data=img.reshape(-1))
-                raw = ts.serialize_ros1(msg, msgtype) if ros1 else ts.serialize_cdr(msg, msgtype)
-                writer.write(conn, t + 2_000_000, raw)  # logged 2 ms after the exposure
-    if kind == "ros1":
-        return path
-    return next(path.glob("*.db3" if kind == "db3" else "*.mcap"))
+    T0 + k/30 s, the right frame ``skew_ns`` later, logged 2 ms after the exposure; raw mono8
+    Image, or PNG CompressedImage."""
+    messages = []
+    for k, images in enumerate(frames):
+        for c, (topic, img) in enumerate(zip(TOPICS, images)):
+            t = T0_NS + k * PERIOD_NS + c * skew_ns
+            messages.append((topic, COMPRESSED, t, png_message(img, ".png", "mono8; png compressed ")) if compressed
+                            else (topic, IMAGE, t, raw(img, "mono8")))
+    return write_messages(path, kind, messages, log_delay_ns=2_000_000)
 
 
 @pytest.fixture(scope="module")
