@@ -17,7 +17,7 @@ demo: $(STAMP)
 	$(BIN)/rigcal demo --out demo-session
 
 lint: $(STAMP)
-	$(BIN)/ruff check app calib drivers tests bench packaging
+	$(BIN)/ruff check app calib drivers testing tests bench packaging
 	$(BIN)/lint-imports --no-cache
 
 test: lint

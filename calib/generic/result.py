@@ -20,8 +20,8 @@ from ..errors import FileFormatError
 from ..io.ray_table import read_ray_table, write_ray_table
 from ..models import GenericCentral, GenericNoncentral
 from ..models.base import CameraModel
-from .matches import GridMatches, Observations
 from .calibrate import GenericCalibration
+from .matches import GridMatches, Observations
 
 
 def camera_model(cal: GenericCalibration) -> CameraModel:

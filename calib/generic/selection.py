@@ -24,10 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .calibrate import GenericCalibration
 from .linear_noncentral import _points_on, design_matrix
 from .matches import GridMatches, Observations, to_global
 from .rays import closest_point_to_lines
-from .calibrate import GenericCalibration
 
 
 def _held_out(obs: Observations, X: np.ndarray, centre: np.ndarray | None, min_points: int) -> np.ndarray:

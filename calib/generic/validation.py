@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..turntable import validate_turntable
+from .calibrate import GenericCalibration
 from .matches import GenericInputError, GridView, scene_size
 from .pose import ransac_pose
-from .calibrate import GenericCalibration
 
 
 def pose_grid(cal: GenericCalibration, grid: GridView, rng: np.random.Generator, *,
