@@ -31,7 +31,7 @@ def safe_file_name(name: str, what: str = "camera name") -> str:
     characters outside ``A-Z a-z 0-9 _ . -`` replaced by ``_``, leading dots removed.
 
     A name that is already plain is returned unchanged (``left`` stays ``left``); ``../../x``
-    becomes ``x``, ``/tmp/abs`` becomes ``tmp_abs``. A name with nothing left (``..``,
+    becomes ``x``, ``/srv/abs`` becomes ``srv_abs``. A name with nothing left (``..``,
     ``/``, empty), longer than :data:`MAX_NAME_BYTES` or reserved on Windows is refused with
     :class:`UnsafeNameError`.
     """

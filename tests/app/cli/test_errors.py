@@ -92,7 +92,7 @@ def _pair(names=("left", "right")) -> Calibration:
 
 # --- export: camera names never leave the output folder ------------------------------------------
 def test_ros_export_of_cameras_named_dot_dot_and_absolute_writes_only_inside_its_folder(tmp_path, capsys):
-    absolute = f"/tmp/rigcal-abs-{uuid.uuid4().hex[:8]}"
+    absolute = str(Path(tempfile.gettempdir()) / f"rigcal-abs-{uuid.uuid4().hex[:8]}")
     src = tmp_path / "a" / "b" / "calibration.yaml"
     src.parent.mkdir(parents=True)
     write_calibration(_pair(("../../x", absolute)), src)

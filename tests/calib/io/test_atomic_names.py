@@ -13,7 +13,7 @@ from rigcal.calib.io.names import UnsafeNameError, safe_file_name, safe_file_nam
 
 
 @pytest.mark.parametrize("name, safe", [
-    ("left", "left"), ("cam0.ir", "cam0.ir"), ("../../x", "x"), ("/tmp/abs", "tmp_abs"),
+    ("left", "left"), ("cam0.ir", "cam0.ir"), ("../../x", "x"), ("/srv/abs", "srv_abs"),
     ("..\\..\\y", "y"), (".hidden", "hidden"), ("a\x00b", "a_b"), ("left cam", "left_cam"),
     ("kamera-ü", "kamera-_"), ("./../.a/b", "a_b"),
 ])
