@@ -12,6 +12,7 @@ from __future__ import annotations
 import errno
 import json
 import os
+import tempfile
 import uuid
 from pathlib import Path
 
