@@ -70,6 +70,16 @@ def loss_cost(sq: np.ndarray, loss: str, f_scale: float) -> float:
     return 0.5 * f_scale**2 * float(rho.sum())
 
 
+def damping_after_success(lam: float, actual: float, predicted: float) -> float:
+    """Nielsen's update of the Levenberg–Marquardt damping ``lam`` after an accepted step that
+    lowered the cost by ``actual`` where the quadratic model predicted ``predicted``.
+
+    The gain ratio ρ = actual / predicted is capped at 2: any ρ ≥ 1 gives the factor 1/3, and a
+    predicted decrease that rounding made ≤ 0 would otherwise overflow the cube."""
+    rho = min(actual / max(predicted, 1e-300), 2.0)
+    return lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+
+
 def _robust_weights(r: np.ndarray, loss: str, f_scale: float, group: int) -> np.ndarray:
     """IRLS weights (M,) for the loss on residual groups of ``group`` rows (a corner's u, v)."""
     if loss == "linear":
@@ -185,10 +195,7 @@ def solve_least_squares(
             r_new, J_new = fun(x_new)
             cost_new = weighted_cost(r_new) if np.all(np.isfinite(r_new)) else np.inf
             if cost_new < cost:
-                # gain ratio for Nielsen's damping update
-                predicted = -(g @ d) - 0.5 * d @ (H @ d)
-                rho = (cost - cost_new) / max(predicted, 1e-300)
-                lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                lam = damping_after_success(lam, cost - cost_new, -(g @ d) - 0.5 * d @ (H @ d))
                 nu = 2.0
                 accepted = True
             else:

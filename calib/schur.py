@@ -34,7 +34,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from .errors import Cancelled, DegenerateInputError, SolverError
-from .lsq import LOSSES, LeastSquaresResult, loss_cost, loss_weights
+from .lsq import LOSSES, LeastSquaresResult, damping_after_success, loss_cost, loss_weights
 from .trace import NULL_TRACE, Trace
 
 
@@ -321,11 +321,7 @@ def solve_least_squares_schur(
             cost_new, _ = cost_of(rs_new)
             if cost_new < cost:
                 g_d = float(n.ga @ da) + float(np.sum(n.gb * db))
-                predicted = -g_d - 0.5 * _quadratic(n, da, db)
-                # the gain ratio, capped at 2: any ρ ≥ 1 gives the factor 1/3 (and a predicted
-                # decrease that rounding made ≤ 0 would overflow the cube)
-                rho = min((cost - cost_new) / max(predicted, 1e-300), 2.0)
-                lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                lam = damping_after_success(lam, cost - cost_new, -g_d - 0.5 * _quadratic(n, da, db))
                 nu = 2.0
                 accepted = True
             else:
