@@ -176,6 +176,7 @@ poses:
 
 def _seeds(tmp: Path) -> dict[str, bytes]:
     from rigcal.calib.io.calibration_yaml import write_calibration
+    from rigcal.calib.io.colmap import write_colmap
     from rigcal.calib.io.json_format import write_json
     from rigcal.calib.io.opencv_yaml import write_opencv
 
@@ -186,6 +187,12 @@ def _seeds(tmp: Path) -> dict[str, bytes]:
         "opencv": _written(tmp, lambda p: write_opencv(cal, p), "o.yaml"),
         "ros": (FIXTURES / "ros_prosilica.yaml").read_bytes(),
         "kalibr": (FIXTURES / "kalibr_equidistant_stereo.yaml").read_bytes(),
+        "opencv-xml": _written(tmp, lambda p: write_opencv(cal, p), "o.xml"),
+        "colmap-txt": (FIXTURES / "colmap_doc_cameras.txt").read_bytes(),
+        "colmap-bin": _written(tmp, lambda p: write_colmap(cal, p), "cameras.bin"),
+        "mrcal": (FIXTURES / "mrcal_test_cam0.opencv8.cameramodel").read_bytes(),
+        "orbslam3": (FIXTURES / "orbslam3_stereo_TUM-VI.yaml").read_bytes(),
+        "vins": (FIXTURES / "vins_euroc_cam0_mei.yaml").read_bytes(),
     }
 
 
@@ -204,27 +211,43 @@ def _report_counts(fuzz_stats):
 # ---- the readers ----------------------------------------------------------------------------------
 def _calib_readers() -> dict[str, Callable[[Path], Any]]:
     from rigcal.calib.io.calibration_yaml import read_calibration
+    from rigcal.calib.io.colmap import read_colmap
     from rigcal.calib.io.formats import detect_format, read_any
     from rigcal.calib.io.json_format import read_json
     from rigcal.calib.io.kalibr import read_kalibr
+    from rigcal.calib.io.mrcal_model import read_mrcal
     from rigcal.calib.io.opencv_yaml import read_opencv
+    from rigcal.calib.io.orbslam3 import read_orbslam3
     from rigcal.calib.io.ros_camera_info import read_ros
+    from rigcal.calib.io.vins import read_vins
 
     return {
         "calibration.yaml": read_calibration,
         "calibration.json": read_json,
         "opencv": read_opencv,
+        "opencv-xml": read_opencv,
         "ros": read_ros,
         "kalibr": read_kalibr,
+        "colmap-txt": read_colmap,
+        "colmap-bin": read_colmap,
+        "mrcal": read_mrcal,
+        "orbslam3": read_orbslam3,
+        "vins": read_vins,
         "detect_format": lambda p: (detect_format(p), read_any(p)),
     }
 
 
-@pytest.mark.parametrize("name", ["calibration.yaml", "calibration.json", "opencv", "ros", "kalibr", "detect_format"])
+#: the file name each reader is given (some formats are told apart by their suffix)
+CALIB_FILE_NAMES = {"calibration.json": "in.json", "opencv-xml": "in.xml", "colmap-txt": "cameras.txt",
+                    "colmap-bin": "cameras.bin", "mrcal": "in.cameramodel"}
+
+
+@pytest.mark.parametrize("name", ["calibration.yaml", "calibration.json", "opencv", "opencv-xml", "ros", "kalibr",
+                                  "colmap-txt", "colmap-bin", "mrcal", "orbslam3", "vins", "detect_format"])
 def test_calibration_readers_survive_mutated_files(tmp_path, seeds, name):
     read = _calib_readers()[name]
     seed = seeds["calibration.yaml" if name == "detect_format" else name]
-    path = tmp_path / ("in.json" if name == "calibration.json" else "in.yaml")
+    path = tmp_path / CALIB_FILE_NAMES.get(name, "in.yaml")
 
     @FUZZ
     @given(mutated(seed))
