@@ -85,7 +85,7 @@ class CalibratePanel(QWidget):
         self.job = None
         self.run_button.clicked.connect(self.run)
         self.cancel_button.clicked.connect(self.cancel)
-        self.rerun_button.clicked.connect(self.open_rerun)
+        self.rerun_button.clicked.connect(lambda: self.open_rerun())  # not clicked(bool) as launch
         self.view_choice.currentTextChanged.connect(self.show_view)
         self.method.currentTextChanged.connect(lambda t: setattr(self.cal, "method", t))
         self.model.currentTextChanged.connect(lambda t: setattr(self.cal, "model", t))

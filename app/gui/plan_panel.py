@@ -99,17 +99,17 @@ class PlanPanel(QWidget):
         rl.addWidget(cov, 2)
         split.addWidget(right)
 
-        self.load_button.clicked.connect(self.load)
-        self.save_button.clicked.connect(self.save)
+        self.load_button.clicked.connect(lambda: self.load())
+        self.save_button.clicked.connect(lambda: self.save())
         self.save_as_button.clicked.connect(self.save_as)
-        self.sim_button.clicked.connect(self.sim_plan)
+        self.sim_button.clicked.connect(lambda: self.sim_plan())
         self.editor.textChanged.connect(self.validate_text)
         self.dry_button.clicked.connect(self.dry_run)
-        self.run_button.clicked.connect(self.run)
+        self.run_button.clicked.connect(lambda: self.run())
         self.pause_button.clicked.connect(lambda: self.control("pause"))
         self.resume_button.clicked.connect(lambda: self.control("resume"))
         self.abort_button.clicked.connect(lambda: self.control("abort"))
-        self.continue_button.clicked.connect(self.continue_session)
+        self.continue_button.clicked.connect(lambda: self.continue_session())
         self.rehome_button.clicked.connect(lambda: self.continue_session(home=True))
         window.dispatcher.bridge(self.state.run, self.on_run_event)
         self.update_enabled()
@@ -119,6 +119,7 @@ class PlanPanel(QWidget):
         self.editor.setPlainText(text)  # validate_text follows through textChanged
 
     def validate_text(self) -> None:
+        self.dry_text.setText("")  # a dry run speaks of the plan it ran on, not of an edited one
         try:
             plan = self.state.plan.set_text(self.editor.toPlainText())
         except Exception:
