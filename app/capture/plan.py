@@ -240,7 +240,7 @@ def load_plan(source: str | os.PathLike[str] | dict[str, Any]) -> Plan:
         return _validate(source, "<plan>", {})
     path = Path(source)
     if not path.is_file():
-        raise PlanError(f"plan file {path} not found; pass --plan with a YAML plan (see DESIGN.md)")
+        raise PlanError(f"plan file {path} not found; pass --plan with a YAML plan (see rigcal capture --help)")
     try:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError as e:

@@ -12,7 +12,14 @@ from typing import Any
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--plan", help="plan YAML file (DESIGN.md format); with --resume, the stored plan is used")
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = ("examples:\n"
+                 "  rigcal capture --plan plan.yaml --dry-run\n"
+                 "  rigcal capture --plan plan.yaml --out session-1\n"
+                 "  rigcal capture --resume session-1 --home\n")
+    parser.add_argument("--plan", help="plan YAML file: cameras, stage, target and poses (see \"Pointing it at real "
+                        "hardware\" "
+                        "in the README); with --resume, the stored plan is used")
     parser.add_argument("--out", help="new session folder (default: session-YYYYmmdd-HHMMSS)")
     parser.add_argument("--camera", help="camera spec, e.g. sim:stereo or v4l2:/dev/video0 (default: the plan's)")
     parser.add_argument("--stage", help="stage spec, e.g. sim:turntable or grbl:/dev/ttyUSB0 (default: the plan's)")

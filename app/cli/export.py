@@ -55,8 +55,11 @@ def formats_help() -> str:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.epilog = formats_help() + "\n\nexamples:\n" + (
+                 "  rigcal export demo-session/results/calibration.yaml --format opencv\n"
+                 "  rigcal export demo-session/results/calibration.yaml --format ros --out ros/\n"
+                 "  rigcal export left.yaml right.yaml --format rigcal --out calibration.yaml\n")
     p.formatter_class = argparse.RawDescriptionHelpFormatter
-    p.epilog = formats_help()
     p.add_argument("cal", nargs="+", metavar="CAL",
                    help="calibration file(s): calibration.yaml, or a file of another format (two files for a "
                    "ROS stereo pair, or OpenCV intrinsics.yml + extrinsics.yml)")

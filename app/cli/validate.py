@@ -18,6 +18,10 @@ if TYPE_CHECKING:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.epilog = ("examples:\n"
+                 "  rigcal validate demo-session\n"
+                 "  rigcal validate demo-session --tolerance circle_rms_percent=3 --out validation.yaml\n")
     p.add_argument("session", help="session folder (poses.jsonl with the commanded stage positions)")
     p.add_argument("--calibration", help="calibration.yaml made from this session's frames "
                    "(default SESSION/results/calibration.yaml)")
@@ -47,7 +51,7 @@ def human_text(v: ValidationResult) -> str:
         lines.append(f"axis ({ax}) in the rig frame; circles and rotations agree within "
                      f"{d['axis_agreement_deg']:.4f} deg")
         lines.append(f"circle fits: RMS {d['circle_rms_m'] * 1e3:.4f} mm = {d['circle_rms_percent']:.4f} % of the "
-                     f"{d['scene_size_m'] * 1e3:.1f} mm scene (seed 002 Table 4: 0.49-2.40 %); "
+                     f"{d['scene_size_m'] * 1e3:.1f} mm scene (Ramalingam, Sturm & Lodha 2005, Table 4: 0.49-2.40 %); "
                      f"planarity {d['planarity_rms_m'] * 1e3:.4f} mm")
         lines.append(f"steps: error mean {d['step_error_mean_deg']:+.4f} deg, "
                      f"max |{d['step_error_max_abs_deg']:.4f}| deg, "

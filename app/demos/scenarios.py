@@ -71,8 +71,8 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario("selfcal-general", "stereo head moved by 5 general motions before three orthogonal ChArUco "
                  "faces: self-calibrate from the corner tracks alone, compare with the truth", _selfcal_general),
         Scenario("selfcal-planar", "as selfcal-general, with 6 planar motions in distinct planes", _selfcal_planar),
-        Scenario("generic-pinhole", "generic calibration of a pinhole camera from 3 grids (seed 002): the "
-                 "model chosen (central) and the RMS in % of scene size", _generic("pinhole")),
+        Scenario("generic-pinhole", "generic calibration of a pinhole camera from 3 grids (Ramalingam, Sturm & "
+                 "Lodha 2005): the model chosen (central) and the RMS in % of scene size", _generic("pinhole")),
         Scenario("generic-fisheye", "generic calibration of a 200 degree fisheye from 23 overlapping grids: "
                  "central chosen, rays against the truth", _generic("fisheye")),
         Scenario("generic-hyperbolic", "generic calibration of a central hyperbolic catadioptric camera from "

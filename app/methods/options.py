@@ -72,7 +72,7 @@ class PointOptions:
 
 
 def add_point_method_arguments(p: argparse.ArgumentParser) -> None:
-    """The options of the point-correspondence methods (seed 000 §10.2–10.4)."""
+    """The options of the point-correspondence methods (Jain, Kasturi & Schunck, Machine Vision 1995, §10.2–10.4)."""
     g = p.add_argument_group("point correspondences (Tsai, affine, nonlinear methods)")
     g.add_argument("--points", metavar="FILE",
                    help="point file: Willson 'xw yw zw Xf Yf', OpenCV calib1.dat, Zhang Model.txt (+ dataN.txt), "

@@ -86,24 +86,28 @@ def _generic(name: str, func: str, help_text: str) -> MethodSpec:
                       o.add_generic_arguments, o.generic_options_from_args)
 
 
+#: the papers the methods implement, as their help names them
+_JKS = "Jain, Kasturi & Schunck, Machine Vision 1995"
+_RSL = "Ramalingam, Sturm & Lodha 2005"
+
 METHODS: dict[str, MethodSpec] = {s.name: s for s in (
     _board("bundle", "rigcal.app.methods.board:board_bundle",
            "bundle adjustment of every camera and board pose (one camera or a rig; the default)"),
-    _points("tsai", "Tsai's method, seed 000 §10.2 (first camera)"),
-    _points("affine", "the affine method, seed 000 §10.3 (one view, no distortion)"),
-    _points("nonlinear", "the nonlinear method, seed 000 §10.4 (first camera)"),
+    _points("tsai", f"Tsai's method (Tsai 1987; {_JKS}, §10.2) (first camera)"),
+    _points("affine", f"the affine method ({_JKS}, §10.3) (one view, no distortion)"),
+    _points("nonlinear", f"the nonlinear method ({_JKS}, §10.4) (first camera)"),
     _generic("generic-central", "generic_central",
-             "generic central calibration, a ray per pixel, seed 002 §2 (first camera)"),
+             f"generic central calibration, a ray per pixel ({_RSL}, §2) (first camera)"),
     _generic("generic-noncentral", "generic_noncentral",
-             "generic non-central calibration, a line per pixel, seed 002 §3.1 (first camera)"),
+             f"generic non-central calibration, a line per pixel ({_RSL}, §3.1) (first camera)"),
     _generic("generic-auto", "generic_auto",
-             "generic calibration, central or non-central by model selection, seed 002 §3.3"),
-    MethodSpec("selfcal", "stereo self-calibration from rigid motions, seed 001 (no target geometry; a scene of "
-               "several planes)", "rigcal.app.methods.selfcal:selfcal", o.SelfcalMethodOptions,
-               o.add_selfcal_arguments, o.selfcal_options_from_args, self_matching=True),
+             f"generic calibration, central or non-central by model selection ({_RSL}, §3.3)"),
+    MethodSpec("selfcal", "stereo self-calibration from rigid motions (Horaud, Csurka & Demirdjian 2000) "
+               "(no target geometry; a scene of several planes)", "rigcal.app.methods.selfcal:selfcal",
+               o.SelfcalMethodOptions, o.add_selfcal_arguments, o.selfcal_options_from_args, self_matching=True),
     _board("stereo", "rigcal.app.methods.stereo:stereo",
-           "stereo pair, seed 000 §10.5: joint rig refinement, rectification, epipolar and length figures, "
-           "the three approaches compared"),
+           f"stereo pair ({_JKS}, §10.5): joint rig refinement, rectification, epipolar and length "
+           "figures, the three approaches compared"),
     _board("handeye", "rigcal.app.methods.stereo:handeye",
            "stage to rig from a session's commanded positions: turntable axis or linear stage axes, with σ"),
 )}

@@ -141,7 +141,7 @@ def render_html(inp: ReportInputs) -> tuple[str, list[Figure]]:
         t4 = [[_e(n), str(g), f"{c:.2f}", f"{nc:.2f}"] for n, g, c, nc in TABLE4]
         t4.append([f"<b>this session</b> ({_e(cal.cameras[next(iter(cal.cameras))].model.name)})",
                    str(len(v.views)), f"<b>{v.turntable.circle_rms_percent:.4f}</b>", "–"])
-        table4 = ("<div><h3>Circle-fit RMS, % of scene size, beside seed 002 Table 4</h3>"
+        table4 = ("<div><h3>Circle-fit RMS, % of scene size, beside Ramalingam, Sturm &amp; Lodha 2005, Table 4</h3>"
                   + _table(["camera", "grids", "central", "non-central"], t4) + "</div>")
         body += _row(figures_table, "<div>" + table4 + _stage_fit(inp) + "</div>")
         body += _row(fig(step_figure(v)), fig(circle_figure(v)), fig(circle_residual_figure(v)))
