@@ -195,7 +195,7 @@ def coverage_text(d: dict[str, Any]) -> str:
     if not d.get("missing"):
         lines.append("coverage: nothing missing")
     for sg in d.get("suggestions", []):
-        pos = ", ".join(f"{k}={v:g}" for k, v in sg["position"].items())
+        pos = ", ".join(f"{k}={_typed(v)}" for k, v in sg["position"].items())
         lines.append(f"suggested pose {pos}: {sg.get('summary') or '; '.join(sg['covers'])}")
     if d.get("unreachable"):
         lines.append(f"no stage position gives: {'; '.join(d['unreachable'])}")
@@ -473,6 +473,11 @@ class Coverage:
         for a in sorted(unexplored):
             unreachable.append(f"axis {a} was never moved, so its effect is unknown; add poses across its range")
         return picks, unreachable
+
+
+def _typed(v: float) -> str:
+    """A stage position as a person types it: one decimal, no trailing zero (``-24.8``, ``10``)."""
+    return f"{round(float(v), 1) + 0.0:g}"  # + 0.0: -0.0 reads as 0
 
 
 def _group(needs: list[_Need]) -> str:

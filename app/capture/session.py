@@ -193,7 +193,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
     tmp = path.with_name(f"{_TMP_PREFIX}{os.getpid()}-{path.name}")
     try:
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)  # the umask applies
     except OSError as e:
         raise output_error(e, path) from None
     try:
@@ -400,7 +400,7 @@ class Session:
         new = not f.exists()
         data = line.encode("utf-8")
         try:
-            fd = os.open(f, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+            fd = os.open(f, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o666)  # the umask applies
         except OSError as e:
             raise output_error(e, f, _KEPT) from None
         try:

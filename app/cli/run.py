@@ -9,9 +9,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 
 class _VersionAction(argparse.Action):
@@ -30,13 +31,30 @@ class _VersionAction(argparse.Action):
         parser.exit()
 
 
+class ArgumentsError(Exception):
+    """The command line's arguments are wrong: argparse's message and the usage of the command."""
+
+    def __init__(self, message: str, prog: str, usage: str) -> None:
+        super().__init__(message)
+        self.prog = prog
+        self.usage = usage
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser whose errors are raised (as :class:`ArgumentsError`), not printed and
+    exited on, so that :func:`main` can report them as every other failure (``--json`` too)."""
+
+    def error(self, message: str) -> NoReturn:
+        raise ArgumentsError(message, self.prog, self.format_usage())
+
+
 def build_parser(commands: Sequence[str] | None = None) -> argparse.ArgumentParser:
     """The ``rigcal`` parser. Every subcommand is listed with its help; only those named in
     ``commands`` (default: all) get their arguments, so that running one command imports that
     command's module alone."""
     from rigcal.app.cli.commands import COMMANDS
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="rigcal", description="Calibrate camera rigs on the bench."
     )
     parser.add_argument("--version", action=_VersionAction)
@@ -80,8 +98,35 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run one command; every failure ends as one line on stderr and an exit status (see
     :mod:`rigcal.app.cli.failures`), and as ``{"ok": false, ...}`` on stdout under ``--json``."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        return _main(argv)
+    except BrokenPipeError:
+        # the reader went away (``rigcal capture --dry-run | head``): stop quietly; what is still
+        # buffered for stdout goes nowhere, not into a traceback at exit
+        _silence_stdout()
+        return 1
+
+
+def _silence_stdout() -> None:
+    """Point stdout at the null device (its file descriptor too, when it has one)."""
+    null = open(os.devnull, "w")  # noqa: SIM115 - stays open as stdout until the process ends
+    try:
+        os.dup2(null.fileno(), sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass  # not a real file (a test's buffer): replacing the object is enough
+    sys.stdout = null
+
+
+def _main(argv: list[str]) -> int:
     parser = build_parser(_command_named(argv))
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except ArgumentsError as e:
+        if "--json" in argv:
+            print(json.dumps({"ok": False, "error": str(e), "error_type": "ArgumentsError", "exit_status": 2}))
+        sys.stderr.write(e.usage)
+        print(f"{e.prog}: error: {e}", file=sys.stderr)
+        return 2
     if not args.command:
         parser.print_help()
         return 2
@@ -90,6 +135,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         mod = importlib.import_module(args._module)
         return int(mod.run(args) or 0)
+    except BrokenPipeError:
+        raise  # handled once, in main
     except KeyboardInterrupt:
         print(f"rigcal {args.command}: interrupted; what was stored is kept", file=sys.stderr)
         return 1

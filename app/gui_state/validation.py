@@ -116,10 +116,10 @@ class ValidationState(Observable):
 
     def export(self, calibration: str | Path, formats: list[str] | tuple[str, ...],
                out_dir: str | Path | None = None, approximate: bool = False) -> list[str]:
-        """Write ``calibration`` in each of ``formats`` into ``out_dir`` (default: ``exports/``
-        beside it). ``approximate``: refit a model a format holds when it cannot hold the camera
-        exactly (the largest difference in px is kept in :attr:`refits`); else such a format
-        raises LossyConversionError naming what to do."""
+        """Write ``calibration`` in each of ``formats`` into ``out_dir`` (default: beside
+        it, in ``results/`` as ``rigcal export`` does). ``approximate``: refit a model a format
+        holds when it cannot hold the camera exactly (the largest difference in px is kept in
+        :attr:`refits`); else such a format raises LossyConversionError naming what to do."""
         from rigcal.calib.io.formats import default_output, read_any, write_any
 
         src = Path(calibration)
@@ -129,7 +129,7 @@ class ValidationState(Observable):
         if unknown or not formats:
             raise InputError(f"export formats {unknown or 'none'}: choose among {', '.join(EXPORT_FORMATS)}")
         cal, _ = read_any(src)
-        folder = Path(out_dir) if out_dir is not None else src.parent / "exports"
+        folder = Path(out_dir) if out_dir is not None else src.parent  # results/, as the command line
         folder.mkdir(parents=True, exist_ok=True)
         written: list[str] = []
         self.refits = {}

@@ -23,6 +23,7 @@ from __future__ import annotations
 import errno
 import os
 import tempfile
+import threading
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -120,6 +121,7 @@ def _write_temporary(path: Path, data: bytes) -> str:
     folder = _folder_of(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
     try:
+        os.fchmod(fd, file_mode())  # mkstemp makes 0600; the result is read by others (a ROS node, a colleague)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -128,6 +130,17 @@ def _write_temporary(path: Path, data: bytes) -> str:
         _remove(tmp)
         raise
     return tmp
+
+
+_UMASK_LOCK = threading.Lock()
+
+
+def file_mode() -> int:
+    """The mode a new file gets from ``open()`` under the process' umask: ``0o666 & ~umask``."""
+    with _UMASK_LOCK:  # the umask can only be read by setting it; set it straight back
+        mask = os.umask(0o022)
+        os.umask(mask)
+    return 0o666 & ~mask
 
 
 def _remove(tmp: str | os.PathLike[str]) -> None:

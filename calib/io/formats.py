@@ -57,13 +57,33 @@ def writes_folder(fmt: str, n_cameras: int) -> bool:
 Paths = str | os.PathLike[str] | Sequence[str | os.PathLike[str]]
 
 
+#: The files of an export folder that are calibration files (a ROS pair, mrcal cameras, VINS-Fusion).
+_FOLDER_SUFFIXES: tuple[str, ...] = (".yaml", ".yml", ".cameramodel")
+
+
 def _paths(paths: Paths) -> list[Path]:
     if isinstance(paths, str | os.PathLike):
-        return [Path(paths)]
+        paths = [paths]
     out = [Path(p) for p in paths]
     if not out:
         raise InputError("no input file given")
+    if len(out) == 1 and out[0].is_dir():
+        return _folder_files(out[0])
     return out
+
+
+def _folder_files(folder: Path) -> list[Path]:
+    """The calibration files of an export folder (what ``--format ros``, ``mrcal`` or ``vins`` wrote):
+    a VINS-Fusion config alone (it names its camera files), else every camera file, sorted."""
+    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix in _FOLDER_SUFFIXES
+                   and not p.name.startswith("."))
+    configs = [p for p in files if p.name == "vins_config.yaml"]
+    if configs:
+        return configs
+    if not files:
+        raise InputError(f"{folder}: a folder without calibration files ({', '.join(_FOLDER_SUFFIXES)}); "
+                         "give the calibration file, or the folder an export wrote")
+    return files
 
 
 def detect_format(path: str | os.PathLike[str]) -> str:
@@ -184,7 +204,10 @@ def default_output(source: str | os.PathLike[str], fmt: str, n_cameras: int) -> 
     stem = src.stem
     if writes_folder(fmt, n_cameras):
         return src.with_name(f"{stem}.{fmt}")
-    return src.with_name(f"{stem}.{fmt}{_SUFFIX[fmt]}")
+    suffix = _SUFFIX[fmt]
+    if suffix == f".{fmt}" and src.with_name(stem + suffix) != src:
+        return src.with_name(stem + suffix)  # calibration.json, not calibration.json.json
+    return src.with_name(f"{stem}.{fmt}{suffix}")
 
 
 __all__ = [

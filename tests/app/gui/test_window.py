@@ -169,7 +169,7 @@ def test_whole_flow_on_the_simulated_rig(qtbot, window, tmp_path, sim_world, mon
     listed = [vp.written.item(i).text() for i in range(vp.written.count())]
     files = [f for f in listed if not f.startswith(("kalibr/", "opencv/", "ros/"))]
     assert len(files) == 6 and all(Path(f).is_file() for f in files)
-    assert all(f.startswith("session/results/exports/") for f in files)
+    assert all(f.startswith("session/results/") for f in files)  # where rigcal export writes them
     assert any("refitted, largest difference" in f for f in listed)  # Kalibr holds no k3
     cv = next(f for f in files if f.endswith(".opencv.yml"))
     import cv2
