@@ -54,7 +54,8 @@ def calibrate_options(args: argparse.Namespace) -> CalibrateOptions:
     return CalibrateOptions(input=args.input, method=spec.name, method_options=spec.options_from_args(args),
                             target=args.target, detector=args.detector, left=args.left, right=args.right,
                             bag=_bag_input(args), out=Path(args.out) if args.out else None,
-                            recording=Path(args.recording) if args.recording else None)
+                            recording=Path(args.recording) if args.recording else None,
+                            known_baseline_m=args.known_baseline)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -148,7 +148,9 @@ def add_selfcal_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--known-length", metavar="ID_A,ID_B,METRES",
                    help="the distance between two tracked points (corner ids) that fixes the scale")
     g.add_argument("--known-baseline", type=float, metavar="METRES",
-                   help="the distance between the camera centres that fixes the scale")
+                   help="the distance between the camera centres: fixes the scale of selfcal; with a board, "
+                   "the summary warns when the result differs from it by more than 2%% (a wrong square size "
+                   "scales every length; default: a simulated session's truth.yaml)")
     g.add_argument("--features", choices=list(FEATURES), default="corners",
                    help="matches from the target's corner ids (default) or from natural features "
                    "(klt: corners tracked by Lucas-Kanade; needs positions close enough to track between)")

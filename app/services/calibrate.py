@@ -50,7 +50,10 @@ class CalibrateOptions:
     file, short form or spec mapping (None: the session's). ``detector`` the ``calib.detect``
     method. ``out`` the calibration.yaml to write (None: ``SESSION/results/calibration.yaml``,
     else ``./calibration.yaml``); ``recording`` the rerun recording (None: a session's
-    ``results/calibration.rrd``, no recording otherwise; ``record=False``: none at all).
+    ``results/calibration.rrd``, or beside ``out`` with the suffix ``.rrd`` when ``out`` is given;
+    no recording otherwise; ``record=False``: none at all).
+    ``known_baseline_m`` the rig's baseline as measured or specified (None: a simulated session's
+    ``truth.yaml``, else no check); the result is checked against it (:func:`check_known_baseline`).
     """
 
     input: str
@@ -65,6 +68,7 @@ class CalibrateOptions:
     recording: Path | None = None
     record: bool = True
     points: PointsInput | None = None
+    known_baseline_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -159,8 +163,12 @@ def calibrate_session(options: CalibrateOptions, trace: Trace | None = None) -> 
         session.path / "results" / "calibration.yaml" if session is not None else Path("calibration.yaml"))
     rec_path = None
     if options.record:
+        # a calibration written elsewhere (--out) takes its recording along: the session's own
+        # results/calibration.rrd belongs to the session's calibration.yaml
         rec_path = Path(options.recording) if options.recording else (
-            session.path / "results" / "calibration.rrd" if session is not None else None)
+            None if session is None else out.with_suffix(".rrd") if options.out
+            else session.path / "results" / "calibration.rrd")
+    known = _known_baseline(options, session)
     # a path that cannot take the result is refused before the calibration runs, not after
     check_output_file(out)
     if rec_path is not None:
@@ -194,7 +202,60 @@ def calibrate_session(options: CalibrateOptions, trace: Trace | None = None) -> 
         raise Cancelled("the calibration was cancelled; nothing was written")
     set_solve_record(cal, _record(spec.name, method_options, options, target, session, views, detections))
     files = _write(cal, out, rec_path)
-    return CalibrateResult(cal, summary(cal), human_summary(cal), files, inp, selection, bag_record)
+    figures, text = summary(cal), human_summary(cal)
+    check = check_known_baseline(cal, *known)
+    if check is not None:
+        figures["known_baseline"] = check
+        text += "\n  " + known_baseline_text(check)
+    return CalibrateResult(cal, figures, text, files, inp, selection, bag_record)
+
+
+#: a baseline further than this (relative) from the known one is reported as a disagreement
+KNOWN_BASELINE_TOLERANCE = 0.02
+
+
+def _known_baseline(options: CalibrateOptions, session: Session | None) -> tuple[float | None, str]:
+    """The rig's known baseline (m) and where it comes from: ``--known-baseline``, else a
+    simulated session's ``truth.yaml`` (``rig.baseline_m``), else (None, "")."""
+    if options.known_baseline_m is not None:
+        if not options.known_baseline_m > 0:
+            raise InputError(f"--known-baseline must be a length in metres > 0, got {options.known_baseline_m}")
+        return float(options.known_baseline_m), "--known-baseline"
+    if session is None or not session.truth_path.is_file():
+        return None, ""
+    from rigcal.calib.io.yamlsafe import load_yaml, read_text
+
+    truth = load_yaml(read_text(session.truth_path), str(session.truth_path))
+    rig = truth.get("rig") if isinstance(truth, dict) else None
+    value = rig.get("baseline_m") if isinstance(rig, dict) else None
+    if not isinstance(value, (int, float)) or not value > 0:
+        return None, ""
+    return float(value), "truth.yaml"
+
+
+def check_known_baseline(cal: Calibration, known_m: float | None, source: str) -> dict[str, Any] | None:
+    """The estimated baseline against a known one: ``{"known_m", "estimated_m", "ratio", "source",
+    "ok", "message"}`` (``ok`` within :data:`KNOWN_BASELINE_TOLERANCE`); None when either is missing.
+    A target's scale error scales every length, so a ratio away from 1 points at the square size."""
+    if known_m is None or cal.baseline_m is None:
+        return None
+    ratio = float(cal.baseline_m) / known_m
+    ok = abs(ratio - 1.0) <= KNOWN_BASELINE_TOLERANCE
+    if ok:
+        message = (f"baseline agrees with the known {known_m * 1e3:.3f} mm ({source}) "
+                   f"within {KNOWN_BASELINE_TOLERANCE:.0%}: ratio {ratio:.4f}")
+    else:
+        message = (f"warning: baseline {cal.baseline_m * 1e3:.3f} mm disagrees with the known {known_m * 1e3:.3f} mm "
+                   f"({source}) by {abs(ratio - 1.0):.1%} (ratio {ratio:.4f}): the board's square size is probably "
+                   f"wrong: every length scales with it, so the true square is {1 / ratio:.4f} x the one given; "
+                   "check the target (--target) against the printed board")
+    return {"known_m": known_m, "estimated_m": float(cal.baseline_m), "ratio": ratio, "source": source,
+            "ok": ok, "message": message}
+
+
+def known_baseline_text(check: dict[str, Any]) -> str:
+    """The known-baseline check as one line."""
+    return str(check["message"])
 
 
 def _open_recording(path: Path | None) -> Any:
