@@ -180,13 +180,33 @@ def gather_report(options: ReportOptions, trace: Trace | None = None,
     if inp.validation is not None and inp.validation.turntable is not None and detections:
         inp.stage_fit = stage_fit(cal, detections, inp.validation)
     if options.compare is not None:
-        other = read_calibration(Path(options.compare))
+        other = read_comparison(Path(options.compare))
         inp.comparison_path = Path(options.compare)
         inp.comparison = {cam: projection_difference(cr.model, other.cameras[cam].model, grid_step_px=step,
                                                      region=regions.get(cam))
                           for cam, cr in cal.cameras.items() if cam in other.cameras}
     tr.progress(4, 4, "done")
     return inp
+
+
+def read_comparison(path: Path) -> Calibration:
+    """The calibration ``--compare`` names: a calibration.yaml, rigcal's own ``truth.yaml`` of a
+    simulated session (the true rig, with the stage and target beside it), or another format."""
+    from rigcal.calib.io.calibration_yaml import calibration_from_dict, read_calibration
+    from rigcal.calib.io.formats import detect_format, read_any
+    from rigcal.calib.io.yamlsafe import load_yaml, read_text
+
+    if detect_format(path) != "rigcal":
+        return read_any(path)[0]
+    d = load_yaml(read_text(path), str(path))
+    if not (isinstance(d, dict) and d.get("method") == "truth"):
+        return read_calibration(path)
+    # the truth has no residuals (nothing was solved) and holds the stage and target beside the rig
+    d = {**d, "residuals": d.get("residuals") or {"rms_px": None, "views": 0, "points": 0}}
+    try:
+        return calibration_from_dict(d, strict=False)
+    except FileFormatError as e:
+        raise FileFormatError(f"{path}: {e}") from None
 
 
 def _validate(inp: ReportInputs, options: ReportOptions, cal_path: Path) -> None:

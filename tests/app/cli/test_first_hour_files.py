@@ -142,3 +142,37 @@ def test_suggested_poses_are_rounded_as_a_person_types_them():
     text = coverage_text({"cameras": {}, "missing": ["x"],
                           "suggestions": [{"position": {"A": -24.8295, "X": 10.0, "Y": -0.04}, "covers": ["tilt"]}]})
     assert "suggested pose A=-24.8, X=10, Y=0: tilt" in text
+
+
+def test_report_compares_with_rigcals_own_truth_file(session_022, tmp_path, capsys):
+    out = tmp_path / "compare.html"
+    assert main(["report", str(session_022), "--compare", str(session_022 / "truth.yaml"), "--out", str(out),
+                 "--no-cross-validation", "--no-recording", "--json"]) == 0, capsys.readouterr().err
+    assert json.loads(capsys.readouterr().out)["ok"]
+    assert "truth.yaml" in out.read_text(encoding="utf-8")
+
+
+def test_a_typo_in_a_calibration_to_compare_is_still_refused(session_022, tmp_path, capsys):
+    bad = tmp_path / "typo.yaml"
+    bad.write_text((session_022 / "results" / "calibration.yaml").read_text() + "camreas: {}\n")
+    assert main(["report", str(session_022), "--compare", str(bad), "--out", str(tmp_path / "r.html"),
+                 "--no-cross-validation", "--no-recording"]) == 2
+    assert "camreas: unknown top-level key" in capsys.readouterr().err
+
+
+def test_calibrate_out_elsewhere_leaves_the_sessions_recording_alone(session_022, tmp_path, capsys):
+    own = session_022 / "results" / "calibration.rrd"
+    before = own.read_bytes() if own.exists() else None
+    out = tmp_path / "elsewhere.yaml"
+    assert main(["calibrate", str(session_022), "--out", str(out), "--json"]) == 0, capsys.readouterr().err
+    summary = json.loads(capsys.readouterr().out)
+    assert out.is_file() and summary["recording"] == str(tmp_path / "elsewhere.rrd")
+    assert (tmp_path / "elsewhere.rrd").is_file()
+    assert (own.read_bytes() if own.exists() else None) == before
+
+
+def test_calibrate_recording_follows_the_recording_option(session_022, tmp_path, capsys):
+    rec = tmp_path / "mine.rrd"
+    assert main(["calibrate", str(session_022), "--out", str(tmp_path / "c.yaml"), "--recording", str(rec),
+                 "--json"]) == 0, capsys.readouterr().err
+    assert json.loads(capsys.readouterr().out)["recording"] == str(rec) and rec.is_file()
