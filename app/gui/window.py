@@ -134,6 +134,36 @@ class MainWindow(QMainWindow):
             self.plan_panel.update_enabled()
             self.calibrate_panel.update_enabled()
             self.validate_panel.update_enabled()
+            self.show_session(Path(data["path"]))
+
+    def show_session(self, path: Path) -> None:
+        """Show what a reopened session holds: its plan and coverage, its calibration (with the
+        per-view table) and its validation verdict."""
+        import yaml
+
+        from rigcal.app.capture.session import Session
+        from rigcal.app.gui_state import calibration, validation
+
+        try:
+            session = Session.open(path)
+            plan = session.meta.get("plan")
+            if isinstance(plan, dict):
+                self.plan_panel.set_text(yaml.safe_dump(plan, sort_keys=False))
+            cov_file = session.results_dir / "coverage.yaml"
+            if cov_file.is_file():
+                cov = yaml.safe_load(cov_file.read_text(encoding="utf-8"))
+                if isinstance(cov, dict):
+                    self.plan_panel.show_coverage(cov)
+            cal = calibration.load_outcome(path)
+            self.state.calibration.outcome = cal
+            if cal is not None:
+                self.calibrate_panel.show_outcome(cal)
+            val = validation.load_outcome(path)
+            self.state.validation.outcome = val
+            if val is not None:
+                self.validate_panel.show_outcome(val)
+        except Exception as e:
+            self.show_error(e, f"showing the results of the session {display_path(path)}")
 
     def closeEvent(self, event) -> None:  # noqa: N802 (Qt's name)
         try:

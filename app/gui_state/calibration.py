@@ -166,7 +166,8 @@ class CalibrationState(Observable):
         detections = result.inputs.detections if result.inputs is not None else {}
         outcome = CalibrationOutcome(
             calibration=cal, path=result.files["calibration"], recording=result.files["recording"],
-            summary=result.summary, params=parameter_rows(cal), view_rms=[(v.name, dict(v.rms_px)) for v in cal.views],
+            summary=result.summary, params=parameter_rows(cal),
+            view_rms=sorted(((v.name, dict(v.rms_px)) for v in cal.views), key=lambda nv: natural_key(nv[0])),
             residuals=view_residuals(cal, detections), stages=list(trace.stages),
         )
         self.outcome = outcome
@@ -192,3 +193,31 @@ def open_rerun_viewer(recording: str | Path, launch: Any = subprocess.Popen) -> 
     if not p.is_file():
         raise InputError(f"no recording at {p}; run a capture or a calibration first")
     return launch(rerun_viewer_command(p))
+
+
+def natural_key(name: str) -> tuple[int, int | str]:
+    """Sort key of view names: numbers in numeric order (0, 1, 2, 10), then the others by name."""
+    return (0, int(name)) if name.isdigit() else (1, name)
+
+
+def load_outcome(session_dir: str | Path) -> CalibrationOutcome | None:
+    """What the calibrate panel shows of a session calibrated before (``results/calibration.yaml``,
+    the residuals from the session's stored detections), or None when it has no calibration."""
+    from rigcal.app.capture.detections import load_detections
+    from rigcal.calib.io.calibration_yaml import read_calibration
+
+    session = Session.open(session_dir)
+    path = session.results_dir / "calibration.yaml"
+    if not path.is_file():
+        return None
+    cal = read_calibration(path, strict=False)
+    detections: dict[str, dict[str, Any]] = {}
+    for record in session.records():
+        for cam, det in (load_detections(session, record.index) or {}).items():
+            detections.setdefault(cam, {})[str(record.index)] = det
+    r = cal.residuals
+    summary = {"method": cal.method, "rms_px": r.rms_px, "views": r.views, "points": r.points, "outliers": r.outliers}
+    views = sorted(((v.name, dict(v.rms_px)) for v in cal.views), key=lambda nv: natural_key(nv[0]))
+    return CalibrationOutcome(calibration=cal, path=path, recording=session.results_dir / "calibration.rrd",
+                              summary=summary, params=parameter_rows(cal), view_rms=views,
+                              residuals=view_residuals(cal, detections))

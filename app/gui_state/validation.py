@@ -144,3 +144,21 @@ class ValidationState(Observable):
         log.info("exported %s: %s", src, written)
         self.notify("exported", files=written)
         return written
+
+
+def load_outcome(session_dir: str | Path) -> ValidationOutcome | None:
+    """What the validate panel shows of a session validated before (``results/validation.yaml``
+    and ``results/report.md``), or None when it was not validated."""
+    from rigcal.calib.io.yamlsafe import load_yaml
+
+    session = Session.open(session_dir)
+    path, report = session.results_dir / "validation.yaml", session.results_dir / "report.md"
+    if not path.is_file():
+        return None
+    figures = load_yaml(path.read_text(encoding="utf-8"), str(path))
+    if not isinstance(figures, dict):
+        raise InputError(f"{path}: expected a mapping of validation figures; validate the session again")
+    checks = [CheckRow(str(c["name"]), float(c["value"]), float(c["limit"]), str(c.get("unit", "")),
+                      bool(c["pass"]), str(c.get("description", ""))) for c in figures.get("checks", [])]
+    text = report.read_text(encoding="utf-8") if report.is_file() else ""
+    return ValidationOutcome(bool(figures.get("pass")), checks, figures, figures.get("truth"), path, report, text)

@@ -3,7 +3,10 @@ a reopened session shows what it holds, export and run say where their files wen
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
+
+import pytest
 
 from .conftest import CAMERA_SPEC, POSES, wait_jobs
 
@@ -41,3 +44,35 @@ def test_a_failed_plan_edit_takes_the_last_dry_run_away(qtbot, window):
     pp.set_text("steps: [not a plan")
     assert pp.plan_status.text().startswith("invalid")
     assert "every pose within" not in pp.dry_text.text()
+
+
+@pytest.fixture(scope="session")
+def finished_session(captured_session, tmp_path_factory) -> Path:
+    """The captured session, calibrated and validated as the panels would (no Qt)."""
+    from rigcal.app.gui_state.calibration import CalibrationState
+    from rigcal.app.gui_state.validation import ValidationState
+
+    out = tmp_path_factory.mktemp("finished") / "session"
+    shutil.copytree(captured_session, out)
+    CalibrationState().run(out)
+    ValidationState().validate(out)
+    return out
+
+
+def test_a_reopened_session_shows_everything_it_holds(qtbot, window, finished_session):
+    window.open_session(finished_session)
+    cp, vp, pp = window.calibrate_panel, window.validate_panel, window.plan_panel
+    qtbot.waitUntil(lambda: "RMS" in cp.status.text())
+    assert "no calibration yet" not in cp.status.text()
+    assert cp.params.rowCount() > 0
+    assert "cam0: RMS" in cp.rms.text() and "baseline" in cp.rms.text()
+    assert cp.views.rowCount() == POSES
+    assert [cp.views.item(i, 0).text() for i in range(POSES)] == [str(i) for i in range(POSES)]
+    assert cp.view_choice.count() == POSES
+    assert vp.verdict.text().startswith("PASS")
+    assert vp.checks.rowCount() >= 4
+    assert "step_deg" in [vp.checks.item(i, 0).text() for i in range(vp.checks.rowCount())]
+    assert pp.plan_status.text().startswith("valid:") and f"{POSES} captures" in pp.plan_status.text()
+    assert set(pp.heatmaps) == {"cam0", "cam1"}
+    assert not pp.heatmaps["cam0"].pixmap().isNull()
+    assert window.error_boxes == []
