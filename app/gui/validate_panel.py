@@ -3,6 +3,7 @@ the calibration in each format."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from PySide6.QtWidgets import (
@@ -58,6 +59,9 @@ class ValidatePanel(QWidget):
         self.export_button = QPushButton("Export")
         row.addWidget(self.export_button)
         bl.addLayout(row)
+        self.export_status = QLabel("")
+        self.export_status.setWordWrap(True)
+        bl.addWidget(self.export_status)
         self.written = QListWidget()
         bl.addWidget(self.written)
         lay.addWidget(box, 1)
@@ -107,8 +111,16 @@ class ValidatePanel(QWidget):
                                 context="the export", on_done=self.show_written)
 
     def show_written(self, files: list[str]) -> None:
+        """Which files were written, which formats were refitted, and which failed (and why)."""
         self.written.clear()
-        refits = self.val.refits
-        self.written.addItems([display_path(f) for f in files] + [f"{k}: refitted, largest difference {v:.4f} px"
-                                             for k, v in refits.items()])
+        refits, failed = self.val.refits, getattr(self.val, "failed", {})
+        self.written.addItems([display_path(f) for f in files]
+                              + [f"{k}: refitted, largest difference {v:.4f} px" for k, v in refits.items()]
+                              + [f"{fmt} FAILED: {why}" for fmt, why in failed.items()])
+        text = f"wrote {len(files)} files" + (f" into {display_path(Path(files[0]).parent)}" if files else "")
+        if failed:
+            text += f"; failed: {', '.join(failed)} (see below)"
+        self.export_status.setText(text)
+        self.export_status.setStyleSheet("color: #b00020" if failed else "")
+        self.window_.statusBar().showMessage(f"export: {text}")
         self.update_enabled()

@@ -164,7 +164,7 @@ class Host:
             return self.validation.validate(*args, **kwargs)
         if command == "export":
             written = self.validation.export(*args, **kwargs)
-            return written, dict(self.validation.refits)
+            return written, dict(self.validation.refits), dict(self.validation.failed)
         raise ValueError(f"unknown host command {command!r}")
 
     def _live_target(self, spec: Any) -> Any:

@@ -360,6 +360,7 @@ class RemoteValidation(_Mirror):
         self.outcome: Any = None
         self.exported: list[str] = []
         self.refits: dict[str, float] = {}
+        self.failed: dict[str, str] = {}
 
     def validate(self, session_dir: str | Path, calibration: str | Path | None = None,
                  tolerances: dict[str, Any] | None = None) -> Any:
@@ -369,6 +370,6 @@ class RemoteValidation(_Mirror):
 
     def export(self, calibration: str | Path, formats: list[str], out_dir: str | Path | None = None,
                approximate: bool = False) -> list[str]:
-        self.exported, self.refits = self.client.call("export", str(calibration), list(formats),
+        self.exported, self.refits, self.failed = self.client.call("export", str(calibration), list(formats),
                                                       None if out_dir is None else str(out_dir), approximate)
         return self.exported

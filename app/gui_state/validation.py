@@ -84,6 +84,8 @@ class ValidationState(Observable):
         self.outcome: ValidationOutcome | None = None
         self.exported: list[str] = []
         self.refits: dict[str, float] = {}
+        #: format -> why its export failed (the last export)
+        self.failed: dict[str, str] = {}
 
     def validate(self, session_dir: str | Path, calibration: str | Path | None = None,
                  tolerances: dict[str, Any] | None = None, axis: str | None = None) -> ValidationOutcome:
@@ -132,16 +134,25 @@ class ValidationState(Observable):
         folder = Path(out_dir) if out_dir is not None else src.parent  # results/, as the command line
         folder.mkdir(parents=True, exist_ok=True)
         written: list[str] = []
-        self.refits = {}
-        for fmt in formats:
-            out = folder / default_output(src, fmt, len(cal.cameras)).name
-            report = write_any(cal, fmt, out, None, approximate)
+        self.refits, self.failed = {}, {}
+        first_error: Exception | None = None
+        for fmt in formats:  # one format that fails does not stop the others
+            try:
+                out = folder / default_output(src, fmt, len(cal.cameras)).name
+                report = write_any(cal, fmt, out, None, approximate)
+            except Exception as e:
+                log.warning("export to %s failed: %s", fmt, e)
+                self.failed[fmt] = str(e) or type(e).__name__
+                first_error = first_error or e
+                continue
             written += list(report.written)
             for h in report.held:
                 if h.refit is not None:
                     self.refits[f"{fmt}/{h.camera}"] = float(h.refit.max_px)
         self.exported = written
-        log.info("exported %s: %s", src, written)
+        if first_error is not None and not written:
+            raise first_error  # nothing was written: the export failed as a whole
+        log.info("exported %s: %s; failed: %s", src, written, self.failed or "none")
         self.notify("exported", files=written)
         return written
 

@@ -76,3 +76,32 @@ def test_a_reopened_session_shows_everything_it_holds(qtbot, window, finished_se
     assert set(pp.heatmaps) == {"cam0", "cam1"}
     assert not pp.heatmaps["cam0"].pixmap().isNull()
     assert window.error_boxes == []
+
+
+def test_export_goes_on_past_a_format_that_fails_and_says_which(qtbot, window, finished_session, monkeypatch):
+    import rigcal.calib.io.formats as formats
+    from rigcal.app.gui_state.validation import ValidationState
+
+    real = formats.write_any
+
+    def kalibr_breaks(cal, fmt, *args, **kwargs):
+        if fmt == "kalibr":
+            raise OSError("disk full")
+        return real(cal, fmt, *args, **kwargs)
+
+    monkeypatch.setattr(formats, "write_any", kalibr_breaks)
+    vp = window.validate_panel
+    vp.val = ValidationState()  # in this process, where the failing writer is
+    window.open_session(finished_session)
+    qtbot.waitUntil(vp.export_button.isEnabled)
+    for cb in vp.formats.values():
+        cb.setChecked(True)
+    vp.export_button.click()
+    wait_jobs(qtbot, window)
+    listed = [vp.written.item(i).text() for i in range(vp.written.count())]
+    assert "kalibr FAILED: disk full" in listed
+    written = [f for f in listed if "FAILED" not in f and "refitted" not in f]
+    assert any(f.endswith(".json") for f in written)  # json comes after kalibr, and was written
+    assert all(Path(f).is_file() for f in written)
+    assert "failed: kalibr" in vp.export_status.text()
+    assert window.error_boxes == []
