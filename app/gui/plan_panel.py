@@ -187,7 +187,11 @@ class PlanPanel(QWidget):
         except Exception as e:
             self.window_.show_error(e, "starting the run")
             return
-        out = (Path(session_dir) if session_dir else self.window_.state.new_session_dir()).resolve()
+        if not session_dir:
+            session_dir = self.ask_session_dir()
+            if not session_dir:
+                return
+        out = Path(session_dir).resolve()
         self.window_.live_panel.stop_live()  # the run owns the camera
         self.poses.setRowCount(0)
         self.missing.clear()
@@ -197,6 +201,14 @@ class PlanPanel(QWidget):
         self.window_.jobs.start("run", lambda job: self.state.run.run(plan, out), context="running the plan",
                                 on_done=lambda summary: self.window_.session_ready(out))
         self.update_enabled()
+
+    def ask_session_dir(self) -> str:
+        """Ask where the run's new session folder goes (offered: a new folder under the user's
+        data folder); empty when the person cancels."""
+        proposed = self.window_.state.new_session_dir()
+        proposed.parent.mkdir(parents=True, exist_ok=True)
+        path, _ = QFileDialog.getSaveFileName(self, "New session folder", str(proposed), "Session folder (*)")
+        return path
 
     def continue_session(self, home: bool = False) -> None:
         """Resume the current session at its first missing pose, with the plan stored in it;

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from rigcal.app.capture.session import Session
-from rigcal.app.gui_state.settings import Settings, load_settings, save_settings, settings_path
+from rigcal.app.gui_state.settings import Settings, data_dir, load_settings, save_settings, settings_path
 
 from .calibration import CalibrationState
 from .devices import DevicesState
@@ -79,8 +79,9 @@ class AppState(Observable):
         return self.open_session(last)
 
     def new_session_dir(self) -> Path:
-        """A new, not yet existing, folder for a capture: under the settings' session root."""
-        root = Path(self.settings.session_root) if self.settings.session_root else Path.cwd()
+        """A new, not yet existing, folder for a capture: under the settings' session root, else
+        under ``sessions/`` of the user's data folder (never silently in the working folder)."""
+        root = Path(self.settings.session_root) if self.settings.session_root else data_dir() / "sessions"
         base = root / time.strftime("session-%Y%m%d-%H%M%S")
         path, n = base, 1
         while path.exists():

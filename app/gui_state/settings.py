@@ -47,6 +47,12 @@ def state_dir() -> Path:
     return _xdg("XDG_STATE_HOME", ".local/state")
 
 
+def data_dir() -> Path:
+    """The user's data folder of rigcal (``$XDG_DATA_HOME/rigcal`` or ``~/.local/share/rigcal``):
+    where new sessions go unless the settings name another ``session_root``."""
+    return _xdg("XDG_DATA_HOME", ".local/share")
+
+
 def settings_path() -> Path:
     return config_dir() / SETTINGS_FILE
 

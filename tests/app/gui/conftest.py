@@ -15,10 +15,11 @@ POSES = 6
 
 @pytest.fixture
 def user_dirs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> dict[str, Path]:
-    """XDG config and state folders of a user who never ran rigcal."""
-    dirs = {"config": tmp_path / "config", "state": tmp_path / "state"}
+    """XDG config, state and data folders of a user who never ran rigcal."""
+    dirs = {"config": tmp_path / "config", "state": tmp_path / "state", "data": tmp_path / "data"}
     monkeypatch.setenv("XDG_CONFIG_HOME", str(dirs["config"]))
     monkeypatch.setenv("XDG_STATE_HOME", str(dirs["state"]))
+    monkeypatch.setenv("XDG_DATA_HOME", str(dirs["data"]))
     return dirs
 
 

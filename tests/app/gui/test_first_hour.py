@@ -105,3 +105,36 @@ def test_export_goes_on_past_a_format_that_fails_and_says_which(qtbot, window, f
     assert all(Path(f).is_file() for f in written)
     assert "failed: kalibr" in vp.export_status.text()
     assert window.error_boxes == []
+
+
+def test_run_without_a_session_asks_where_offering_the_data_folder(qtbot, window, user_dirs, tmp_path, monkeypatch):
+    from PySide6.QtWidgets import QFileDialog
+
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    asked: list[str] = []
+    answer = {"path": ""}
+
+    def dialog(parent, title, proposed, *args, **kwargs):
+        asked.append(proposed)
+        return answer["path"], ""
+
+    monkeypatch.setattr(QFileDialog, "getSaveFileName", staticmethod(dialog))
+    connect(qtbot, window)
+    pp = window.plan_panel
+    pp.sim_plan(POSES)
+    pp.run_button.click()  # cancelled: nothing runs, nothing is created
+    wait_jobs(qtbot, window)
+    assert len(asked) == 1
+    proposed = Path(asked[0])
+    assert proposed.parent == user_dirs["data"] / "rigcal" / "sessions"
+    assert proposed.name.startswith("session-")
+    assert list(work.iterdir()) == [] and not proposed.exists()
+
+    answer["path"] = str(tmp_path / "bench" / "first")
+    pp.run_button.click()
+    wait_jobs(qtbot, window)
+    assert window.error_boxes == []
+    assert (tmp_path / "bench" / "first" / "session.yaml").is_file()
+    assert list(work.iterdir()) == []
