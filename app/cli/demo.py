@@ -50,5 +50,24 @@ def run(args: argparse.Namespace) -> int:
                      f"step error mean {t['step_error_deg']['mean']:+.4f} deg")
     human.append(f"validation {'PASS' if result['ok'] else 'FAIL'}; wrote {result['calibration']}, "
                  f"recording {result['recording']}, truth {result['truth']}")
+    human.extend(_exports_text(result.get("exports", {})))
     emit(args, result, "\n".join(human))
     return 0 if result["ok"] else 1
+
+
+#: how the demo's summary names the export formats
+_FORMAT_NAMES = {"opencv": "OpenCV", "ros": "ROS", "kalibr": "Kalibr"}
+
+
+def _exports_text(exports: dict) -> list[str]:
+    """One line per export: the format and where it went, or why it could not be written."""
+    lines = []
+    for fmt, e in exports.items():
+        name = _FORMAT_NAMES.get(fmt, fmt)
+        if "error" in e:
+            lines.append(f"export {name}: not written: {e['error']}")
+        else:
+            refit = (f" (refitted to its {'/'.join(e['refitted_to'])} model: largest difference "
+                     f"{e['max_px']:.3f} px over the image)" if e.get("refitted_to") else "")
+            lines.append(f"export {name}: {', '.join(e['written'])}{refit}")
+    return lines

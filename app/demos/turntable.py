@@ -5,7 +5,8 @@ into a session (frames, poses.jsonl, truth.yaml, recording.rrd), the rig is cali
 frames alone, and the result is validated as ``rigcal validate`` validates it
 (``app/services/validate.py``), with its comparison against ``truth.yaml``: intrinsics and
 baseline against the truth, and the turntable axis recovered from the calibrated board poses
-against the true axis.
+against the true axis. The calibration is then exported beside ``results/calibration.yaml`` in
+the formats of OpenCV, ROS and Kalibr (:data:`DEMO_EXPORTS`), as ``rigcal export`` writes them.
 """
 
 from __future__ import annotations
@@ -23,8 +24,12 @@ from rigcal.app.methods.options import BoardOptions
 from rigcal.app.services.calibrate import summary
 from rigcal.app.services.validate import ValidateOptions, validate_session
 from rigcal.calib.calibration import Calibration
-from rigcal.calib.errors import InputError
+from rigcal.calib.errors import InputError, RigcalError
 from rigcal.calib.io.atomic import atomic_write_text
+from rigcal.calib.io.formats import default_output, write_any
+
+#: the formats the demo exports its calibration to, as ``rigcal export --format`` names them
+DEMO_EXPORTS: tuple[str, ...] = ("opencv", "ros", "kalibr")
 
 
 def demo_plan(world: Any, poses: int | None) -> dict[str, Any]:
@@ -73,12 +78,41 @@ def run_turntable_demo(
         raise InputError(f"{out / 'truth.yaml'} was not written; the demo cannot compare with the truth")
     results = out / "results"
     atomic_write_text(results / "validation.yaml", yaml.safe_dump(validation, sort_keys=False))
+    exports = export_calibration(cal, results / "calibration.yaml")
     out_summary = summary(cal)
     out_summary.update(
         ok=validation["pass"], session=str(out), calibration=str(results / "calibration.yaml"),
         recording=str(out / "recording.rrd"), truth=str(out / "truth.yaml"), validation=validation,
+        exports=exports,
     )
     return out_summary
+
+
+def export_calibration(cal: Calibration, calibration_path: Path,
+                       formats: tuple[str, ...] = DEMO_EXPORTS) -> dict[str, dict[str, Any]]:
+    """Export ``cal`` in each of ``formats`` beside ``calibration_path`` (where ``rigcal export``
+    puts them by default): format -> ``{"path", "written", "max_px", "refitted_to"}``. A format that
+    cannot hold a camera exactly gets the closest model it holds (``rigcal export --approximate``):
+    ``refitted_to`` names it, ``max_px`` is the largest projection difference over the image (0 when
+    exact); a format that
+    cannot be written at all gets ``{"path", "error"}``, and the other formats are still written."""
+    n = len(cal.cameras)
+    done: dict[str, dict[str, Any]] = {}
+    for fmt in formats:
+        path = default_output(calibration_path, fmt, n)
+        try:
+            try:
+                report = write_any(cal, fmt, path)
+            except InputError:
+                report = write_any(cal, fmt, path, approximate=True)
+        except RigcalError as e:
+            done[fmt] = {"path": str(path), "error": str(e)}
+            continue
+        refits = [h for h in report.held if h.refit is not None]
+        done[fmt] = {"path": str(path), "written": list(report.written),
+                     "max_px": float(max((h.refit.max_px for h in refits), default=0.0)),
+                     "refitted_to": sorted({h.kind.name for h in refits})}
+    return done
 
 
 def capture_session(out: Path, plan: dict[str, Any], truth: Callable[[], dict[str, Any]], *,

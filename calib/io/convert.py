@@ -21,7 +21,7 @@ from ..geometry import invert_T
 from ..models.base import CameraModel
 from ..models.kannala_brandt import KannalaBrandt
 from ..models.pinhole import PinholeOpenCV
-from .refit import RaySource, RefitResult, linear_guess, refit
+from .refit import RaySource, RefitError, RefitResult, linear_guess, refit
 
 #: A refit this close (largest difference, pixels) is taken without trying richer models.
 GOOD_REFIT_PX = 0.01
@@ -144,14 +144,22 @@ def hold(
         candidates = [k for k in kinds if not k.fisheye and k.terms] + fisheye
     # The simplest model within GOOD_REFIT_PX wins: fewer terms extrapolate better and every
     # reader of the format knows them; otherwise the closest one.
+    # A kind that cannot hold the camera at all (it loses rays) is passed over for the next one.
     best: Held | None = None
+    failure: RefitError | None = None
     for kind in candidates:
-        result = refit(src, _start(src, kind))
+        try:
+            result = refit(src, _start(src, kind))
+        except RefitError as e:
+            failure = e
+            continue
         held = Held(camera, result.model, kind, result)
         if best is None or result.max_px < best.refit.max_px:
             best = held
         if result.max_px <= GOOD_REFIT_PX:
             break
+    if best is None:
+        raise failure if failure is not None else LossyConversionError(f"{camera}: {fmt} has no model to refit")
     return best
 
 
