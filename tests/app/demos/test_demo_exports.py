@@ -77,3 +77,18 @@ def test_the_exports_are_where_rigcal_export_puts_them_by_default(demo: tuple[Pa
     for fmt in ("opencv", "ros", "kalibr"):
         cal_path = Path(summary["calibration"])
         assert Path(summary["exports"][fmt]["path"]) == default_output(cal_path, fmt, 2)
+
+
+def test_an_approximate_kalibr_export_passes_over_a_model_that_loses_rays(demo: tuple[Path, str, dict],
+                                                                          tmp_path: Path,
+                                                                          capsys: pytest.CaptureFixture[str]
+                                                                          ) -> None:
+    """radtan is the closest Kalibr model to the demo's lenses; a fisheye refit that loses a ray
+    must not stop the export."""
+    out, _, _ = demo
+    capsys.readouterr()
+    assert main(["export", str(out / "results" / "calibration.yaml"), "--format", "kalibr", "--approximate",
+                 "--out", str(tmp_path / "camchain.yaml"), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert {c["kind"] for c in summary["cameras"].values()} <= {"radtan", "equidistant"}
+    assert (tmp_path / "camchain.yaml").is_file()
