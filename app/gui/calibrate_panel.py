@@ -52,8 +52,13 @@ class CalibratePanel(QWidget):
         lay.addLayout(form)
         row = QHBoxLayout()
         self.run_button = QPushButton("Calibrate session")
+        self.run_button.setToolTip("solve the open session with the method, model and options "
+                                   "above; writes results/calibration.yaml")
         self.cancel_button = QPushButton("Cancel")
+        self.cancel_button.setToolTip("stop the calibration that is running")
         self.rerun_button = QPushButton("Open in rerun viewer")
+        self.rerun_button.setToolTip("open the session's recording (frames, detections, "
+                                     "solver stages) in the rerun viewer")
         for b in (self.run_button, self.cancel_button, self.rerun_button):
             row.addWidget(b)
         lay.addLayout(row)
@@ -65,6 +70,7 @@ class CalibratePanel(QWidget):
         split = QSplitter()
         self.params = QTableWidget(0, 4)
         self.params.setHorizontalHeaderLabels(["camera", "parameter", "value", "σ"])
+        self.params.verticalHeader().setVisible(False)
         split.addWidget(self.params)
         mid = QWidget()
         ml = QVBoxLayout(mid)
@@ -72,6 +78,8 @@ class CalibratePanel(QWidget):
         self.rms.setWordWrap(True)
         ml.addWidget(self.rms)
         self.views = QTableWidget(0, 1)
+        self.views.setHorizontalHeaderLabels(["view"])  # never a bare "1" over an empty table
+        self.views.verticalHeader().setVisible(False)
         ml.addWidget(self.views)
         split.addWidget(mid)
         right = QWidget()

@@ -39,8 +39,11 @@ class DevicesPanel(QWidget):
         self.camera_combo.setEditable(True)
         row = QHBoxLayout()
         self.camera_connect = QPushButton("Connect")
+        self.camera_connect.setToolTip("open the camera named in the list (e.g. sim:stereo or a device path)")
         self.camera_disconnect = QPushButton("Disconnect")
+        self.camera_disconnect.setToolTip("close the camera")
         self.refresh = QPushButton("Refresh list")
+        self.refresh.setToolTip("list the cameras and serial stages found on this computer again")
         for b in (self.camera_connect, self.camera_disconnect, self.refresh):
             row.addWidget(b)
         cl.addRow("Device", self.camera_combo)
@@ -58,6 +61,8 @@ class DevicesPanel(QWidget):
             self.controls[name] = sb
             cl.addRow(name.capitalize(), sb)
         self.apply_controls = QPushButton("Apply controls (automatic modes stay off)")
+        self.apply_controls.setToolTip("send exposure, gain and focus to the camera; automatic "
+                                       "exposure and gain stay off for calibration")
         cl.addRow(self.apply_controls)
         lay.addWidget(cam_box)
 
@@ -70,8 +75,11 @@ class DevicesPanel(QWidget):
         sl.addLayout(f)
         row = QHBoxLayout()
         self.stage_connect = QPushButton("Connect")
+        self.stage_connect.setToolTip("open the stage named in the list (e.g. sim:turntable or a serial port)")
         self.stage_disconnect = QPushButton("Disconnect")
+        self.stage_disconnect.setToolTip("stop and close the stage")
         self.home = QPushButton("Home")
+        self.home.setToolTip("run the stage's homing cycle: find its reference switches")
         # GRBL's $X: only after the operator checked the machine (the alarm message says why)
         self.unlock = QPushButton("Unlock")
         self.unlock.setToolTip("Leave the controller's alarm lock without homing (GRBL $X); "
@@ -207,6 +215,8 @@ class DevicesPanel(QWidget):
             step.setValue(self.window_.state.settings.jog_step.get(name, JOG_STEP.get(ax.unit, 1.0)))
             step.setSuffix(f" {ax.unit}")
             minus, plus = QPushButton(f"{name} −"), QPushButton(f"{name} +")
+            minus.setToolTip(f"move {name} down by the step")
+            plus.setToolTip(f"move {name} up by the step")
             minus.clicked.connect(lambda _=False, a=name: self.jog(a, -1.0))
             plus.clicked.connect(lambda _=False, a=name: self.jog(a, +1.0))
             limits = QLabel(f"limits [{ax.min:g}, {ax.max:g}] {ax.unit}")

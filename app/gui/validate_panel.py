@@ -10,18 +10,19 @@ from PySide6.QtWidgets import (
     QCheckBox,
     QGroupBox,
     QHBoxLayout,
+    QHeaderView,
     QLabel,
     QListWidget,
-    QPlainTextEdit,
     QPushButton,
     QTableWidget,
     QTableWidgetItem,
+    QTextBrowser,
     QVBoxLayout,
     QWidget,
 )
 
 from rigcal.app.gui_state.paths import display_path
-from rigcal.app.gui_state.validation import EXPORT_FORMATS, ValidationOutcome
+from rigcal.app.gui_state.validation import EXPORT_FORMATS, ValidationOutcome, write_session_report
 
 
 class ValidatePanel(QWidget):
@@ -32,16 +33,26 @@ class ValidatePanel(QWidget):
         lay = QVBoxLayout(self)
         row = QHBoxLayout()
         self.validate_button = QPushButton("Validate on the turntable sweep")
+        self.validate_button.setToolTip("fit circles to the turntable sweep and check step, planarity and axis "
+                                        "against the plan's tolerances; writes results/validation.yaml")
         row.addWidget(self.validate_button)
+        self.report_button = QPushButton("Write report")
+        self.report_button.setToolTip("write the session's report page, results/report.html "
+                                      "(what `rigcal report SESSION` writes)")
+        row.addWidget(self.report_button)
         self.verdict = QLabel("not validated")
         row.addWidget(self.verdict, 1)
         lay.addLayout(row)
+        self.report_status = QLabel("")
+        self.report_status.setWordWrap(True)
+        lay.addWidget(self.report_status)
         self.checks = QTableWidget(0, 5)
         self.checks.setHorizontalHeaderLabels(["check", "value", "limit", "result", "what"])
         self.checks.horizontalHeader().setStretchLastSection(True)
+        self.checks.verticalHeader().setVisible(False)
         lay.addWidget(self.checks, 1)
-        self.report = QPlainTextEdit()
-        self.report.setReadOnly(True)
+        self.report = QTextBrowser()  # the report is Markdown: shown rendered, not as its source
+        self.report.setOpenExternalLinks(True)
         lay.addWidget(self.report, 1)
         box = QGroupBox("Export")
         bl = QVBoxLayout(box)
@@ -50,13 +61,18 @@ class ValidatePanel(QWidget):
         self.formats: dict[str, QCheckBox] = {}
         for f in EXPORT_FORMATS:
             cb = QCheckBox(f)
+            cb.setToolTip(f"export the calibration as {f}")
             cb.setChecked(f in saved)
             self.formats[f] = cb
             row.addWidget(cb)
         self.approximate = QCheckBox("refit where a format cannot hold the model exactly")
         self.approximate.setChecked(True)
+        self.approximate.setToolTip("a format that cannot hold the camera model gets the nearest model it holds, "
+                                    "and the largest difference in pixels is listed")
         row.addWidget(self.approximate)
         self.export_button = QPushButton("Export")
+        self.export_button.setToolTip("write the calibration in each ticked format; a format that fails "
+                                      "does not stop the others")
         row.addWidget(self.export_button)
         bl.addLayout(row)
         self.export_status = QLabel("")
@@ -67,6 +83,7 @@ class ValidatePanel(QWidget):
         lay.addWidget(box, 1)
         self.validate_button.clicked.connect(self.validate)
         self.export_button.clicked.connect(self.export)
+        self.report_button.clicked.connect(self.write_report)
         self.update_enabled()
 
     def calibration_path(self) -> Any:
@@ -81,6 +98,8 @@ class ValidatePanel(QWidget):
         ready = p is not None and p.is_file()
         self.validate_button.setEnabled(ready and not self.window_.jobs.busy("validate"))
         self.export_button.setEnabled(ready and not self.window_.jobs.busy("export"))
+        self.report_button.setEnabled(ready and self.window_.state.session is not None
+                                      and not self.window_.jobs.busy("report"))
 
     def validate(self) -> None:
         session, cal = self.window_.state.session, self.calibration_path()
@@ -99,7 +118,25 @@ class ValidatePanel(QWidget):
             for j, text in enumerate((c.name, f"{c.value:.5g} {c.unit}", f"{c.limit:g} {c.unit}",
                                       "pass" if c.passed else "FAIL", c.description)):
                 self.checks.setItem(i, j, QTableWidgetItem(text))
-        self.report.setPlainText(o.report_text)
+        header = self.checks.horizontalHeader()
+        for j in range(4):  # whole check names and figures; the description takes the rest
+            header.setSectionResizeMode(j, QHeaderView.ResizeMode.ResizeToContents)
+        self.report.setMarkdown(o.report_text)
+        self.update_enabled()
+
+    def write_report(self) -> None:
+        session, cal = self.window_.state.session, self.calibration_path()
+        if session is None:
+            return
+        self.report_status.setText("writing the report…")
+        self.window_.jobs.start("report", lambda job: write_session_report(session, cal), context="the report",
+                                on_done=self.show_report,
+                                on_fail=lambda e: self.report_status.setText("report not written"))
+        self.update_enabled()
+
+    def show_report(self, path: Path) -> None:
+        self.report_status.setText(f"report written to {display_path(path)} (open it in a web browser)")
+        self.window_.statusBar().showMessage(f"report written to {display_path(path)}")
         self.update_enabled()
 
     def export(self) -> None:

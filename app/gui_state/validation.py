@@ -173,3 +173,13 @@ def load_outcome(session_dir: str | Path) -> ValidationOutcome | None:
                       bool(c["pass"]), str(c.get("description", ""))) for c in figures.get("checks", [])]
     text = report.read_text(encoding="utf-8") if report.is_file() else ""
     return ValidationOutcome(bool(figures.get("pass")), checks, figures, figures.get("truth"), path, report, text)
+
+
+def write_session_report(session_dir: str | Path, calibration: str | Path | None = None) -> Path:
+    """The session's report page (``results/report.html``), as ``rigcal report SESSION`` writes it."""
+    from rigcal.app.services.report import ReportOptions, write_report
+
+    result = write_report(ReportOptions(session=Path(session_dir),
+                                        calibration=None if calibration is None else Path(calibration)))
+    log.info("report of %s written to %s", session_dir, result.path)
+    return result.path

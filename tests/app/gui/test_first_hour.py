@@ -138,3 +138,46 @@ def test_run_without_a_session_asks_where_offering_the_data_folder(qtbot, window
     assert window.error_boxes == []
     assert (tmp_path / "bench" / "first" / "session.yaml").is_file()
     assert list(work.iterdir()) == []
+
+
+def test_every_button_says_what_it_does(window):
+    from PySide6.QtWidgets import QAbstractButton
+
+    buttons = [b for b in window.findChildren(QAbstractButton) if b.text()]
+    silent = [b.text() for b in buttons if not b.toolTip().strip()]
+    assert buttons and silent == []
+
+
+def test_an_empty_views_table_has_a_named_header(window):
+    views = window.calibrate_panel.views
+    assert views.rowCount() == 0
+    assert [views.horizontalHeaderItem(c).text() for c in range(views.columnCount())] == ["view"]
+
+
+def test_the_validation_box_reads_as_a_person_would_read_it(qtbot, window, finished_session):
+    window.resize(1200, 760)
+    window.open_session(finished_session)
+    vp = window.validate_panel
+    window.tabs.setCurrentWidget(vp)
+    qtbot.waitUntil(lambda: vp.verdict.text().startswith("PASS"))
+    shown = vp.report.toPlainText()
+    assert "Result: PASS" in shown and "**" not in shown and "|---" not in shown and "| check |" not in shown
+    assert "step_deg" in shown  # the checks' table is a table
+    fm = vp.checks.fontMetrics()
+    for i in range(vp.checks.rowCount()):
+        name = vp.checks.item(i, 0).text()
+        assert fm.horizontalAdvance(name) <= vp.checks.columnWidth(0), f"{name} is cut"
+
+
+def test_the_report_button_writes_the_report_page(qtbot, window, finished_session, tmp_path):
+    out = tmp_path / "session"
+    shutil.copytree(finished_session, out)
+    window.open_session(out)
+    vp = window.validate_panel
+    qtbot.waitUntil(vp.report_button.isEnabled)
+    vp.report_button.click()
+    wait_jobs(qtbot, window, 300)
+    assert window.error_boxes == []
+    page = out / "results" / "report.html"
+    assert page.is_file() and "<html" in page.read_text(encoding="utf-8")[:2000].lower()
+    assert vp.report_status.text().startswith("report written to")

@@ -160,7 +160,9 @@ def test_whole_flow_on_the_simulated_rig(qtbot, window, tmp_path, sim_world, mon
     assert vp.verdict.text().startswith("PASS" if stored["pass"] else "FAIL")
     assert vp.checks.rowCount() == len(stored["checks"])
     assert vp.checks.item(0, 0).text() == stored["checks"][0]["name"]
-    assert vp.report.toPlainText() == (session.path / "results" / "report.md").read_text()
+    shown = vp.report.toPlainText()  # the Markdown report, rendered
+    assert "**" not in shown and "|---" not in shown
+    assert ("Result: PASS" if stored["pass"] else "Result: FAIL") in shown
     truth_check = stored["truth"]["turntable"]
     assert truth_check["axis_error_deg"] < 0.1  # the recovered axis against the simulated one
     assert f"axis direction error {truth_check['axis_error_deg']:.4f} deg" in vp.report.toPlainText()
