@@ -255,13 +255,13 @@ def load_plan(source: str | os.PathLike[str] | dict[str, Any]) -> Plan:
 
 def _beside(target: str | dict[str, Any] | None, folder: Path) -> str | dict[str, Any] | None:
     """A relative target file name as the path beside the plan that names it (a plan is read
-    from wherever it lives, not from the working folder); other targets as they are."""
+    from wherever it lives, not from the working folder), whether or not it exists; other
+    targets as they are."""
     if not isinstance(target, str) or not target.lower().endswith((".yaml", ".yml")):
         return target
     if Path(target).is_absolute():
         return target
-    near = folder / target
-    return str(near) if near.is_file() else target
+    return str(folder / target)  # missing: the error names the file beside the plan
 
 
 def parse_plan_text(text: str, source: str = "<plan>") -> Plan:

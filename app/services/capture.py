@@ -175,16 +175,29 @@ def run_capture(options: CaptureOptions, observer: CaptureObserver | None = None
         stage = open_stage_for_plan(stage_spec, plan, unlock=options.unlock, notes=notes) \
             if (stage_spec and moves) else None
     obs.devices_ready(camera, stage)
+    created: list[Path] | None = None  # folders made for a new session (None: resuming one)
     if session is None:
         out = Path(options.out or time.strftime("session-%Y%m%d-%H%M%S"))
+        created = [p for p in (out, *out.parents) if not p.exists()]
         session = Session.create(out, meta={
             "target": plan.target, "plan": plan.raw,
             "devices": {"camera": camera_spec, "stage": stage_spec or None}, "rig": {},
         })
     else:
         session.clean_temporaries()
+    try:
+        return _run_into(session, plan, camera, stage, options, obs, devices, notes, len(steps))
+    except BaseException:
+        if created is not None and not _holds_poses(session):
+            _discard_session(session.path, created)  # a start that failed leaves nothing behind
+        raise
+
+
+def _run_into(session: Session, plan: Plan, camera: Camera, stage: Stage | None, options: CaptureOptions,
+              obs: CaptureObserver, devices: OpenDevices | None, notes: list[str], total: int) -> CaptureResult:
+    """Run ``plan`` into ``session`` (created or reopened) with its recording and truth."""
     _write_truth(session, options.truth)
-    obs.session_ready(session, len(steps))
+    obs.session_ready(session, total)
     recording = open_recorder(session) if options.record else None
     hooks = _Hooks(recording, obs)
     try:
@@ -270,6 +283,7 @@ def _plan_and_session(options: CaptureOptions) -> tuple[Plan, Session | None, di
     if options.resume is None:
         if given is None:
             raise PlanError("rigcal capture needs --plan PLAN (or --resume SESSION)")
+        check_target(given)
         return given, None, {}
     session = Session.open(options.resume)
     raw = session.meta.get("plan")
@@ -279,8 +293,47 @@ def _plan_and_session(options: CaptureOptions) -> tuple[Plan, Session | None, di
     if given is not None and step_keys(given) != step_keys(plan):
         raise PlanError(f"the plan {given.source} differs from the plan stored in {options.resume}; "
                         "resume with the stored plan (no --plan), or capture a new session")
+    stored_target = session.meta.get("target")
+    if isinstance(stored_target, str | dict):
+        plan.target = stored_target  # as resolved when the session was made (beside its plan file)
+    check_target(plan)
     devices = session.meta.get("devices")
     return plan, session, devices if isinstance(devices, dict) else {}
+
+
+def _holds_poses(session: Session) -> bool:
+    """True when ``session`` has a pose record (or a log that cannot be read: keep it)."""
+    try:
+        return bool(session.records())
+    except Exception:
+        return True
+
+
+def _discard_session(path: Path, created: list[Path]) -> None:
+    """Remove a session made by this run that holds no pose: everything in its folder is this
+    run's (a new session's folder was new or empty), then the folders made for it, innermost
+    first, when empty."""
+    import shutil
+
+    for p in list(path.iterdir()) if path.is_dir() else []:
+        try:
+            shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+        except OSError:
+            pass
+    for folder in created:
+        try:
+            folder.rmdir()
+        except OSError:
+            break
+
+
+def check_target(plan: Plan) -> None:
+    """Refuse, before a session is made or a stage moves, a plan whose target cannot be read
+    (a target file that does not exist, a short form with a typo)."""
+    if plan.target is not None:
+        from rigcal.app.capture.engine import resolve_target
+
+        resolve_target(plan.target)
 
 
 def _write_truth(session: Session, truth: Callable[[], dict[str, Any]] | None) -> None:

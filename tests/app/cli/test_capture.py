@@ -88,7 +88,7 @@ def test_pose_beyond_the_device_limits_is_refused_by_name_before_anything_moves(
     with pytest.raises(SoftLimitError):
         _run("--plan", str(f), "--out", str(out), "--no-progress")
     assert capture_fakes._LAST_STAGE[-1].moves == []
-    assert Session.open(out).records() == []
+    assert not out.exists()  # a refused start leaves no session behind: the retry starts afresh
 
 
 def test_capture_then_resume_a_finished_session(tmp_path, capsys):
@@ -196,7 +196,7 @@ def test_capture_refuses_a_pose_beyond_the_controllers_limits_before_the_first_m
         with pytest.raises(SoftLimitError, match=r"step 1: .*A=10 deg is beyond the soft limits \[-300, 0\]"):
             _run("--plan", str(f), "--out", str(out), "--home", "--no-progress")
         assert not [line for line in emu.lines if line.startswith("G")]  # not even pose 0
-        assert "$H" not in emu.lines and Session.open(out).records() == []
+        assert "$H" not in emu.lines and not out.exists()  # no session left behind
     finally:
         srv.stop()
 
