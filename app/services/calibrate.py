@@ -341,7 +341,8 @@ def points_text(cal: Calibration) -> str:
     if "limitation" in cal.extra:
         text += f"\nnote: {cal.extra['limitation']}"
     if any(cal.extra.get("origin_moved", [])):
-        text += "\nnote: the world origin was moved out of view for Tsai's linear step (§10.2 conditions)"
+        text += ("\nnote: the world origin was moved out of view for Tsai's linear step (a condition of "
+                 "Tsai's method: Tsai 1987; Jain, Kasturi & Schunck, Machine Vision 1995, §10.2)")
     return text
 
 
