@@ -51,3 +51,12 @@ def heatmap_pixmap(counts: np.ndarray, width: int, aspect: float | None = None) 
     big = cv2.resize(grey, (width, height), interpolation=cv2.INTER_NEAREST)
     rgb = cv2.cvtColor(cv2.applyColorMap(big, cv2.COLORMAP_VIRIDIS), cv2.COLOR_BGR2RGB)
     return QPixmap.fromImage(qimage(rgb))
+
+
+def colour_scale_pixmap(width: int, height: int = 10) -> QPixmap:
+    """The colour scale of :func:`heatmap_pixmap`, left (no corners) to right (the most), with
+    the same square-root spacing: a bar ``width`` × ``height`` px."""
+    ramp = np.linspace(0.0, 1.0, max(width, 2))
+    grey = np.round(255 * np.sqrt(ramp)).astype(np.uint8)[None, :].repeat(max(height, 1), axis=0)
+    rgb = cv2.cvtColor(cv2.applyColorMap(grey, cv2.COLORMAP_VIRIDIS), cv2.COLOR_BGR2RGB)
+    return QPixmap.fromImage(qimage(rgb))

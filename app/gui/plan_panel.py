@@ -24,6 +24,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
+from rigcal.app.capture.coverage import position_text
 from rigcal.app.gui_state.paths import display_path
 from rigcal.app.gui_state.plan_run import eta_text
 
@@ -107,6 +108,7 @@ class PlanPanel(QWidget):
         self.heat_row = QHBoxLayout()
         cl.addLayout(self.heat_row)
         self.heatmaps: dict[str, QLabel] = {}
+        self.scales: dict[str, QLabel] = {}  # the colour scale of each heatmap, in corners per cell
         self.missing = QListWidget()
         cl.addWidget(QLabel("Still missing"))
         cl.addWidget(self.missing)
@@ -323,22 +325,28 @@ class PlanPanel(QWidget):
     def show_coverage(self, cov: dict[str, Any]) -> None:
         import numpy as np
 
-        from .images import heatmap_pixmap
+        from .images import colour_scale_pixmap, heatmap_pixmap
 
         for cam, cc in cov.get("cameras", {}).items():
             if cam not in self.heatmaps:
                 box = QVBoxLayout()
                 label, title = QLabel(), QLabel(cam)
-                box.addWidget(title)
-                box.addWidget(label)
+                bar, scale = QLabel(), QLabel("")
+                bar.setPixmap(colour_scale_pixmap(HEATMAP_WIDTH))
+                for w in (title, label, bar, scale):
+                    box.addWidget(w)
                 self.heat_row.addLayout(box)
                 self.heatmaps[cam] = label
-            self.heatmaps[cam].setPixmap(heatmap_pixmap(np.asarray(cc["heatmap"]), HEATMAP_WIDTH, self._aspect(cam)))
+                self.scales[cam] = scale
+            counts = np.asarray(cc["heatmap"])
+            self.heatmaps[cam].setPixmap(heatmap_pixmap(counts, HEATMAP_WIDTH, self._aspect(cam)))
+            top = int(counts.max()) if counts.size else 0
+            self.scales[cam].setText(f"corners per cell: 0 (dark) … {top} (yellow), square-root scale")
             self.heatmaps[cam].setToolTip(f"{cc['views']} views, {cc['corners']} corners, "
                                           f"{100 * cc['cell_fraction']:.0f} % of the cells")
         self.missing.clear()
         items = list(cov.get("missing", []))
         for sg in cov.get("suggestions", []):
-            pos = ", ".join(f"{k}={v:g}" for k, v in sg["position"].items())
+            pos = position_text(sg["position"])  # as the command line prints it: A=-24.8
             items.append(f"suggested pose {pos}: {sg.get('summary') or '; '.join(sg.get('covers', []))}")
         self.missing.addItems(items or ["nothing missing"])

@@ -181,3 +181,23 @@ def test_the_report_button_writes_the_report_page(qtbot, window, finished_sessio
     page = out / "results" / "report.html"
     assert page.is_file() and "<html" in page.read_text(encoding="utf-8")[:2000].lower()
     assert vp.report_status.text().startswith("report written to")
+
+
+def test_the_coverage_heatmap_has_a_colour_scale(qtbot, window, finished_session):
+    import numpy as np
+    import yaml
+
+    window.open_session(finished_session)
+    pp = window.plan_panel
+    qtbot.waitUntil(lambda: "cam0" in pp.scales)
+    cov = yaml.safe_load((finished_session / "results" / "coverage.yaml").read_text())
+    top = int(np.max(cov["cameras"]["cam0"]["heatmap"]))
+    assert f"0 (dark) … {top} (yellow)" in pp.scales["cam0"].text()
+    assert "corners per cell" in pp.scales["cam0"].text()
+    bar = pp.scales["cam0"].parentWidget().findChildren(type(pp.scales["cam0"]))
+    scale_bars = [w for w in bar if w.pixmap() is not None and not w.pixmap().isNull()
+                  and w.pixmap().height() < 20]
+    assert scale_bars
+    img = scale_bars[0].pixmap().toImage()
+    dark, bright = img.pixelColor(0, 0), img.pixelColor(img.width() - 1, 0)
+    assert dark.lightness() < bright.lightness()
