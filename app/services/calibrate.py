@@ -203,7 +203,7 @@ def calibrate_session(options: CalibrateOptions, trace: Trace | None = None) -> 
     set_solve_record(cal, _record(spec.name, method_options, options, target, session, views, detections))
     files = _write(cal, out, rec_path)
     figures, text = summary(cal), human_summary(cal)
-    check = check_known_baseline(cal, *known)
+    check = check_known_baseline(cal, *known, target=target)
     if check is not None:
         figures["known_baseline"] = check
         text += "\n  " + known_baseline_text(check)
@@ -233,10 +233,12 @@ def _known_baseline(options: CalibrateOptions, session: Session | None) -> tuple
     return float(value), "truth.yaml"
 
 
-def check_known_baseline(cal: Calibration, known_m: float | None, source: str) -> dict[str, Any] | None:
+def check_known_baseline(cal: Calibration, known_m: float | None, source: str,
+                         target: Target | None = None) -> dict[str, Any] | None:
     """The estimated baseline against a known one: ``{"known_m", "estimated_m", "ratio", "source",
     "ok", "message"}`` (``ok`` within :data:`KNOWN_BASELINE_TOLERANCE`); None when either is missing.
-    A target's scale error scales every length, so a ratio away from 1 points at the square size."""
+    A target's scale error scales every length, so a ratio away from 1 points at the square size;
+    with ``target`` the message gives the square size the known baseline implies."""
     if known_m is None or cal.baseline_m is None:
         return None
     ratio = float(cal.baseline_m) / known_m
@@ -245,10 +247,13 @@ def check_known_baseline(cal: Calibration, known_m: float | None, source: str) -
         message = (f"baseline agrees with the known {known_m * 1e3:.3f} mm ({source}) "
                    f"within {KNOWN_BASELINE_TOLERANCE:.0%}: ratio {ratio:.4f}")
     else:
+        square = getattr(target, "square", None)
+        implied = (f"the squares measure about {square / ratio * 1e3:.2f} mm, not the {square * 1e3:.2f} mm given"
+                   if isinstance(square, float) else f"the true square is {1 / ratio:.4f} x the one given")
         message = (f"warning: baseline {cal.baseline_m * 1e3:.3f} mm disagrees with the known {known_m * 1e3:.3f} mm "
                    f"({source}) by {abs(ratio - 1.0):.1%} (ratio {ratio:.4f}): the board's square size is probably "
-                   f"wrong: every length scales with it, so the true square is {1 / ratio:.4f} x the one given; "
-                   "check the target (--target) against the printed board")
+                   f"wrong: every length scales with it, and {implied}; measure the printed board and give "
+                   "it with --target")
     return {"known_m": known_m, "estimated_m": float(cal.baseline_m), "ratio": ratio, "source": source,
             "ok": ok, "message": message}
 

@@ -36,6 +36,7 @@ def test_a_25_mm_square_given_for_a_30_mm_board_is_reported(capsys: pytest.Captu
     assert "truth.yaml" in out
     assert "square size is probably wrong" in out
     assert "ratio 0.83" in out
+    assert "squares measure about 30.0" in out and "not the 25.00 mm given" in out
 
 
 def test_json_carries_the_ratio_to_the_known_baseline(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
