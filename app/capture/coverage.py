@@ -195,7 +195,7 @@ def coverage_text(d: dict[str, Any]) -> str:
     if not d.get("missing"):
         lines.append("coverage: nothing missing")
     for sg in d.get("suggestions", []):
-        pos = ", ".join(f"{k}={_typed(v)}" for k, v in sg["position"].items())
+        pos = position_text(sg["position"])
         lines.append(f"suggested pose {pos}: {sg.get('summary') or '; '.join(sg['covers'])}")
     if d.get("unreachable"):
         lines.append(f"no stage position gives: {'; '.join(d['unreachable'])}")
@@ -475,9 +475,10 @@ class Coverage:
         return picks, unreachable
 
 
-def _typed(v: float) -> str:
-    """A stage position as a person types it: one decimal, no trailing zero (``-24.8``, ``10``)."""
-    return f"{round(float(v), 1) + 0.0:g}"  # + 0.0: -0.0 reads as 0
+def position_text(position: dict[str, float]) -> str:
+    """A suggested stage position as a person types it: ``A=-24.8, X=10`` (one decimal, no
+    trailing zero; the search's six decimals are no precision a stage is set to)."""
+    return ", ".join(f"{k}={round(float(v), 1) + 0.0:g}" for k, v in position.items())  # + 0.0: no -0
 
 
 def _group(needs: list[_Need]) -> str:
