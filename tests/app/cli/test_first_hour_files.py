@@ -49,8 +49,9 @@ def test_every_output_file_is_readable_by_others_under_umask_022(session_022):
     kinds = [results / "calibration.yaml", results / "validation.yaml", session_022 / "truth.yaml",
              results / "report.html", session_022 / "session.yaml"]
     kinds += sorted(session_022.glob("frames/**/*.png"))[:2]
-    kinds += [p for p in results.rglob("calibration.*") if p.is_file()]
-    assert len(kinds) > 12
+    kinds += [session_022 / "poses.jsonl"]
+    kinds += [p for p in results.rglob("*") if p.is_file() and p.suffix != ".rrd"]  # exports, folders too
+    assert {"cam0.yaml", "cam0.cameramodel", "vins_config.yaml", "calibration.kalibr.yaml"} <= {p.name for p in kinds}
     for p in kinds:
         assert p.is_file(), p
         assert _mode(p) == 0o644, f"{p.relative_to(session_022)} is {oct(_mode(p))}"
