@@ -8,10 +8,12 @@ import math
 from typing import Any
 
 from PySide6.QtWidgets import (
+    QCheckBox,
     QComboBox,
     QFormLayout,
     QHBoxLayout,
     QLabel,
+    QLineEdit,
     QProgressBar,
     QPushButton,
     QSplitter,
@@ -21,11 +23,30 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from rigcal.app.gui_state.calibration import CalibrationOutcome, open_rerun_viewer
+from rigcal.app.gui_state.calibration import (
+    DETECTORS,
+    CalibrationOutcome,
+    open_rerun_viewer,
+    option_fields,
+)
 from rigcal.app.gui_state.paths import display_path
 from rigcal.app.methods.registry import METHODS
 
 from .plots import ResidualPlot
+
+
+def option_help() -> dict[str, str]:
+    """The command line's help of the calibrate options (``--fix``, ``--outliers``…), for the tooltips."""
+    import argparse
+
+    from rigcal.app.methods.options import add_board_arguments
+
+    p = argparse.ArgumentParser(add_help=False)
+    add_board_arguments(p)
+    helps = {a.option_strings[0]: a.help or "" for a in p._actions if a.option_strings}
+    helps["--detector"] = ("the chessboard corner detector (rigcal calibrate --detector): "
+                           "auto, sb, classic, opencv-sample")
+    return helps
 
 
 def _fmt(x: float | None) -> str:
@@ -49,6 +70,23 @@ class CalibratePanel(QWidget):
         self.model.setCurrentText(self.cal.model)
         form.addRow("Method", self.method)
         form.addRow("Model", self.model)
+        # the command line's --fix, --fix-aspect-ratio, --outliers and --detector, as fields of the
+        # method's options dataclass (app/methods/options.py)
+        self.fix = QLineEdit()
+        self.fix.setPlaceholderText("parameters held at their start value, e.g. k3,p1,p2")
+        self.fix_aspect = QCheckBox("hold fx/fy = 1")
+        self.outliers = QComboBox()
+        self.outliers.addItems(["reject", "keep"])
+        self.detector = QComboBox()
+        self.detector.addItems(list(DETECTORS))
+        helps = option_help()
+        for w, flag in ((self.fix, "--fix"), (self.fix_aspect, "--fix-aspect-ratio"), (self.outliers, "--outliers"),
+                        (self.detector, "--detector")):
+            w.setToolTip(helps.get(flag, flag))
+        form.addRow("Fix", self.fix)
+        form.addRow("", self.fix_aspect)
+        form.addRow("Outliers", self.outliers)
+        form.addRow("Detector", self.detector)
         lay.addLayout(form)
         row = QHBoxLayout()
         self.run_button = QPushButton("Calibrate session")
@@ -97,8 +135,29 @@ class CalibratePanel(QWidget):
         self.view_choice.currentTextChanged.connect(self.show_view)
         self.method.currentTextChanged.connect(lambda t: setattr(self.cal, "method", t))
         self.model.currentTextChanged.connect(lambda t: setattr(self.cal, "model", t))
+        self.method.currentTextChanged.connect(lambda t: self.show_option_fields())
+        self.fix.textChanged.connect(lambda t: self.take_options())
+        self.fix_aspect.toggled.connect(lambda on: self.take_options())
+        self.outliers.currentTextChanged.connect(lambda t: self.take_options())
+        self.detector.currentTextChanged.connect(lambda t: setattr(self.cal, "detector", t))
+        self.show_option_fields()
         self.cal.subscribe(self._on_cal)
         self.update_enabled()
+
+    def take_options(self) -> dict[str, Any]:
+        """The option fields the panel sets (those the method has are used; see ``method_options``)."""
+        fix = tuple(p.strip() for p in self.fix.text().split(",") if p.strip())
+        self.cal.options = {"fix": fix, "fix_aspect_ratio": self.fix_aspect.isChecked(),
+                            "outliers": self.outliers.currentText()}
+        return self.cal.options
+
+    def show_option_fields(self) -> None:
+        """Enable the options the chosen method takes."""
+        names = option_fields(self.method.currentText())
+        self.fix.setEnabled("fix" in names)
+        self.fix_aspect.setEnabled("fix_aspect_ratio" in names)
+        self.outliers.setEnabled("outliers" in names)
+        self.take_options()
 
     def _on_cal(self, event: str, data: dict[str, Any]) -> None:  # worker thread
         if event == "progress":

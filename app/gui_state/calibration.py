@@ -26,6 +26,7 @@ from rigcal.app.methods.options import MODEL_ALIASES
 from rigcal.app.methods.registry import METHODS, method_spec
 from rigcal.app.services.calibrate import CalibrateOptions, calibrate_session
 from rigcal.calib.calibration import Calibration
+from rigcal.calib.detect import METHODS as DETECTOR_METHODS
 from rigcal.calib.errors import Cancelled, InputError
 from rigcal.calib.geometry import invert_T, transform_points
 from rigcal.calib.targets import Target, load_target
@@ -96,13 +97,27 @@ class CalibrationOutcome:
     stages: list[str] = field(default_factory=list)
 
 
-def method_options(method: str, model: str) -> Any:
-    """The options of ``method`` as the panel sets them: the spec's defaults, with the chosen
-    camera ``model`` for the methods that take one."""
+#: the corner detectors of ``rigcal calibrate --detector`` (``calib.detect``)
+DETECTORS = DETECTOR_METHODS
+
+
+def method_options(method: str, model: str, choices: dict[str, Any] | None = None) -> Any:
+    """The options of ``method`` as the panel sets them: the spec's defaults (one of the option
+    dataclasses of ``app/methods/options.py``, as the command line fills it), with the chosen
+    camera ``model`` and the fields of ``choices`` (``fix``, ``fix_aspect_ratio``, ``outliers``…)
+    that the method's options have; the others are left out."""
     options = method_spec(method).default_options()
-    if any(f.name == "model" for f in dataclasses.fields(options)):
-        options = dataclasses.replace(options, model=model)
-    return options
+    if options is None:
+        return None
+    names = {f.name for f in dataclasses.fields(options)}
+    given = {"model": model} | dict(choices or {})
+    return dataclasses.replace(options, **{k: v for k, v in given.items() if k in names})
+
+
+def option_fields(method: str) -> set[str]:
+    """The names of the option fields of ``method`` (what of the panel's options applies)."""
+    options = method_spec(method).default_options()
+    return set() if options is None else {f.name for f in dataclasses.fields(options)}
 
 
 def session_target(session: Session) -> Target:
@@ -148,20 +163,31 @@ class CalibrationState(Observable):
         super().__init__()
         self.method = "bundle"
         self.model = "pinhole"
+        #: fields of the method's options dataclass chosen in the panel (fix, outliers…)
+        self.options: dict[str, Any] = {}
+        self.detector = "auto"
         self.outcome: CalibrationOutcome | None = None
 
     def run(self, session_dir: str | Path, cancel: threading.Event | None = None, *,
-            method: str | None = None, model: str | None = None) -> CalibrationOutcome:
+            method: str | None = None, model: str | None = None, options: dict[str, Any] | None = None,
+            detector: str | None = None) -> CalibrationOutcome:
+        """Calibrate ``session_dir`` with ``method`` / ``model``; ``options`` set fields of the
+        method's options dataclass (``fix``, ``fix_aspect_ratio``, ``outliers``), ``detector`` the
+        corner detector (the command line's ``--fix``, ``--outliers``, ``--detector``)."""
         method = method or self.method
         model = model or self.model
+        options = self.options if options is None else options
+        detector = detector or self.detector
+        if detector not in DETECTORS:
+            raise InputError(f"unknown detector {detector!r}; choose one of {', '.join(DETECTORS)}")
         if method not in METHODS:
             raise InputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
         cancel = cancel or threading.Event()
         session = Session.open(session_dir)
         session_target(session)  # a session without a target is refused before anything runs
         trace = GuiTrace(self, cancel)
-        result = calibrate_session(CalibrateOptions(input=str(session.path), method=method,
-                                                    method_options=method_options(method, model)), trace)
+        result = calibrate_session(CalibrateOptions(input=str(session.path), method=method, detector=detector,
+                                                    method_options=method_options(method, model, options)), trace)
         cal = result.calibration
         detections = result.inputs.detections if result.inputs is not None else {}
         outcome = CalibrationOutcome(

@@ -340,6 +340,8 @@ class RemoteCalibration(_Mirror):
         self.models = CalibrationState.models
         self.method = "bundle"
         self.model = "pinhole"
+        self.options: dict[str, Any] = {}
+        self.detector = "auto"
         self.outcome: Any = None
 
     def apply(self, event: str, data: dict[str, Any]) -> None:
@@ -348,9 +350,12 @@ class RemoteCalibration(_Mirror):
         super().apply(event, data)
 
     def run(self, session_dir: str | Path, cancel: threading.Event | None = None, *,
-            method: str | None = None, model: str | None = None) -> Any:
+            method: str | None = None, model: str | None = None, options: dict[str, Any] | None = None,
+            detector: str | None = None) -> Any:
         self.outcome = self.client.call("calibrate", str(session_dir), cancel=cancel,
-                                        method=method or self.method, model=model or self.model)
+                                        method=method or self.method, model=model or self.model,
+                                        options=dict(self.options if options is None else options),
+                                        detector=detector or self.detector)
         return self.outcome
 
 

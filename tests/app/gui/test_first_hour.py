@@ -201,3 +201,33 @@ def test_the_coverage_heatmap_has_a_colour_scale(qtbot, window, finished_session
     img = scale_bars[0].pixmap().toImage()
     dark, bright = img.pixelColor(0, 0), img.pixelColor(img.width() - 1, 0)
     assert dark.lightness() < bright.lightness()
+
+
+def test_the_calibrate_panel_offers_the_command_line_options(qtbot, window, captured_session, tmp_path):
+    from rigcal.calib.io.calibration_yaml import read_calibration
+
+    out = tmp_path / "session"
+    shutil.copytree(captured_session, out)
+    window.open_session(out)
+    cp = window.calibrate_panel
+    cp.method.setCurrentText("stereo")
+    assert cp.fix.isEnabled() and cp.outliers.isEnabled() and cp.fix_aspect.isEnabled()
+    assert "start value" in cp.fix.toolTip() and cp.outliers.toolTip()
+    cp.fix.setText("k3")
+    cp.outliers.setCurrentText("keep")
+    cp.detector.setCurrentText("sb")  # the chessboard detector, refused for this ChArUco board
+    qtbot.waitUntil(cp.run_button.isEnabled)
+    cp.run_button.click()
+    wait_jobs(qtbot, window)
+    assert len(window.error_boxes) == 1 and "'sb' applies to chessboards only" in window.error_boxes[0].text()
+    window.error_boxes.clear()
+    cp.detector.setCurrentText("auto")
+    cp.run_button.click()
+    wait_jobs(qtbot, window)
+    assert [b.text() for b in window.error_boxes] == []
+    assert ", 0 outliers" in cp.status.text()  # kept: plain least squares
+    cal = read_calibration(out / "results" / "calibration.yaml")
+    for cam in cal.cameras.values():
+        assert cam.model.params_dict()["k3"] == 0.0  # held at its start value
+    k3_rows = [cp.params.item(i, 3).text() for i in range(cp.params.rowCount()) if cp.params.item(i, 1).text() == "k3"]
+    assert k3_rows and all(s == "–" for s in k3_rows)  # no uncertainty for a held parameter
