@@ -65,7 +65,8 @@ def _exports_text(exports: dict) -> list[str]:
     for fmt, e in exports.items():
         name = _FORMAT_NAMES.get(fmt, fmt)
         if "error" in e:
-            lines.append(f"export {name}: not written: {e['error']}")
+            lines.append(f"export {name}: {e['error']}" if e["error"].startswith("not written")
+                         else f"export {name}: not written: {e['error']}")
         else:
             refit = (f" (refitted to its {'/'.join(e['refitted_to'])} model: largest difference "
                      f"{e['max_px']:.3f} px over the image)" if e.get("refitted_to") else "")

@@ -88,14 +88,21 @@ def run_turntable_demo(
     return out_summary
 
 
-def export_calibration(cal: Calibration, calibration_path: Path,
-                       formats: tuple[str, ...] = DEMO_EXPORTS) -> dict[str, dict[str, Any]]:
+#: largest projection difference over the image (px) an approximate export may have: below the
+#: detector's noise on the demo's frames (RMS 0.06 px), so the file says what the calibration says
+DEMO_EXPORT_LIMIT_PX = 0.1
+
+
+def export_calibration(cal: Calibration, calibration_path: Path, formats: tuple[str, ...] = DEMO_EXPORTS,
+                       limit_px: float = DEMO_EXPORT_LIMIT_PX) -> dict[str, dict[str, Any]]:
     """Export ``cal`` in each of ``formats`` beside ``calibration_path`` (where ``rigcal export``
     puts them by default): format -> ``{"path", "written", "max_px", "refitted_to"}``. A format that
     cannot hold a camera exactly gets the closest model it holds (``rigcal export --approximate``):
     ``refitted_to`` names it, ``max_px`` is the largest projection difference over the image (0 when
-    exact); a format that
-    cannot be written at all gets ``{"path", "error"}``, and the other formats are still written."""
+    exact). A refit worse than ``limit_px`` is not kept, and a format that cannot be written at all
+    is not either: both get ``{"path", "error"}`` saying why, and the other formats are still written."""
+    import os
+
     n = len(cal.cameras)
     done: dict[str, dict[str, Any]] = {}
     for fmt in formats:
@@ -109,9 +116,25 @@ def export_calibration(cal: Calibration, calibration_path: Path,
             done[fmt] = {"path": str(path), "error": str(e)}
             continue
         refits = [h for h in report.held if h.refit is not None]
-        done[fmt] = {"path": str(path), "written": list(report.written),
-                     "max_px": float(max((h.refit.max_px for h in refits), default=0.0)),
-                     "refitted_to": sorted({h.kind.name for h in refits})}
+        max_px = float(max((h.refit.max_px for h in refits), default=0.0))
+        kinds = sorted({h.kind.name for h in refits})
+        if max_px > limit_px:
+            # the demo's session is new, so these files replaced nothing: a file this far from the
+            # calibration must not be left where a downstream system would pick it up
+            for written in sorted(report.written, key=len, reverse=True):
+                p = Path(written)
+                if p.is_dir():
+                    for child in p.iterdir():
+                        child.unlink()
+                    p.rmdir()
+                elif p.exists():
+                    os.unlink(p)
+            done[fmt] = {"path": str(path), "max_px": max_px, "refitted_to": kinds,
+                         "error": f"not written: its closest model ({'/'.join(kinds)}) differs from the calibration "
+                                  f"by up to {max_px:.2f} px over the image (more than {limit_px:g} px); "
+                                  f"calibrate with a model {fmt} holds exactly (e.g. --model pinhole4) for this file"}
+            continue
+        done[fmt] = {"path": str(path), "written": list(report.written), "max_px": max_px, "refitted_to": kinds}
     return done
 
 

@@ -1,5 +1,7 @@
 """``make demo`` (``rigcal demo``) leaves the exports the README promises in ``results/``: the
-OpenCV, ROS and Kalibr files, each readable back by ``rigcal export``, and says where they are."""
+OpenCV and ROS files, each readable back by ``rigcal export``, and says where they are. Kalibr's
+pinhole model has no k3: the closest one it holds is further from the demo's calibration than the
+detector's noise, so that file is not left behind, and the printout says why and what to do."""
 
 from __future__ import annotations
 
@@ -32,12 +34,13 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str, dict]:
     return root / "text", text, json.loads(buf.getvalue().strip().splitlines()[-1])
 
 
-def test_the_demo_writes_opencv_ros_and_kalibr_into_results(demo: tuple[Path, str, dict]) -> None:
+def test_the_demo_writes_opencv_and_ros_into_results_and_no_kalibr_file_far_from_the_calibration(
+        demo: tuple[Path, str, dict]) -> None:
     out, _, _ = demo
     results = out / "results"
     assert (results / "calibration.opencv.yml").is_file()
     assert sorted(p.name for p in (results / "calibration.ros").iterdir()) == ["cam0.yaml", "cam1.yaml"]
-    assert (results / "calibration.kalibr.yaml").is_file()
+    assert not (results / "calibration.kalibr.yaml").exists()
 
 
 def test_the_demo_says_where_each_export_went(demo: tuple[Path, str, dict]) -> None:
@@ -46,20 +49,32 @@ def test_the_demo_says_where_each_export_went(demo: tuple[Path, str, dict]) -> N
     assert f"export OpenCV: {results / 'calibration.opencv.yml'}" in text
     assert f"export ROS: {results / 'calibration.ros' / 'cam0.yaml'}, {results / 'calibration.ros' / 'cam1.yaml'}" \
         in text
-    assert f"export Kalibr: {results / 'calibration.kalibr.yaml'}" in text
-    assert "not written" not in text
+    kalibr = next(line for line in text.splitlines() if line.startswith("export Kalibr: "))
+    assert kalibr.startswith("export Kalibr: not written: its closest model (") and "--model pinhole4" in kalibr
 
 
 def test_json_lists_the_exports(demo: tuple[Path, str, dict]) -> None:
     _, _, summary = demo
     exports = summary["exports"]
     assert set(exports) == {"opencv", "ros", "kalibr"}
-    for fmt, e in exports.items():
-        assert "error" not in e, (fmt, e)
-        assert all(Path(p).is_file() for p in e["written"])
+    for fmt in ("opencv", "ros"):
+        assert "error" not in exports[fmt], (fmt, exports[fmt])
+        assert exports[fmt]["max_px"] == 0.0 and all(Path(p).is_file() for p in exports[fmt]["written"])
+    assert exports["kalibr"]["max_px"] > 0.1 and "not written" in exports["kalibr"]["error"]
 
 
-@pytest.mark.parametrize("name", ["calibration.opencv.yml", "calibration.ros", "calibration.kalibr.yaml"])
+def test_a_refit_within_the_limit_is_written_with_its_loss(demo: tuple[Path, str, dict], tmp_path: Path) -> None:
+    from rigcal.app.demos.turntable import export_calibration
+
+    out, _, _ = demo
+    cal = read_calibration(out / "results" / "calibration.yaml")
+    done = export_calibration(cal, tmp_path / "calibration.yaml", ("kalibr",), limit_px=1e6)
+    assert done["kalibr"]["max_px"] > 0.1 and done["kalibr"]["refitted_to"]
+    assert done["kalibr"]["written"] == [str(tmp_path / "calibration.kalibr.yaml")]
+    assert (tmp_path / "calibration.kalibr.yaml").is_file()
+
+
+@pytest.mark.parametrize("name", ["calibration.opencv.yml", "calibration.ros"])
 def test_each_export_reads_back_with_both_cameras(demo: tuple[Path, str, dict], name: str) -> None:
     out, _, _ = demo
     cal = read_calibration(out / "results" / "calibration.yaml")
