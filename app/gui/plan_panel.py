@@ -195,7 +195,8 @@ class PlanPanel(QWidget):
         self.dry_text.setText(f"dry run: {len(d.moves)} moves, {d.captures} captures, estimated "
                               f"{format_duration(d.estimated_s)} ({d.estimated_s:.1f} s); every pose within "
                               f"the {d.limits_checked}"
-                              + "".join(f"\nlimits {text}" for text in getattr(d, "limits", {}).values()))
+                              + "".join(f"\nlimits {text}" for text in getattr(d, "limits", {}).values())
+                              + (f"\nestimate: {'; '.join(d.estimate.basis)}" if getattr(d, "estimate", None) else ""))
 
     def run(self, session_dir: str | None = None) -> None:
         try:

@@ -54,11 +54,19 @@ class AppState(Observable):
         self.session: Path | None = None
 
     def dry_run(self) -> Any:
-        """The plan's dry run against the connected stage's soft limits (in the host when there is one)."""
+        """The plan's dry run against the connected stage's soft limits (in the host when there is
+        one); its ``estimate`` (:class:`~rigcal.app.gui_state.plan_run.RunEstimate`) says what the
+        estimated duration is made of."""
         if self.host is None:
-            return self.plan.dry_run(self.devices)
+            from .plan_run import estimate_run
+
+            result = self.plan.dry_run(self.devices)
+            # the estimate from the stage's own speeds, the settle times and the open session's poses
+            result.estimate = estimate_run(self.plan.require(), self.devices.stage, self.session)
+            result.estimated_s = result.estimate.seconds
+            return result
         self.plan.require()
-        return self.host.call("dry_run", self.plan.text)
+        return self.host.call("dry_run", self.plan.text, session=None if self.session is None else str(self.session))
 
     def open_session(self, path: str | Path) -> Session:
         s = Session.open(Path(path).resolve())  # the host process may work in another folder

@@ -143,11 +143,14 @@ class Host:
             self.live.start(d._require_camera(), self._live_target(target_spec))
             return True
         if command == "dry_run":
-            from .plan_run import PlanState
+            from .plan_run import PlanState, estimate_run
 
             ps = PlanState()
             ps.set_text(args[0])
-            return ps.dry_run(d)
+            result = ps.dry_run(d)
+            result.estimate = estimate_run(ps.require(), d.stage, kwargs.get("session"))
+            result.estimated_s = result.estimate.seconds
+            return result
         if command == "run":
             from rigcal.app.capture.plan import load_plan
 

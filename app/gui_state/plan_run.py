@@ -264,3 +264,88 @@ def eta_text(seconds: float) -> str:
     from rigcal.app.output.progress import format_duration
 
     return "--:--" if not math.isfinite(seconds) else format_duration(seconds)
+
+
+@dataclass
+class RunEstimate:
+    """How long a run of the plan takes, and from what: ``moves_s`` the stage's own motion
+    times, ``settle_s`` the plan's settle times, ``poses_s`` capture and detection per pose
+    (measured on the open session when it has poses, else the plan's ``grab_s`` per shot)."""
+
+    seconds: float
+    moves_s: float
+    settle_s: float
+    poses_s: float
+    basis: list[str]
+
+
+def _move_s(stage: Any, plan: Any, start: dict[str, float], target: dict[str, float]) -> float | None:
+    """Seconds of one move from ``start`` to ``target``: the stage's own motion profile
+    (``move_duration``, the axes moving together), else the plan's axis ``speed``; None: unknown."""
+    if stage is not None and hasattr(stage, "move_duration"):
+        here = stage.position()
+        scale = float(getattr(stage, "time_scale", 1.0))
+        # a move's time depends on its distance: measured as the same distance from where the stage is
+        return scale * max((float(stage.move_duration(**{a: here[a] + (v - start.get(a, v))}))
+                            for a, v in target.items() if a in here), default=0.0)
+    if all(plan.speeds.get(a, 0.0) > 0 for a in target):
+        return max((abs(v - start.get(a, v)) / plan.speeds[a] for a, v in target.items()), default=0.0)
+    return None
+
+
+def measured_pose_s(session_dir: str | Path | None) -> tuple[float, int] | None:
+    """Median seconds between consecutive poses of a captured session (grab, gates, detection and
+    the move between them), and how many intervals it is from; None without two poses."""
+    if session_dir is None:
+        return None
+    from rigcal.app.capture.session import Session
+
+    try:
+        times = sorted(r.time for r in Session.open(session_dir).records())
+    except Exception:
+        return None
+    gaps = [b - a for a, b in zip(times, times[1:], strict=False) if b > a]
+    if not gaps:
+        return None
+    gaps.sort()
+    return gaps[len(gaps) // 2], len(gaps)
+
+
+def estimate_run(plan: Any, stage: Any = None, session_dir: str | Path | None = None) -> RunEstimate:
+    """The run's duration from the stage's real speeds, the settle times and the capture and
+    detection time per pose measured on ``session_dir`` (see :class:`RunEstimate`)."""
+    steps = plan.steps()
+    pos = dict(stage.position()) if stage is not None else {}
+    moves = settle = 0.0
+    unknown = 0
+    step_moves: list[float] = []
+    for st in steps:
+        t = 0.0
+        if st.position and st.position != {k: pos.get(k) for k in st.position}:
+            m = _move_s(stage, plan, pos, st.position)
+            unknown += m is None
+            moves += m or 0.0
+            settle += st.settle_s
+            t = (m or 0.0) + st.settle_s
+            pos.update(st.position)
+        step_moves.append(t)
+    basis = []
+    if stage is not None and hasattr(stage, "move_duration"):
+        basis.append(f"moves {moves:.1f} s from the stage's own speeds and accelerations")
+    elif unknown:
+        basis.append(f"moves: {unknown} of unknown time (no stage speeds; give each axis a speed in the plan)")
+    else:
+        basis.append(f"moves {moves:.1f} s from the plan's axis speeds")
+    basis.append(f"settle {settle:.1f} s ({plan.settle_s:g} s after each move)")
+    measured = measured_pose_s(session_dir)
+    if measured is not None:
+        gap, n = measured
+        mean_move = sum(step_moves) / max(len(step_moves), 1)
+        per_pose = max(gap - mean_move, 0.0)
+        basis.append(f"capture and detection {per_pose:.2f} s per pose, measured over {n} poses of the open session")
+    else:
+        shots = [getattr(st, "shots", 1) or 1 for st in steps]
+        per_pose = plan.grab_s * (sum(shots) / max(len(shots), 1))
+        basis.append(f"capture {per_pose:.2f} s per pose from the plan's grab_s (no poses measured yet)")
+    poses = per_pose * len(steps)
+    return RunEstimate(moves + settle + poses, moves, settle, poses, basis)

@@ -231,3 +231,23 @@ def test_the_calibrate_panel_offers_the_command_line_options(qtbot, window, capt
         assert cam.model.params_dict()["k3"] == 0.0  # held at its start value
     k3_rows = [cp.params.item(i, 3).text() for i in range(cp.params.rowCount()) if cp.params.item(i, 1).text() == "k3"]
     assert k3_rows and all(s == "–" for s in k3_rows)  # no uncertainty for a held parameter
+
+
+def test_the_dry_run_estimate_is_the_run_it_announces(qtbot, window, tmp_path):
+    connect(qtbot, window)
+    pp = window.plan_panel
+    pp.sim_plan(POSES)
+    pp.dry_button.click()
+    wait_jobs(qtbot, window)
+    text = pp.dry_text.text()
+    assert "estimate: moves" in text and "from the stage's own speeds and accelerations" in text
+    assert "settle" in text and "per pose" in text
+    pp.run(str(tmp_path / "session"))
+    wait_jobs(qtbot, window)
+    took = window.state.run.progress.summary["duration_s"]
+    pp.dry_button.click()  # the session is open now: its poses measure capture and detection
+    wait_jobs(qtbot, window)
+    text = pp.dry_text.text()
+    assert f"measured over {POSES - 1} poses of the open session" in text
+    estimated = float(text.split("(")[1].split(" s)")[0])
+    assert 0.5 * took <= estimated <= 2.0 * took, (estimated, took, text)
