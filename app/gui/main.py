@@ -51,8 +51,8 @@ def make_window(settings_file: Path | None = None, *, session: str | None = None
             state.reopen_last()
         except Exception as e:
             window.show_error(e, f"reopening the last session {settings.last_session}")
-    if settings.plan_path and Path(settings.plan_path).is_file():
-        window.plan_panel.load(settings.plan_path)
+    if settings.plan_path and Path(settings.plan_path).is_file() and state.session is None:
+        window.plan_panel.load(settings.plan_path)  # an open session shows the plan it holds instead
     # what exists now lives as long as the window: keep it out of the garbage collector's full
     # passes, which otherwise scan it all (about 100 000 objects, 40-55 ms measured) in the middle
     # of the event loop

@@ -251,3 +251,27 @@ def test_the_dry_run_estimate_is_the_run_it_announces(qtbot, window, tmp_path):
     assert f"measured over {POSES - 1} poses of the open session" in text
     estimated = float(text.split("(")[1].split(" s)")[0])
     assert 0.5 * took <= estimated <= 2.0 * took, (estimated, took, text)
+
+
+def test_views_sort_in_numeric_order():
+    from rigcal.app.gui_state.calibration import natural_key
+
+    assert sorted(["10", "2", "1", "0", "left"], key=natural_key) == ["0", "1", "2", "10", "left"]
+
+
+def test_rigcal_gui_session_shows_the_session_s_plan_not_the_last_plan_file(qtbot, user_dirs, gui_log, sim_world,
+                                                                           finished_session, tmp_path):
+    from rigcal.app.gui.main import make_window
+    from rigcal.app.gui_state.settings import Settings, save_settings, settings_path
+
+    other = tmp_path / "other-plan.yaml"
+    other.write_text("camera: sim:stereo\nposes:\n  - {}\n", encoding="utf-8")
+    save_settings(Settings(plan_path=str(other)), settings_path())
+    w = make_window(settings_path(), session=str(finished_session), reopen=False)
+    qtbot.addWidget(w)
+    try:
+        qtbot.waitUntil(lambda: w.validate_panel.verdict.text().startswith("PASS"))
+        assert f"valid: {POSES} captures" in w.plan_panel.plan_status.text()
+        assert "RMS" in w.calibrate_panel.status.text()
+    finally:
+        w.state.close()
