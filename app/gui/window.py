@@ -157,6 +157,8 @@ class MainWindow(QMainWindow):
             cal = calibration.load_outcome(path)
             self.state.calibration.outcome = cal
             if cal is not None:
+                if self.calibrate_panel.method.findText(cal.calibration.method) >= 0:
+                    self.calibrate_panel.method.setCurrentText(cal.calibration.method)  # the method it was made with
                 self.calibrate_panel.show_outcome(cal)
             val = validation.load_outcome(path)
             self.state.validation.outcome = val

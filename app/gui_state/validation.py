@@ -61,8 +61,9 @@ def report_markdown(session: Session, cal: Calibration, checks: list[CheckRow], 
     if cal.baseline_m is not None:
         lines += [f"Baseline: {cal.baseline_m * 1000:.3f} mm", ""]
     lines += ["| check | value | limit | result |", "|---|---|---|---|"]
-    for c in checks:
-        lines.append(f"| {c.name} ({c.description}) | {c.value:.5g} {c.unit} | {c.limit:g} {c.unit} | "
+    for c in checks:  # a "|" in a description (|measured − commanded|) must not split its cell
+        description = c.description.replace("|", "\\|")
+        lines.append(f"| {c.name} ({description}) | {c.value:.5g} {c.unit} | {c.limit:g} {c.unit} | "
                      f"{'pass' if c.passed else 'FAIL'} |")
     if excluded:
         lines += ["", "Left out: " + "; ".join(f"pose {k} ({why})" for k, why in excluded.items())]

@@ -3,6 +3,7 @@ a reopened session shows what it holds, export and run say where their files wen
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
@@ -70,12 +71,21 @@ def test_a_reopened_session_shows_everything_it_holds(qtbot, window, finished_se
     assert [cp.views.item(i, 0).text() for i in range(POSES)] == [str(i) for i in range(POSES)]
     assert cp.view_choice.count() == POSES
     assert vp.verdict.text().startswith("PASS")
+    assert cp.method.currentText() == "stereo"  # the method the session was calibrated with
     assert vp.checks.rowCount() >= 4
     assert "step_deg" in [vp.checks.item(i, 0).text() for i in range(vp.checks.rowCount())]
     assert pp.plan_status.text().startswith("valid:") and f"{POSES} captures" in pp.plan_status.text()
     assert set(pp.heatmaps) == {"cam0", "cam1"}
     assert not pp.heatmaps["cam0"].pixmap().isNull()
     assert window.error_boxes == []
+    folder = os.environ.get("RIGCAL_SCREENSHOTS")  # docs/screenshots: the reopened session's panels
+    if folder:
+        window.resize(1200, 760)
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        for panel, name in ((pp, "plan"), (cp, "calibrate"), (vp, "validate_export")):
+            window.tabs.setCurrentWidget(panel)
+            window.repaint()
+            assert window.grab().save(str(Path(folder) / f"reopened_{name}.png"), "PNG", 0)
 
 
 def test_export_goes_on_past_a_format_that_fails_and_says_which(qtbot, window, finished_session, monkeypatch):
@@ -163,6 +173,7 @@ def test_the_validation_box_reads_as_a_person_would_read_it(qtbot, window, finis
     shown = vp.report.toPlainText()
     assert "Result: PASS" in shown and "**" not in shown and "|---" not in shown and "| check |" not in shown
     assert "step_deg" in shown  # the checks' table is a table
+    assert "largest |measured − commanded| turn of one step" in shown  # one cell, not split at its "|"
     fm = vp.checks.fontMetrics()
     for i in range(vp.checks.rowCount()):
         name = vp.checks.item(i, 0).text()
