@@ -333,6 +333,7 @@ class PlanPanel(QWidget):
                 box = QVBoxLayout()
                 label, title = QLabel(), QLabel(cam)
                 bar, scale = QLabel(), QLabel("")
+                scale.setWordWrap(True)
                 bar.setPixmap(colour_scale_pixmap(HEATMAP_WIDTH))
                 for w in (title, label, bar, scale):
                     box.addWidget(w)
@@ -342,7 +343,8 @@ class PlanPanel(QWidget):
             counts = np.asarray(cc["heatmap"])
             self.heatmaps[cam].setPixmap(heatmap_pixmap(counts, HEATMAP_WIDTH, self._aspect(cam)))
             top = int(counts.max()) if counts.size else 0
-            self.scales[cam].setText(f"corners per cell: 0 (dark) … {top} (yellow), square-root scale")
+            self.scales[cam].setText(f"corners per cell: 0 (dark) … {top} (yellow)")
+            self.scales[cam].setToolTip("square-root scale: a cell with a few corners still shows")
             self.heatmaps[cam].setToolTip(f"{cc['views']} views, {cc['corners']} corners, "
                                           f"{100 * cc['cell_fraction']:.0f} % of the cells")
         self.missing.clear()

@@ -60,7 +60,8 @@ def finished_session(captured_session, tmp_path_factory) -> Path:
     return out
 
 
-def test_a_reopened_session_shows_everything_it_holds(qtbot, window, finished_session):
+def test_a_reopened_session_shows_everything_it_holds(qtbot, window, finished_session, monkeypatch):
+    monkeypatch.chdir(finished_session.parent)  # paths shown as a person started it: session/results/…
     window.open_session(finished_session)
     cp, vp, pp = window.calibrate_panel, window.validate_panel, window.plan_panel
     qtbot.waitUntil(lambda: "RMS" in cp.status.text())
