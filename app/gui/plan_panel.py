@@ -290,16 +290,7 @@ class PlanPanel(QWidget):
             self.run_status.setText(f"{p.state}: {data['done']}/{data['total']} · ETA {eta_text(data['eta_s'])} · "
                                     f"{data['message']}")
         elif event == "pose":
-            r = data["row"]
-            i = self.poses.rowCount()
-            self.poses.insertRow(i)
-            cells = [str(r.index), r.description, "pass" if r.ok else "; ".join(r.failed),
-                     ", ".join(f"{c} {n}" for c, n in r.corners.items()),
-                     ", ".join(f"{k}={v:.3f}" for k, v in r.position.items())]
-            for c, text in enumerate(cells):
-                self.poses.setItem(i, c, QTableWidgetItem(text))
-            self.poses.resizeColumnsToContents()
-            self.poses.scrollToBottom()
+            self.add_pose_row(data["row"])
         elif event == "coverage":
             self.show_coverage(data["coverage"])
         elif event == "state":
@@ -312,6 +303,24 @@ class PlanPanel(QWidget):
                 text += f"; stopped: {s['error']}; the session keeps what was captured and can be resumed"
             self.run_status.setText(text)
         self.update_enabled()
+
+    def add_pose_row(self, r: Any) -> None:
+        """One captured pose (a PoseRow) at the end of the pose table."""
+        i = self.poses.rowCount()
+        self.poses.insertRow(i)
+        cells = [str(r.index), r.description, "pass" if r.ok else "; ".join(r.failed),
+                 ", ".join(f"{c} {n}" for c, n in r.corners.items()),
+                 ", ".join(f"{k}={v:.3f}" for k, v in r.position.items())]
+        for c, text in enumerate(cells):
+            self.poses.setItem(i, c, QTableWidgetItem(text))
+        self.poses.resizeColumnsToContents()
+        self.poses.scrollToBottom()
+
+    def show_pose_rows(self, rows: list[Any]) -> None:
+        """The pose table of a reopened session."""
+        self.poses.setRowCount(0)
+        for r in rows:
+            self.add_pose_row(r)
 
     def _aspect(self, cam: str) -> float | None:
         info = self.state.devices.camera_info

@@ -143,12 +143,15 @@ class MainWindow(QMainWindow):
 
         from rigcal.app.capture.session import Session
         from rigcal.app.gui_state import calibration, validation
+        from rigcal.app.gui_state.plan_run import session_pose_rows
 
         try:
             session = Session.open(path)
             plan = session.meta.get("plan")
             if isinstance(plan, dict):
                 self.plan_panel.set_text(yaml.safe_dump(plan, sort_keys=False))
+            if not self.jobs.busy("run"):
+                self.plan_panel.show_pose_rows(session_pose_rows(path))
             cov_file = session.results_dir / "coverage.yaml"
             if cov_file.is_file():
                 cov = yaml.safe_load(cov_file.read_text(encoding="utf-8"))

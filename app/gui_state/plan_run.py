@@ -349,3 +349,25 @@ def estimate_run(plan: Any, stage: Any = None, session_dir: str | Path | None = 
         basis.append(f"capture {per_pose:.2f} s per pose from the plan's grab_s (no poses measured yet)")
     poses = per_pose * len(steps)
     return RunEstimate(moves + settle + poses, moves, settle, poses, basis)
+
+
+def session_pose_rows(session_dir: str | Path) -> list[PoseRow]:
+    """The pose table of a captured session, as the run showed it: step, pose, gates, corners
+    (from the stored detections) and the stage's reported position."""
+    from rigcal.app.capture.detections import load_detections
+    from rigcal.app.capture.plan import load_plan
+    from rigcal.app.capture.session import Session
+
+    session = Session.open(session_dir)
+    try:
+        steps = {i: st for i, st in enumerate(load_plan(session.meta["plan"]).steps())}
+    except Exception:
+        steps = {}
+    rows = []
+    for r in session.records():
+        step = steps.get(r.index)
+        failed = [name for name, g in r.gates.items() if isinstance(g, dict) and g.get("ok") is False]
+        dets = load_detections(session, r.index) or {}
+        rows.append(PoseRow(r.index, step.describe() if step is not None else str(r.index), r.ok, failed,
+                            {c: len(d) for c, d in dets.items()}, dict(r.reported)))
+    return rows

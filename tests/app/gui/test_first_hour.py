@@ -78,6 +78,9 @@ def test_a_reopened_session_shows_everything_it_holds(qtbot, window, finished_se
     assert pp.plan_status.text().startswith("valid:") and f"{POSES} captures" in pp.plan_status.text()
     assert set(pp.heatmaps) == {"cam0", "cam1"}
     assert not pp.heatmaps["cam0"].pixmap().isNull()
+    assert pp.poses.rowCount() == POSES
+    assert [pp.poses.item(i, 2).text() for i in range(POSES)] == ["pass"] * POSES
+    assert pp.poses.item(0, 3).text().startswith("cam0 ")
     assert window.error_boxes == []
     folder = os.environ.get("RIGCAL_SCREENSHOTS")  # docs/screenshots: the reopened session's panels
     if folder:
