@@ -230,7 +230,7 @@ def validate_turntable_calibration(
                             "largest |measured − commanded| turn of one step"))
     if tol.circle_rms_percent is not None:
         checks.append(Check("circle_rms_percent", tv.circle_rms_percent, tol.circle_rms_percent, "%",
-                            "RMS of the circle fits in % of the scene size (seed 002 Table 4)"))
+                            "RMS of the circle fits in % of the scene size (Ramalingam, Sturm & Lodha 2005, Table 4)"))
     if tol.circle_rms_m is not None:
         checks.append(Check("circle_rms_mm", tv.circle_rms_m, tol.circle_rms_m, "m", "RMS of the circle fits"))
     if tol.planarity_m is not None:
