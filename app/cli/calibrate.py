@@ -11,12 +11,15 @@ if TYPE_CHECKING:
     from rigcal.app.services.calibrate import CalibrateOptions
 
 
+#: shown at the end of ``rigcal calibrate --help``
+EXAMPLES = (
+    "rigcal calibrate demo-session",
+    "rigcal calibrate demo-session --method stereo --json",
+    "rigcal calibrate images/ --target chessboard:10x7:0.030 --method tsai",
+)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.formatter_class = argparse.RawDescriptionHelpFormatter
-    p.epilog = ("examples:\n"
-                 "  rigcal calibrate demo-session\n"
-                 "  rigcal calibrate demo-session --method stereo --json\n"
-                 "  rigcal calibrate images/ --target chessboard:10x7:0.030 --method tsai\n")
     from rigcal.app.methods.registry import METHODS, add_method_arguments
 
     p.add_argument("input", metavar="INPUT", nargs="?",

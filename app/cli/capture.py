@@ -10,13 +10,15 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+#: shown at the end of ``rigcal capture --help``
+EXAMPLES = (
+    "rigcal capture --plan plan.yaml --dry-run",
+    "rigcal capture --plan plan.yaml --out session-1",
+    "rigcal capture --resume session-1 --home",
+)
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.formatter_class = argparse.RawDescriptionHelpFormatter
-    parser.epilog = ("examples:\n"
-                 "  rigcal capture --plan plan.yaml --dry-run\n"
-                 "  rigcal capture --plan plan.yaml --out session-1\n"
-                 "  rigcal capture --resume session-1 --home\n")
     parser.add_argument("--plan", help="plan YAML file: cameras, stage, target and poses (see \"Pointing it at real "
                         "hardware\" "
                         "in the README); with --resume, the stored plan is used")

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import argparse
 
+#: shown at the end of ``rigcal demo --help``
+EXAMPLES = (
+    "rigcal demo --out demo-session",
+    "rigcal demo --list",
+    "rigcal demo --scenario turntable-stereo --model fisheye --out fisheye-session",
+)
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.formatter_class = argparse.RawDescriptionHelpFormatter
-    p.epilog = ("examples:\n"
-                 "  rigcal demo --out demo-session\n"
-                 "  rigcal demo --list\n"
-                 "  rigcal demo --scenario turntable-stereo --model fisheye --out fisheye-session\n")
     p.add_argument("--scenario", default="turntable-stereo", help="the kind of session (see --list)")
     p.add_argument("--list", action="store_true", help="name the scenarios and exit")
     p.add_argument("--out", default="demo-session", help="session folder to create (must not exist or be empty)")

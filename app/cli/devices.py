@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import argparse
 
+#: shown at the end of ``rigcal devices --help``
+EXAMPLES = (
+    "rigcal devices",
+    "rigcal devices --no-controls --json",
+)
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.formatter_class = argparse.RawDescriptionHelpFormatter
-    parser.epilog = ("examples:\n"
-                 "  rigcal devices\n"
-                 "  rigcal devices --no-controls --json\n")
     parser.add_argument("--no-controls", action="store_true", help="leave out the camera controls")
     parser.add_argument("--sysfs", default="/sys/class/video4linux", help=argparse.SUPPRESS)
 

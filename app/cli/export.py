@@ -54,12 +54,16 @@ def formats_help() -> str:
     return "\n".join(lines)
 
 
+#: shown at the end of ``rigcal export --help``, after what each format holds
+EXAMPLES = (
+    "rigcal export demo-session/results/calibration.yaml --format opencv",
+    "rigcal export demo-session/results/calibration.yaml --format ros --out ros/",
+    "rigcal export left.yaml right.yaml --format rigcal --out calibration.yaml",
+)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.epilog = formats_help() + "\n\nexamples:\n" + (
-                 "  rigcal export demo-session/results/calibration.yaml --format opencv\n"
-                 "  rigcal export demo-session/results/calibration.yaml --format ros --out ros/\n"
-                 "  rigcal export left.yaml right.yaml --format rigcal --out calibration.yaml\n")
-    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.epilog = formats_help()
     p.add_argument("cal", nargs="+", metavar="CAL",
                    help="calibration file(s): calibration.yaml, or a file of another format (two files for a "
                    "ROS stereo pair, or OpenCV intrinsics.yml + extrinsics.yml)")

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import argparse
 
+#: shown at the end of ``rigcal gui --help``
+EXAMPLES = (
+    "rigcal gui",
+    "rigcal gui demo-session",
+    "rigcal gui --no-reopen",
+)
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.formatter_class = argparse.RawDescriptionHelpFormatter
-    parser.epilog = ("examples:\n"
-                 "  rigcal gui\n"
-                 "  rigcal gui demo-session\n"
-                 "  rigcal gui --no-reopen\n")
     parser.add_argument("session", nargs="?", help="session folder to open (default: the last one)")
     parser.add_argument("--settings", help="settings file (default: $XDG_CONFIG_HOME/rigcal/settings.yaml)")
     parser.add_argument("--no-reopen", action="store_true", help="do not reopen the last session")

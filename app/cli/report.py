@@ -14,11 +14,14 @@ if TYPE_CHECKING:
     from rigcal.app.services.report import ReportOptions
 
 
+#: shown at the end of ``rigcal report --help``
+EXAMPLES = (
+    "rigcal report demo-session",
+    "rigcal report demo-session --compare other/calibration.yaml --out compare.html",
+)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.formatter_class = argparse.RawDescriptionHelpFormatter
-    p.epilog = ("examples:\n"
-                 "  rigcal report demo-session\n"
-                 "  rigcal report demo-session --compare other/calibration.yaml --out compare.html\n")
     p.add_argument("session", help="session folder (frames, poses.jsonl, results/calibration.yaml)")
     p.add_argument("--calibration", help="calibration.yaml to report (default SESSION/results/calibration.yaml)")
     p.add_argument("--out", help="report file (default SESSION/results/report.html)")

@@ -64,8 +64,19 @@ def build_parser(commands: Sequence[str] | None = None) -> argparse.ArgumentPars
         p.set_defaults(_module=module)
         if commands is None or name in commands:
             p.add_argument("--json", action="store_true", help="print the result summary as one JSON object")
-            importlib.import_module(module).add_arguments(p)
+            mod = importlib.import_module(module)
+            mod.add_arguments(p)
+            _add_examples(p, getattr(mod, "EXAMPLES", ()))
     return parser
+
+
+def _add_examples(p: argparse.ArgumentParser, examples: Sequence[str]) -> None:
+    """End a subcommand's help with its module's ``EXAMPLES``, one command line each, after any
+    notes of its own; the help keeps their line breaks."""
+    if examples:
+        p.formatter_class = argparse.RawDescriptionHelpFormatter
+        notes = f"{p.epilog}\n\n" if p.epilog else ""
+        p.epilog = notes + "examples:\n" + "".join(f"  {e}\n" for e in examples)
 
 
 def _command_named(argv: Sequence[str]) -> list[str]:

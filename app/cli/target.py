@@ -18,11 +18,14 @@ if TYPE_CHECKING:
 TYPES = ("charuco", "chessboard", "circles", "circles-asymmetric", "aprilgrid")
 
 
+#: shown at the end of ``rigcal target --help``
+EXAMPLES = (
+    "rigcal target --target chessboard:10x7:0.030 --out board.pdf",
+    "rigcal target --type charuco --squares 8x6 --square 0.030 --marker 0.022 --out board.svg",
+)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.formatter_class = argparse.RawDescriptionHelpFormatter
-    p.epilog = ("examples:\n"
-                 "  rigcal target --target chessboard:10x7:0.030 --out board.pdf\n"
-                 "  rigcal target --type charuco --squares 8x6 --square 0.030 --marker 0.022 --out board.svg\n")
     what = p.add_argument_group("the board (either --target, or --type and its sizes)")
     what.add_argument("--target", metavar="SPEC|FILE",
                       help="short form such as chessboard:10x7:0.030, or a target YAML (Kalibr's too)")

@@ -17,11 +17,14 @@ if TYPE_CHECKING:
     from rigcal.app.services.validate import ValidateOptions, ValidationResult
 
 
+#: shown at the end of ``rigcal validate --help``
+EXAMPLES = (
+    "rigcal validate demo-session",
+    "rigcal validate demo-session --tolerance circle_rms_percent=3 --out validation.yaml",
+)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.formatter_class = argparse.RawDescriptionHelpFormatter
-    p.epilog = ("examples:\n"
-                 "  rigcal validate demo-session\n"
-                 "  rigcal validate demo-session --tolerance circle_rms_percent=3 --out validation.yaml\n")
     p.add_argument("session", help="session folder (poses.jsonl with the commanded stage positions)")
     p.add_argument("--calibration", help="calibration.yaml made from this session's frames "
                    "(default SESSION/results/calibration.yaml)")
