@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from .models.base import CameraModel
+from .verdict import Verdict, VerdictCheck
 
 
 @dataclass
@@ -64,7 +65,9 @@ class Calibration:
     """A calibrated rig: cameras, rig geometry, residuals, views, and how it was solved.
 
     ``solve`` holds what is needed to solve again (target, model options, flags, inputs);
-    ``extra`` holds method-specific results that the file keeps verbatim.
+    ``extra`` holds method-specific results that the file keeps verbatim; ``checks`` the checks a
+    method makes of its own result (hand-eye residual, Tsai's single view, …), which
+    :func:`rigcal.calib.assess.assess_calibration` joins to the common ones in ``verdict``.
     """
 
     method: str
@@ -74,6 +77,8 @@ class Calibration:
     outliers: list[Outlier] = field(default_factory=list)
     solve: dict[str, Any] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
+    checks: list[VerdictCheck] = field(default_factory=list)
+    verdict: Verdict | None = None
 
     @property
     def baseline_m(self) -> float | None:

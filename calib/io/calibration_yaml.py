@@ -52,6 +52,7 @@ import numpy as np
 from ..calibration import Calibration, CameraResult, Outlier, Residuals, ViewResult
 from ..errors import FileFormatError, ModelInputError
 from ..models.base import CameraModel
+from ..verdict import Verdict, VerdictCheck
 from . import fields as F
 from .atomic import atomic_write_text
 from .models import find_model_class
@@ -59,7 +60,8 @@ from .yamlsafe import dump_yaml, load_yaml, read_text
 
 SCHEMA_VERSION = 1
 
-_TOP_KEYS = ("schema_version", "method", "cameras", "rig", "residuals", "views", "outliers", "solve", "extra")
+_TOP_KEYS = ("schema_version", "method", "verdict", "checks", "cameras", "rig", "residuals", "views", "outliers",
+             "solve", "extra")
 _CAMERA_KEYS = ("model", "image_size", "intrinsics", "distortion", "sigma", "T_rig_cam", "rms_px", "options")
 _ARRAY_TAG = "__ndarray__"
 _ARRAY_DTYPES = ("float64", "float32", "int64", "int32", "int16", "int8", "uint8", "uint16", "uint32", "bool")
@@ -143,6 +145,11 @@ def write_calibration(cal: Calibration, path: str | os.PathLike[str]) -> None:
 def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
     """The calibration.yaml content of ``cal`` as plain data (dicts, lists, floats, ints, text)."""
     d: dict[str, Any] = {"schema_version": SCHEMA_VERSION, "method": str(cal.method)}
+    # the verdict first: it is what a person opening the file looks for
+    if cal.verdict is not None:
+        d["verdict"] = cal.verdict.to_dict()
+    elif cal.checks:  # a method's own checks, not yet joined into a verdict
+        d["checks"] = [c.to_dict() for c in cal.checks]
     d["cameras"] = {str(name): camera_to_dict(cr) for name, cr in cal.cameras.items()}
     if len(cal.cameras) >= 2:
         d["rig"] = {"baseline_m": cal.baseline_m}
@@ -301,6 +308,12 @@ def calibration_from_dict(d: Any, strict: bool = True) -> Calibration:
         solve=_from_plain(F.mapping(d.get("solve") or {}, "solve"), "solve"),
         extra=_from_plain(F.mapping(d.get("extra") or {}, "extra"), "extra"),
     )
+    if d.get("verdict") is not None:
+        cal.verdict = Verdict.from_dict(d["verdict"])
+    raw_checks = d.get("checks") or []
+    if not isinstance(raw_checks, list):
+        raise FileFormatError(f"checks: a list of checks, got {type(raw_checks).__name__}")
+    cal.checks = [VerdictCheck.from_dict(c, f"checks[{i}]") for i, c in enumerate(raw_checks)]
     _check_rig(cal_rig, cal)
     return cal
 
