@@ -390,6 +390,8 @@ def bundle_adjust(
     loss_scale_px: float = 1.0,
     max_iterations: int = 200,
     solver: str = "schur",
+    ftol: float = 1e-15,
+    covariance: bool = True,
     trace: Trace = NULL_TRACE,
 ) -> BundleResult:
     """Refine models, camera-to-rig transforms and board poses jointly.
@@ -399,7 +401,10 @@ def bundle_adjust(
     ``ties[cam]`` parameters tied to others (see :class:`IntrinsicsParameterization`);
     ``outliers``: ``keep`` (plain least squares, as OpenCV) or ``reject``; ``solver``:
     ``schur`` (poses eliminated block by block) or ``sparse`` (the general sparse solver, slower,
-    same optimum; see the module text).
+    same optimum; see the module text); ``ftol``: the relative cost drop below which an iteration
+    ends the solve (the default iterates to rounding; a start for a later joint bundle needs
+    less); ``covariance=False`` skips σ and the covariance (``sigma`` is NaN then), for a result
+    that is only a start.
     """
     if outliers not in ("keep", "reject"):
         raise InputError(f"outliers must be 'keep' or 'reject', got {outliers!r}")
@@ -538,7 +543,8 @@ def bundle_adjust(
         if boxes is None:
             result = solve_least_squares(
                 lambda xx: build(xx, masks), x, loss=loss, f_scale=loss_scale_px,
-                max_iterations=max_iterations, covariance=cov_idx, trace=trace,
+                max_iterations=max_iterations, covariance=cov_idx if covariance else False, ftol=ftol,
+                trace=trace,
                 trace_name=f"bundle/round{rounds}",
             )
         else:
@@ -548,7 +554,7 @@ def bundle_adjust(
                 lambda xx: boxes.residuals(xx, unpack_models(xx)),
                 lambda xx: boxes.linearize(xx, unpack_models(xx)),
                 x, SchurLayout(G, len(views), 6, fams), loss=loss, f_scale=loss_scale_px,
-                max_iterations=max_iterations, covariance=True, trace=trace,
+                max_iterations=max_iterations, ftol=ftol, covariance=covariance, trace=trace,
                 trace_name=f"bundle/round{rounds}",
             )
         x = result.x

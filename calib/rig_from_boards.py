@@ -34,6 +34,11 @@ from .trace import NULL_TRACE, Trace
 
 MIN_VIEWS = 3
 MIN_CORNERS = 6
+#: a rig's per-camera bundles are only the joint bundle's start: they stop once an iteration
+#: lowers the cost by less than this fraction, without σ (the joint bundle then iterates to
+#: rounding from there and reaches the same optimum; the last digits of each start cost as many
+#: iterations as the first ones)
+RIG_START_FTOL = 1e-10
 
 
 class DetectionLike(Protocol):
@@ -211,10 +216,12 @@ def calibrate_rig(
         obs = [BoardObservation(c, index[v], d.ids, d.q, d.p_board) for v, d in dets.items()]
         trace.stage(f"init/{c}", camera=c, params=m0.params_dict())
         free, ties = _free_and_ties(m0, options)
+        start_only = len(cams) > 1
         mono[c] = bundle_adjust(
             {c: m0}, {c: np.eye(4)}, poses, obs, free={c: free}, ties={c: ties},
             outliers=options.outliers, outlier_k=options.outlier_k,
             max_iterations=options.max_iterations, trace=trace,
+            **({"ftol": RIG_START_FTOL, "covariance": False} if start_only else {}),
         )
         trace.stage(f"mono/{c}", camera=c, params=mono[c].models[c].params_dict(), rms_px=mono[c].rms_px[c])
 
