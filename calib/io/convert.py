@@ -29,6 +29,17 @@ GOOD_REFIT_PX = 0.01
 WIDE_ANGLE_DEG = 75.0
 
 
+#: The formats that hold each wide-angle camera model exactly (rigcal's own files hold every model),
+#: named when a format that cannot hold one refuses it.
+HOLDING_FORMATS: dict[str, tuple[str, ...]] = {
+    "omnidir": ("kalibr (omni-radtan, without skew)", "opencv-omnidir", "vins (MEI, without skew)"),
+    "double-sphere": ("kalibr (ds-none)", "basalt (ds)"),
+    "eucm": ("kalibr (eucm-none)", "basalt (eucm)"),
+    "kannala-brandt": ("opencv (fisheye)", "ros (equidistant)", "kalibr (equidistant)", "basalt (kb4)",
+                       "colmap", "orbslam3", "vins"),
+}
+
+
 class LossyConversionError(InputError):
     """The target format cannot hold the camera exactly and no approximation was asked for."""
 
@@ -132,9 +143,12 @@ def hold(
         return Held(camera, found[0], found[1])
     what = ", ".join(k.describe() for k in kinds)
     if not approximate:
+        holders = HOLDING_FORMATS.get(getattr(model, "name", ""), ())
+        elsewhere = f"; formats that hold it: rigcal, json, {', '.join(holders)}" if holders else ""
         raise LossyConversionError(
             f"{camera}: {fmt} cannot hold this {_describe(model)} exactly (it has {what}); "
             "pass --approximate to refit the closest one over the image and see the largest difference in px"
+            + elsewhere
         )
     src = source or model
     fisheye = [k for k in kinds if k.fisheye]

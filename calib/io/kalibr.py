@@ -7,20 +7,27 @@ One entry per camera ``camN`` (keys in Kalibr's own, alphabetical order)::
       - [r11, r12, r13, t1]
       - ...
       cam_overlaps: [0]
-      camera_model: pinhole               # | omni
+      camera_model: pinhole               # | omni | ds | eucm
       distortion_coeffs: [k1, k2, r1, r2]
       distortion_model: radtan            # | equidistant | none
-      intrinsics: [fu, fv, pu, pv]        # omni: [xi, fu, fv, pu, pv]
+      intrinsics: [fu, fv, pu, pv]        # omni: [xi, fu, fv, pu, pv]; ds: [xi, alpha, fu, fv, pu, pv];
+                                          # eucm: [alpha, beta, fu, fv, pu, pv]
       resolution: [752, 480]
       rostopic: /cam1/image_raw
 
-pinhole-radtan is OpenCV's k1 k2 p1 p2, pinhole-equidistant is cv2.fisheye's Kannala–Brandt
-(k1..k4). The writer names each camera's topic ``/<camera>/image_raw`` and the reader takes the
+The camera models (Kalibr wiki, "Supported models") and the rigcal model each one is, exactly:
+
+* pinhole-radtan: OpenCV's k1 k2 p1 p2 (``pinhole-opencv``); pinhole-equidistant: cv2.fisheye's
+  Kannala–Brandt k1..k4 (``kannala-brandt``); pinhole-none: a pinhole without distortion;
+* omni-radtan (and omni-none): Mei's unified model with radtan on its plane, which is
+  ``omnidir`` without skew (intrinsics ξ fu fv pu pv = ξ fx fy cx cy, coefficients k1 k2 p1 p2);
+* ds-none: the double sphere model of Usenko et al. 2018 (``double-sphere``: ξ α fx fy cx cy);
+* eucm-none: the extended unified model (``eucm``: α β fx fy cx cy).
+
+Kalibr's pixel origin is the centre of the top-left pixel, as rigcal's: values are copied.
+The writer names each camera's topic ``/<camera>/image_raw`` and the reader takes the
 camera's name back from such a topic, else uses the ``camN`` key. ``T_cam_imu`` and
 ``timeshift_cam_imu`` are kept in ``extra["kalibr"]`` and written back.
-
-Kalibr's omni (unified, Mei) camera has no rigcal model: reading one needs ``approximate=True``,
-which refits a rigcal model to it (:mod:`.refit`) with the projection of :class:`OmniRadtan`.
 """
 
 from __future__ import annotations
@@ -37,8 +44,11 @@ from ..calibration import Calibration, CameraResult, Residuals
 from ..errors import FileFormatError, ModelInputError
 from ..geometry import invert_T
 from ..models.base import CameraModel
+from ..models.double_sphere import DoubleSphere
+from ..models.eucm import EUCM
 from ..models.kannala_brandt import KannalaBrandt
-from ..models.pinhole import OPENCV_TERMS, PinholeOpenCV, distort, undistort
+from ..models.omnidir import Omnidir
+from ..models.pinhole import OPENCV_TERMS, PinholeOpenCV
 from . import fields as F
 from .convert import ExportReport, Held, Kind, hold, relative_to_first, select_cameras
 from .export import write_export_file
@@ -49,12 +59,16 @@ KINDS: tuple[Kind, ...] = (
     Kind("radtan", OPENCV_TERMS[:4]),
     Kind("equidistant", fisheye=True),
 )
-#: What a rigcal calibration becomes when it reads a camera Kalibr holds and rigcal does not.
-IMPORT_KINDS: tuple[Kind, ...] = (
-    Kind("pinhole-opencv", OPENCV_TERMS[:5]),
-    Kind("pinhole-opencv", OPENCV_TERMS[:8]),
-    Kind("kannala-brandt", fisheye=True),
-)
+#: The wide-angle models, each held exactly by one Kalibr camera: (camera_model, distortion_model).
+OMNI = Kind("omni-radtan")
+DS = Kind("ds-none")
+EUCM_KIND = Kind("eucm-none")
+#: Kalibr's intrinsics vector of each wide-angle camera model, in rigcal's parameter names.
+_INTRINSICS: dict[str, tuple[str, ...]] = {
+    "omni": ("xi", "fx", "fy", "cx", "cy"),
+    "ds": ("xi", "alpha", "fx", "fy", "cx", "cy"),
+    "eucm": ("alpha", "beta", "fx", "fy", "cx", "cy"),
+}
 _CAM_KEY = re.compile(r"\Acam(\d+)\Z")
 _TOPIC = re.compile(r"\A/([A-Za-z0-9_.\-]+)/image_raw\Z")
 _KEPT = ("T_cam_imu", "timeshift_cam_imu")
@@ -67,7 +81,7 @@ def kalibr_text(
     """The camchain YAML text of the chosen cameras (default: all, in order) and the report."""
     names = select_cameras(cal, cameras, "Kalibr camchain")
     report = ExportReport("kalibr")
-    held = [hold(n, cal.cameras[n].model, KINDS, "Kalibr", approximate) for n in names]
+    held = [hold_kalibr(n, cal.cameras[n].model, approximate) for n in names]
     report.held.extend(held)
     T_first = relative_to_first(cal, names)
     overlaps = _overlaps(cal, names)
@@ -88,8 +102,33 @@ def kalibr_text(
     return dump_yaml(chain), report
 
 
+def hold_kalibr(camera: str, model: CameraModel, approximate: bool) -> Held:
+    """How a camchain stores ``model``: omni-radtan for an omnidir camera without skew, ds-none for
+    a double sphere, eucm-none for an EUCM camera (all exact), else a pinhole kind (:data:`KINDS`)."""
+    if isinstance(model, Omnidir) and model.params_dict().get("s", 0.0) == 0.0:
+        values = model.params_dict()
+        values.pop("s", None)
+        return Held(camera, Omnidir.from_values(model.image_size, values, skew=False), OMNI)
+    if isinstance(model, DoubleSphere):
+        return Held(camera, model, DS)
+    if isinstance(model, EUCM):
+        return Held(camera, model, EUCM_KIND)
+    return hold(camera, model, KINDS, "Kalibr", approximate)
+
+
 def _camera_entry(h: Held) -> dict[str, Any]:
     m = h.model
+    v = m.params_dict()
+    size = [int(m.image_size[0]), int(m.image_size[1])]
+    wide = {OMNI: "omni", DS: "ds", EUCM_KIND: "eucm"}.get(h.kind)
+    if wide is not None:
+        return {
+            "camera_model": wide,
+            "distortion_coeffs": [v[n] for n in ("k1", "k2", "p1", "p2")] if h.kind is OMNI else [],
+            "distortion_model": "radtan" if h.kind is OMNI else "none",
+            "intrinsics": [v[n] for n in _INTRINSICS[wide]],
+            "resolution": size,
+        }
     lin = [m.param(n) for n in ("fx", "fy", "cx", "cy")]
     coeffs = [m.param(n) for n in m.distortion_names] if h.kind.fisheye else [m.param(t) for t in h.kind.terms]
     return {
@@ -97,7 +136,7 @@ def _camera_entry(h: Held) -> dict[str, Any]:
         "distortion_coeffs": coeffs,
         "distortion_model": h.kind.name,
         "intrinsics": lin,
-        "resolution": [int(m.image_size[0]), int(m.image_size[1])],
+        "resolution": size,
     }
 
 
@@ -133,7 +172,10 @@ def looks_like_kalibr(d: Any) -> bool:
 
 
 def read_kalibr(path: str | os.PathLike[str], approximate: bool = False) -> Calibration:
-    """Read a Kalibr camchain; omni cameras need ``approximate`` (refit to a rigcal model)."""
+    """Read a Kalibr camchain; every camera model it reads is a rigcal model exactly.
+
+    ``approximate`` is taken for the signature every reader shares; no camera read here needs it.
+    """
     d = load_yaml(read_text(path), str(path))
     try:
         return kalibr_from_dict(d, approximate, Path(path).name)
@@ -155,13 +197,10 @@ def kalibr_from_dict(d: Any, approximate: bool = False, where: str = "") -> Cali
         names = list(keys)
     cameras: dict[str, CameraResult] = {}
     kept: dict[str, dict[str, Any]] = {}
-    refits: dict[str, dict[str, float]] = {}
     T_prev = np.eye(4)
     for i, (k, name) in enumerate(zip(keys, names)):
         c = F.mapping(d[k], k)
-        model, held = _camera(c, k, name, approximate)
-        if held is not None and held.refit is not None:
-            refits[name] = {"max_px": held.refit.max_px, "rms_px": held.refit.rms_px}
+        model = _camera(c, k)
         if i == 0:
             T = np.eye(4)
         else:
@@ -179,14 +218,12 @@ def kalibr_from_dict(d: Any, approximate: bool = False, where: str = "") -> Cali
     extra_out: dict[str, Any] = {"imported_from": {"format": "kalibr", "files": where}}
     if kept:
         extra_out["kalibr"] = kept
-    if refits:
-        extra_out["refit"] = refits
     return Calibration(
         method="import", cameras=cameras, residuals=Residuals(rms_px=float("nan"), views=0, points=0), extra=extra_out
     )
 
 
-def _camera(c: dict[str, Any], path: str, name: str, approximate: bool) -> tuple[CameraModel, Held | None]:
+def _camera(c: dict[str, Any], path: str) -> CameraModel:
     proj = F.text(F.require(c, "camera_model", path), F.join(path, "camera_model"))
     dist = F.text(F.require(c, "distortion_model", path), F.join(path, "distortion_model"))
     res = F.number_list(F.require(c, "resolution", path), F.join(path, "resolution"), 2)
@@ -194,9 +231,16 @@ def _camera(c: dict[str, Any], path: str, name: str, approximate: bool) -> tuple
         F.integer(res[0], F.join(path, "resolution") + "[0]", 1),
         F.integer(res[1], F.join(path, "resolution") + "[1]", 1),
     )
-    n_intr = {"pinhole": 4, "omni": 5}.get(proj)
+    n_intr = {"pinhole": 4, "omni": 5, "ds": 6, "eucm": 6}.get(proj)
     if n_intr is None:
-        raise FileFormatError(f"{F.join(path, 'camera_model')}: {proj!r}: rigcal reads pinhole and omni cameras")
+        raise FileFormatError(
+            f"{F.join(path, 'camera_model')}: {proj!r}: rigcal reads pinhole, omni, ds and eucm cameras"
+        )
+    takes = {"omni": ("radtan", "none"), "ds": ("none",), "eucm": ("none",)}.get(proj)
+    if takes is not None and dist not in takes:
+        raise FileFormatError(
+            f"{F.join(path, 'distortion_model')}: {proj} cameras take {' or '.join(takes)}, not {dist}"
+        )
     intr = F.number_list(F.require(c, "intrinsics", path), F.join(path, "intrinsics"), n_intr)
     n_dist = {"radtan": 4, "equidistant": 4, "none": 0}.get(dist)
     if n_dist is None:
@@ -205,54 +249,16 @@ def _camera(c: dict[str, Any], path: str, name: str, approximate: bool) -> tuple
     where = F.join(path, "intrinsics")
     try:
         if proj == "omni":
-            if dist == "equidistant":
-                raise FileFormatError(f"{F.join(path, 'distortion_model')}: omni cameras take radtan or none")
-            source = OmniRadtan(size, intr[0], intr[1:], coeffs or [0.0] * 4)
-            held = hold(name, source, IMPORT_KINDS, "rigcal", approximate, source=source)  # type: ignore[arg-type]
-            return held.model, held
+            values = dict(zip(_INTRINSICS["omni"], intr)) | dict(zip(("k1", "k2", "p1", "p2"), coeffs or [0.0] * 4))
+            return Omnidir.from_values(size, values, skew=False)
+        if proj in ("ds", "eucm"):
+            cls = DoubleSphere if proj == "ds" else EUCM
+            values = dict(zip(_INTRINSICS[proj], intr))
+            return cls(size, np.array([values[n] for n in cls.NAMES]))
         fu, fv, pu, pv = intr
         if dist == "equidistant":
-            return KannalaBrandt(size, np.array([fu, fv, pu, pv, *coeffs])), None
+            return KannalaBrandt(size, np.array([fu, fv, pu, pv, *coeffs]))
         values = {"fx": fu, "fy": fv, "cx": pu, "cy": pv} | dict(zip(OPENCV_TERMS[:4], coeffs))
-        return PinholeOpenCV.from_values(size, values, distortion=OPENCV_TERMS[:n_dist]), None
+        return PinholeOpenCV.from_values(size, values, distortion=OPENCV_TERMS[:n_dist])
     except ModelInputError as e:
         raise FileFormatError(f"{where}: {e}") from None
-
-
-class OmniRadtan:
-    """Kalibr's omni camera (unified model of Mei & Rives) with radtan distortion, for refits.
-
-    Projection: s = p / |p|, m = (s_x, s_y) / (s_z + ξ), m_d = radtan(m),
-    q = (fu m_d,x + pu, fv m_d,y + pv). Unprojection inverts radtan by Newton's method and
-    lifts m to the sphere: η = (ξ + √(1 + (1 − ξ²) r²)) / (1 + r²), d = (η m, η − ξ).
-    """
-
-    name = "kalibr omni-radtan"
-    central = True
-
-    def __init__(self, image_size: tuple[int, int], xi: float, fk: Sequence[float], radtan: Sequence[float]) -> None:
-        self.image_size = (int(image_size[0]), int(image_size[1]))
-        self.xi = float(xi)
-        self.fu, self.fv, self.pu, self.pv = (float(v) for v in fk)
-        self._c = np.zeros(len(OPENCV_TERMS))
-        self._c[:4] = radtan
-
-    def project(self, p_cam: np.ndarray) -> np.ndarray:
-        p = np.asarray(p_cam, dtype=float).reshape(-1, 3)
-        s = p / np.linalg.norm(p, axis=1, keepdims=True)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            den = s[:, 2] + self.xi
-            m = s[:, :2] / np.where(den > 0, den, np.nan)[:, None]
-        md = distort(m, self._c)
-        return np.stack([self.fu * md[:, 0] + self.pu, self.fv * md[:, 1] + self.pv], axis=1)
-
-    def unproject(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        q = np.asarray(q, dtype=float).reshape(-1, 2)
-        md = np.stack([(q[:, 0] - self.pu) / self.fu, (q[:, 1] - self.pv) / self.fv], axis=1)
-        m, _ = undistort(md, self._c)
-        r2 = np.sum(m**2, axis=1)
-        with np.errstate(invalid="ignore"):
-            eta = (self.xi + np.sqrt(1.0 + (1.0 - self.xi**2) * r2)) / (1.0 + r2)
-        d = np.concatenate([eta[:, None] * m, (eta - self.xi)[:, None]], axis=1)
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
-        return np.zeros_like(d), d

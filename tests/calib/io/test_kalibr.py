@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import yaml
@@ -12,8 +13,11 @@ import yaml
 from rigcal.calib.errors import FileFormatError
 from rigcal.calib.geometry import T_from_rvec_tvec, invert_T
 from rigcal.calib.io.convert import LossyConversionError
-from rigcal.calib.io.kalibr import OmniRadtan, kalibr_text, read_kalibr, write_kalibr
+from rigcal.calib.io.kalibr import kalibr_text, read_kalibr, write_kalibr
 from rigcal.calib.io.refit import pixel_grid
+from rigcal.calib.models.double_sphere import DoubleSphere
+from rigcal.calib.models.eucm import EUCM
+from rigcal.calib.models.omnidir import Omnidir
 
 FIXTURES = Path(__file__).parent / "fixtures"
 WIKI_T_C1_C0 = np.array(
@@ -38,10 +42,8 @@ def test_equidistant_stereo_example_reads_exactly():
     assert cal.extra["kalibr"]["cam1"]["timeshift_cam_imu"] == -8.0e-05
 
 
-def test_wiki_example_with_an_omni_camera_needs_approximate():
-    with pytest.raises(LossyConversionError, match=r"cam1: rigcal cannot hold this kalibr omni-radtan camera exactly"):
-        read_kalibr(FIXTURES / "kalibr_wiki_chain.yaml")
-    cal = read_kalibr(FIXTURES / "kalibr_wiki_chain.yaml", approximate=True)
+def test_wiki_example_with_an_omni_camera_reads_exactly_as_cv2_omnidir():
+    cal = read_kalibr(FIXTURES / "kalibr_wiki_chain.yaml")
     c0 = cal.cameras["cam0"].model
     assert c0.params_dict() == {
         "fx": 461.629,
@@ -56,30 +58,55 @@ def test_wiki_example_with_an_omni_camera_needs_approximate():
     # cam1 = cam0 point -> cam1 by T_cn_cnm1; the rig is cam0.
     T = cal.cameras["cam1"].T_rig_cam
     assert np.max(np.abs(T @ WIKI_T_C1_C0 - np.eye(4))) < 1e-7
-    fit = cal.extra["refit"]["cam1"]
-    omni = OmniRadtan(
-        (752, 480), 0.80065662, [833.006, 830.345, 373.850, 253.749], [-0.33518750, 0.13211436, 0.00055967, 0.00057686]
-    )
-    q = pixel_grid((752, 480), 25, offset=0.25)
-    _, d = omni.unproject(q)
-    ok = np.all(np.isfinite(d), axis=1)
-    err = np.linalg.norm(cal.cameras["cam1"].model.project(d[ok]) - q[ok], axis=1)
-    assert np.max(err) <= 1.5 * fit["max_px"] and fit["max_px"] < 0.5
+    c1 = cal.cameras["cam1"].model
+    assert c1.name == "omnidir" and "refit" not in cal.extra
+    assert c1.params_dict() == {"xi": 0.80065662, "fx": 833.006, "fy": 830.345, "cx": 373.850, "cy": 253.749,
+                                "k1": -0.33518750, "k2": 0.13211436, "p1": 0.00055967, "p2": 0.00057686}
+    # Kalibr's omni-radtan is cv2.omnidir's projection with K = [[fu, 0, pu], [0, fv, pv], [0, 0, 1]].
+    _, d = c1.unproject(pixel_grid((752, 480), 25, offset=0.25))
+    d = d[np.all(np.isfinite(d), axis=1)]
+    K = np.array([[833.006, 0, 373.850], [0, 830.345, 253.749], [0, 0, 1]])
+    D = np.array([[-0.33518750, 0.13211436, 0.00055967, 0.00057686]])
+    q_cv, _ = cv2.omnidir.projectPoints(d.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, 0.80065662, D)
+    assert np.max(np.abs(q_cv.reshape(-1, 2) - c1.project(d))) < 1e-9
     assert cal.extra["kalibr"]["cam0"]["T_cam_imu"][1][0] == -0.9998017
 
 
-def test_omni_projection_inverts_its_unprojection():
-    omni = OmniRadtan(
-        (752, 480), 0.80065662, [833.006, 830.345, 373.850, 253.749], [-0.33518750, 0.13211436, 0.00055967, 0.00057686]
-    )
-    q = pixel_grid((752, 480), 30)
-    _, d = omni.unproject(q)
-    ok = np.all(np.isfinite(d), axis=1)
-    assert ok.mean() > 0.99
-    assert np.max(np.abs(omni.project(d[ok]) - q[ok])) < 1e-8
-    # Without distortion the unified model has the closed form of Mei & Rives (xi = 0 is a pinhole).
-    pin = OmniRadtan((752, 480), 0.0, [500.0, 500.0, 376.0, 240.0], [0, 0, 0, 0])
-    assert np.allclose(pin.project(np.array([[0.1, -0.2, 1.0]])), [[426.0, 140.0]], atol=1e-12)
+def _wide_models() -> list:
+    omni = Omnidir.example()
+    return [omni, DoubleSphere(omni.image_size, DoubleSphere.example().params),
+            EUCM(omni.image_size, EUCM.example().params)]
+
+
+def test_omni_ds_and_eucm_cameras_write_as_kalibr_names_them_and_round_trip_exactly(tmp_path, make, rng):
+    cal = make.calibration(_wide_models(), rng)
+    report = write_kalibr(cal, tmp_path / "camchain.yaml")
+    d = yaml.safe_load((tmp_path / "camchain.yaml").read_text())
+    assert [(d[k]["camera_model"], d[k]["distortion_model"]) for k in d] == [
+        ("omni", "radtan"), ("ds", "none"), ("eucm", "none")]
+    v = [m.params_dict() for m in _wide_models()]
+    assert d["cam0"]["intrinsics"] == [v[0][n] for n in ("xi", "fx", "fy", "cx", "cy")]
+    assert d["cam0"]["distortion_coeffs"] == [v[0][n] for n in ("k1", "k2", "p1", "p2")]
+    assert d["cam1"]["intrinsics"] == [v[1][n] for n in ("xi", "alpha", "fx", "fy", "cx", "cy")]
+    assert d["cam2"]["intrinsics"] == [v[2][n] for n in ("alpha", "beta", "fx", "fy", "cx", "cy")]
+    assert d["cam1"]["distortion_coeffs"] == [] and d["cam2"]["distortion_coeffs"] == []
+    summary = report.summary()["cameras"]
+    assert [summary[c]["kind"] for c in ("cam0", "cam1", "cam2")] == ["omni-radtan", "ds-none", "eucm-none"]
+    assert all(s["exact"] for s in summary.values())
+    back = read_kalibr(tmp_path / "camchain.yaml")
+    for name, c in cal.cameras.items():
+        b = back.cameras[name].model
+        assert (b.name, b.params.tobytes(), b.param_names) == (c.model.name, c.model.params.tobytes(),
+                                                               c.model.param_names)
+        assert np.max(np.abs(back.cameras[name].T_rig_cam - c.T_rig_cam)) < 1e-15
+
+
+def test_a_skewed_omnidir_camera_is_refused_naming_the_formats_that_hold_it(make, rng):
+    omni = Omnidir.example()
+    skewed = Omnidir.from_values(omni.image_size, omni.params_dict() | {"s": 0.4})
+    with pytest.raises(LossyConversionError, match=r"Kalibr cannot hold this omnidir camera exactly.*"
+                                                   r"formats that hold it: .*opencv-omnidir"):
+        kalibr_text(make.calibration([skewed], rng))
 
 
 def test_written_camchain_has_kalibrs_layout(make, rng):
@@ -152,7 +179,8 @@ def test_k3_is_refused_for_radtan_unless_zero_or_approximate(tmp_path, make, rng
             lambda d: d["cam0"]["distortion_coeffs"].__setitem__(0, float("nan")),
             r"cam0\.distortion_coeffs\[0\]: expected a finite number, got nan",
         ),
-        (lambda d: d["cam0"].update(camera_model="eucm"), r"cam0\.camera_model: 'eucm': rigcal reads pinhole and omni"),
+        (lambda d: d["cam0"].update(camera_model="mei"), r"cam0\.camera_model: 'mei': rigcal reads pinhole, omni, ds"),
+        (lambda d: d["cam0"].update(camera_model="ds"), r"cam0\.distortion_model: ds cameras take none, not equidistant"),
         (lambda d: d["cam0"].update(resolution="752x480"), r"cam0\.resolution: expected a list of numbers"),
         (
             lambda d: d.update(cam3=copy.deepcopy(d["cam1"])),
