@@ -56,6 +56,13 @@ class VerdictCheck:
         """``name`` with its camera, as the printouts name the check (``uncertainty[cam1]``)."""
         return self.name if self.camera is None else f"{self.name}[{self.camera}]"
 
+    def brief(self) -> str:
+        """The check in a few words for the one-line verdict: its label and value against the limit,
+        or what stopped it from being computed."""
+        if not math.isfinite(self.value):
+            return f"{self.label} {self.detail}"
+        return f"{self.label} {_fmt(self.value, self.unit)} (limit {_fmt(self.limit, self.unit)})"
+
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"name": self.name, "camera": self.camera, "value": _num(self.value),
                                "limit": _num(self.limit), "unit": self.unit, "pass": bool(self.passed),
@@ -111,7 +118,7 @@ class Verdict:
             return f"{NOT_TRUSTWORTHY}: no check could be made of this result"
         if self.passed:
             return TRUSTWORTHY
-        reasons = "; ".join(f"{c.label} {c.detail}" for c in self.failed)
+        reasons = "; ".join(c.brief() for c in self.failed)
         actions: list[str] = []
         for c in self.failed:
             if c.action and c.action not in actions:

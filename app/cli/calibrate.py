@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from rigcal.app.capture.detections import BagInputOptions
     from rigcal.app.services.calibrate import CalibrateOptions
+    from rigcal.calib.assess import AssessOptions
 
 
 #: shown at the end of ``rigcal calibrate --help``
@@ -45,7 +46,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", "-o", help="calibration.yaml to write (default: SESSION/results/calibration.yaml, "
                    "or ./calibration.yaml)")
     p.add_argument("--recording", help="rerun recording to write (default: SESSION/results/calibration.rrd)")
+    p.add_argument("--uncertainty-limit", type=float, default=0.5, metavar="PX",
+                   help="the verdict's limit on the projection σ anywhere in the image, px (default 0.5): a "
+                   "calibration whose uncertainty exceeds it somewhere is NOT TRUSTWORTHY (exit 1)")
     add_method_arguments(p)
+
+
+def verdict_options(args: argparse.Namespace) -> AssessOptions:
+    """The verdict's limits of the command line's arguments."""
+    from rigcal.calib.assess import AssessOptions
+    from rigcal.calib.errors import InputError
+
+    limit = getattr(args, "uncertainty_limit", 0.5)
+    if not (limit > 0):
+        raise InputError(f"--uncertainty-limit must be a positive number of pixels, got {limit}")
+    return AssessOptions(uncertainty_limit_px=float(limit))
 
 
 def calibrate_options(args: argparse.Namespace) -> CalibrateOptions:
@@ -58,7 +73,7 @@ def calibrate_options(args: argparse.Namespace) -> CalibrateOptions:
                             target=args.target, detector=args.detector, left=args.left, right=args.right,
                             bag=_bag_input(args), out=Path(args.out) if args.out else None,
                             recording=Path(args.recording) if args.recording else None,
-                            known_baseline_m=args.known_baseline)
+                            known_baseline_m=args.known_baseline, verdict=verdict_options(args))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -78,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     out = result.files["calibration"]
     rec = result.files.get("recording")
     summary = dict(result.summary)
-    summary.update(ok=True, calibration=str(out), recording=None if rec is None else str(rec))
+    summary.update(calibration=str(out), recording=None if rec is None else str(rec))
     text = result.text
     if result.selection is not None and result.selection.excluded:
         summary["excluded"] = {str(k): v for k, v in result.selection.excluded.items()}
@@ -87,8 +102,10 @@ def run(args: argparse.Namespace) -> int:
     if result.bag_record is not None:
         summary["bag"] = _bag_summary(result.bag_record)
         text += "\n" + _bag_text(result.bag_record)
-    emit(args, summary, text + f"\nwrote {out}")
-    return 0
+    passed = bool(summary.get("ok"))
+    emit(args, summary, text + f"\nwrote {out}" + ("" if passed else " (marked verdict: fail)"))
+    # the result is written either way; the exit status is the verdict's
+    return 0 if passed else 1
 
 
 def _bag_input(args: argparse.Namespace) -> BagInputOptions | None:

@@ -48,6 +48,7 @@ def run_points(args: argparse.Namespace) -> int:
     import numpy as np
 
     from rigcal.app.cli import emit
+    from rigcal.app.cli.calibrate import verdict_options
     from rigcal.app.methods.registry import method_spec
     from rigcal.app.services.calibrate import CalibrateOptions, calibrate_session
     from rigcal.calib.errors import InputError
@@ -58,10 +59,12 @@ def run_points(args: argparse.Namespace) -> int:
     result = calibrate_session(CalibrateOptions(
         input="", method=spec.name, method_options=spec.options_from_args(args), points=points_input(args),
         out=Path(args.out) if getattr(args, "out", None) else None,
-        recording=Path(args.recording) if getattr(args, "recording", None) else None))
+        recording=Path(args.recording) if getattr(args, "recording", None) else None,
+        verdict=verdict_options(args)))
     out = result.files["calibration"]
     rec = result.files.get("recording")
-    summary = {"ok": True, **result.summary, "calibration": str(out), "recording": None if rec is None else str(rec)}
+    summary = {**result.summary, "calibration": str(out), "recording": None if rec is None else str(rec)}
+    passed = bool(summary.get("ok"))
     emit(args, {k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v) for k, v in summary.items()},
-         result.text + f"\nwrote {out}")
-    return 0
+         result.text + f"\nwrote {out}" + ("" if passed else " (marked verdict: fail)"))
+    return 0 if passed else 1

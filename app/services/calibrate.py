@@ -11,7 +11,7 @@ calibration records what it was solved from as a :class:`~rigcal.calib.io.calibr
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -25,9 +25,10 @@ from rigcal.app.capture.detections import (
     session_views,
 )
 from rigcal.app.capture.session import Session
-from rigcal.app.methods.options import options_dict
+from rigcal.app.methods.options import BoardOptions, options_dict
 from rigcal.app.methods.registry import METHODS, MethodInput, method_spec, run_method
 from rigcal.app.services.views import SelectedViews, select_views, unit_of
+from rigcal.calib.assess import AssessOptions, Detections, Refit, assess_calibration
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.errors import Cancelled, InputError
 from rigcal.calib.io.atomic import check_output_file, output_error
@@ -54,6 +55,7 @@ class CalibrateOptions:
     no recording otherwise; ``record=False``: none at all).
     ``known_baseline_m`` the rig's baseline as measured or specified (None: a simulated session's
     ``truth.yaml``, else no check); the result is checked against it (:func:`check_known_baseline`).
+    ``verdict`` the limits of the verdict's checks (``calib/assess.py``).
     """
 
     input: str
@@ -69,6 +71,7 @@ class CalibrateOptions:
     record: bool = True
     points: PointsInput | None = None
     known_baseline_m: float | None = None
+    verdict: AssessOptions = field(default_factory=AssessOptions)
 
 
 @dataclass(frozen=True)
@@ -193,6 +196,11 @@ def calibrate_session(options: CalibrateOptions, trace: Trace | None = None) -> 
         cal = run_method(spec.name, inp)
         if bag_record is not None:
             cal.extra["bag"] = bag_record
+        run_trace.progress(0, 1, "verdict: fit, uncertainty over the image, cross-validation")
+        cal.verdict = assess_calibration(cal, detections or None, options.verdict,
+                                         refit=_board_refit(cal, sizes) if isinstance(method_options, BoardOptions)
+                                         else None)
+        run_trace.stage("verdict", **cal.verdict.to_dict())
         if recording is not None:
             recording.calibration(cal, None if target is None else target.corners()[1])
     finally:
@@ -208,6 +216,21 @@ def calibrate_session(options: CalibrateOptions, trace: Trace | None = None) -> 
         figures["known_baseline"] = check
         text += "\n  " + known_baseline_text(check)
     return CalibrateResult(cal, figures, text, files, inp, selection, bag_record)
+
+
+def _board_refit(cal: Calibration, sizes: dict[str, tuple[int, int]]) -> Refit:
+    """The board methods' refit of a subset of views, with the model and options ``cal`` was solved
+    with (the model a data-driven choice settled on, not a new choice): the verdict's halves."""
+    from rigcal.calib.rig_from_boards import CalibrationOptions, calibrate_rig
+
+    known = {f.name for f in fields(CalibrationOptions)}
+    opts = CalibrationOptions(**{k: v for k, v in cal.solve.items() if k in known})
+    cams = list(cal.cameras)
+
+    def refit(sub: Detections) -> Calibration:
+        return calibrate_rig({c: sub[c] for c in cams if c in sub}, sizes, opts)
+
+    return refit
 
 
 #: a baseline further than this (relative) from the known one is reported as a disagreement
@@ -312,7 +335,12 @@ def _calibrate_points(method: str, method_options: Any, options: CalibrateOption
     recording = _open_recording(rec_path)
     try:
         run_trace = _tee(trace, recording)
-        cal = calibrate_points(method, pts.views, size, sensor, fix_center=method_options.fix_center, trace=run_trace)
+        cal = calibrate_points(method, pts.views, size, sensor, fix_center=method_options.fix_center,
+                               start=method_options.start, focal_length=method_options.focal_length, trace=run_trace)
+        # the method names its views in the order of the file's
+        names = [v.name for v in cal.views] if len(cal.views) == len(pts.views) else list(range(len(pts.views)))
+        cal.verdict = assess_calibration(
+            cal, {"cam0": {n: PointView(p, q) for n, (p, q) in zip(names, pts.views)}}, options.verdict)
         if recording is not None:
             recording.calibration(cal)
     finally:
@@ -322,6 +350,15 @@ def _calibrate_points(method: str, method_options: Any, options: CalibrateOption
     set_solve_record(cal, SolveRecord(method=method, options=options_dict(method_options), input=str(pts.source),
                                       views=tuple(str(i) for i in range(len(pts.views)))))
     return CalibrateResult(cal, points_summary(cal), points_text(cal), _write(cal, out, rec_path))
+
+
+@dataclass(frozen=True)
+class PointView:
+    """One view of a point file as the verdict reads detections: world points ``p_board`` (N, 3)
+    metres and their pixels ``q`` (N, 2)."""
+
+    p_board: Any
+    q: Any
 
 
 def points_summary(cal: Calibration) -> dict[str, Any]:
@@ -335,6 +372,7 @@ def points_summary(cal: Calibration) -> dict[str, Any]:
             out[key] = cal.extra[key]
     if "opencv_conversion" in cal.extra:
         out["conversion_max_px"] = cal.extra["opencv_conversion"]["max_diff_px"]
+    out.update(verdict_summary(cal))
     return out
 
 
@@ -348,7 +386,7 @@ def points_text(cal: Calibration) -> str:
     if any(cal.extra.get("origin_moved", [])):
         text += ("\nnote: the world origin was moved out of view for Tsai's linear step (a condition of "
                  "Tsai's method: Tsai 1987; Jain, Kasturi & Schunck, Machine Vision 1995, §10.2)")
-    return text
+    return text + "\n" + verdict_text(cal)
 
 
 def _excluded(selection: SelectedViews) -> str:
@@ -397,7 +435,24 @@ def summary(cal: Calibration) -> dict[str, Any]:
         out["cameras"][name] = entry
     if cal.baseline_m is not None:
         out["baseline_m"] = cal.baseline_m
+    out.update(verdict_summary(cal))
     return out
+
+
+def verdict_summary(cal: Calibration) -> dict[str, Any]:
+    """``ok`` (the verdict passed) and the verdict's dict, for ``--json``: a calibration without a
+    verdict is not ok."""
+    if cal.verdict is None:
+        return {"ok": False, "verdict": None}
+    return {"ok": cal.verdict.passed, "verdict": cal.verdict.to_dict()}
+
+
+def verdict_text(cal: Calibration) -> str:
+    """The verdict as the printout shows it: the one line, then the checks' table."""
+    if cal.verdict is None:
+        return "NOT TRUSTWORTHY: no verdict was made of this calibration"
+    table = cal.verdict.table()
+    return cal.verdict.line() + ("\n" + "\n".join("  " + row for row in table.splitlines()) if table else "")
 
 
 def human_summary(cal: Calibration) -> str:
@@ -419,4 +474,5 @@ def human_summary(cal: Calibration) -> str:
         lines.append("  rejected corners (view/camera/id: px): " + ", ".join(
             f"{o.view}/{o.camera}/{o.corner_id}: {o.residual_px:.2f}" for o in worst
         ) + (" …" if len(cal.outliers) > 8 else ""))
+    lines.append(verdict_text(cal))
     return "\n".join(lines)

@@ -1,0 +1,356 @@
+"""The verdict of a calibration: the checks every result gets, joined with its method's own.
+
+:func:`assess_calibration` computes, from the solution and the observations it was solved from:
+
+- ``fit`` (per camera): the reprojection RMS against what the detector's own noise allows. The
+  noise σ per pixel coordinate is estimated from the detections alone (``calib/noise.py``); a
+  model that fits leaves an RMS of the residual norm near ``√2 σ``. The limit
+  (:attr:`AssessOptions.fit_ratio_limit` × ``√2 σ``) leaves room for what real boards add that
+  the noise estimate cannot see (print and flatness errors correlated over neighbouring
+  corners: 1.4–1.5 × on the real stereo chessboard set), and is far below a model that cannot
+  fit the lens (a pinhole on a fisheye: 20 × and more).
+- ``view_fit`` (per camera): the worst view's RMS against the same yardstick ×
+  :attr:`AssessOptions.view_ratio_limit`; names the views to drop or recapture.
+- ``uncertainty`` (per camera): the projection σ over the whole image of a point at the
+  working distance (the median board distance), propagated from the bundle's covariance of the
+  intrinsics with the board poses marginalised, after the rotation that any use of the camera
+  absorbs (``calib/uncertainty.py``, mode ``camera``, as mrcal); for the other cameras of a rig
+  also mode ``rig`` (intrinsics and camera-to-rig transform). The worst value and the value at
+  the image corners against :attr:`AssessOptions.uncertainty_limit_px`; the action names the
+  image regions where no corner was seen.
+- ``identifiability`` (per camera): a term whose σ exceeds its value or that is correlated
+  beyond 0.99 with another (``calib/identifiability.py``).
+- ``cross_validation`` (per camera): the two halves of the views calibrated apart
+  (:attr:`refit`) and their projection difference over the whole image, against the difference
+  their own covariances predict: the worst ``|Δq| / σ_Δ`` must stay below
+  ``sqrt(χ²_P(1 − α))`` — the bound for every pixel at once, since ``Δq = J (δ_A − δ_B)`` with
+  P parameters — so a fail at false-alarm rate α says the halves disagree more than their noise
+  explains: what the model leaves out depends on where the board was.
+
+A check that cannot be computed is failed with its reason (never silently passed), except
+cross-validation for a method without a refit, which is advisory.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.special import chdtri
+
+from .calibration import Calibration
+from .compare import PixelGrid, focus_mask, projection_difference
+from .errors import RigcalError
+from .identifiability import CORRELATION_LIMIT, SIGMA_RATIO_LIMIT, unsupported_terms
+from .noise import detector_noise
+from .uncertainty import camera_covariance, projection_uncertainty
+from .validate import split_views
+from .verdict import Verdict, VerdictCheck
+
+#: a camera's detections: view -> an object with ``ids`` (N,), ``q`` (N, 2) px, ``p_board`` (N, 3) m
+Detections = Mapping[str, Mapping[Any, Any]]
+#: calibrate a subset of the views with the same method and options (the cross-validation's halves)
+Refit = Callable[[Detections], Calibration]
+
+
+@dataclass(frozen=True)
+class AssessOptions:
+    """The limits of the checks.
+
+    ``uncertainty_limit_px``: the largest projection σ allowed anywhere in the image (px);
+    ``fit_ratio_limit``: the largest RMS over what the detector noise gives (``√2 σ``);
+    ``view_ratio_limit``: the same for the worst single view; ``cross_validation_alpha``: the
+    false-alarm rate of the split-halves test; ``grid_step_px``: the pixel grid the maps are
+    sampled on; ``distance_m``: the working distance (None: the median board distance).
+    """
+
+    uncertainty_limit_px: float = 0.5
+    fit_ratio_limit: float = 2.0
+    view_ratio_limit: float = 3.0
+    cross_validation: bool = True
+    cross_validation_alpha: float = 1e-3
+    grid_step_px: float = 24.0
+    distance_m: float | None = None
+
+
+#: the names of the nine image regions, row by row
+REGION_NAMES = (("top-left", "top", "top-right"), ("left", "centre", "right"),
+                ("bottom-left", "bottom", "bottom-right"))
+
+
+def assess_calibration(
+    cal: Calibration,
+    detections: Detections | None,
+    options: AssessOptions | None = None,
+    *,
+    refit: Refit | None = None,
+) -> Verdict:
+    """The verdict of ``cal`` (its method's ``cal.checks`` included) from the ``detections`` it
+    was solved from (None: the checks that need them fail, saying so)."""
+    options = options or AssessOptions()
+    if detections is not None and not (isinstance(cal.extra.get("covariance"), dict) and cal.extra["covariance"]):
+        cov = covariance_at_solution(cal, detections)
+        if cov is not None:
+            cal.extra["covariance"] = cov
+    checks: list[VerdictCheck] = []
+    distance = options.distance_m if options.distance_m is not None else working_distance_m(cal)
+    for cam in cal.cameras:
+        dets = None if detections is None else detections.get(cam)
+        checks.extend(fit_checks(cal, cam, dets, options))
+        checks.extend(uncertainty_checks(cal, cam, dets, distance, options))
+        checks.append(identifiability_check(cal, cam))
+    checks.extend(cross_validation_checks(cal, detections, distance, options, refit))
+    checks.extend(cal.checks)
+    return Verdict(checks)
+
+
+def covariance_at_solution(cal: Calibration, detections: Detections) -> dict[str, Any] | None:
+    """The Gauss–Newton covariance ``s² (JᵀJ)⁻¹`` of the intrinsics at a method's own solution,
+    the view poses marginalised (as the bundle's), for a method that estimates none (Tsai, the
+    affine method): the reprojection residuals of ``detections`` linearised about the solution,
+    nothing moved. In ``extra["covariance"]``'s shape (``cam/param`` names, the matrix) with
+    ``source`` saying so; None when the views' poses or detections are not at hand."""
+    from .bundle import BoardObservation, bundle_adjust  # noqa: PLC0415 (only methods without one)
+
+    views = {v.name: v for v in cal.views if v.T_rig_board is not None}
+    cams = list(cal.cameras)
+    index = {name: i for i, name in enumerate(views)}
+    obs = []
+    for c in cams:
+        for key, d in (detections.get(c) or {}).items():
+            if str(key) not in views or d is None:
+                continue
+            q = np.asarray(d.q, dtype=float).reshape(-1, 2)
+            ids = np.asarray(getattr(d, "ids", np.arange(q.shape[0])), dtype=np.int64)
+            obs.append(BoardObservation(c, index[str(key)], ids, q, np.asarray(d.p_board, dtype=float)))
+    if not obs:
+        return None
+    T_rig_board = {index[n]: np.asarray(v.T_rig_board, dtype=float) for n, v in views.items()}
+    try:
+        r = bundle_adjust({c: cal.cameras[c].model for c in cams}, {c: cal.cameras[c].T_rig_cam for c in cams},
+                          T_rig_board, obs, optimize_rig=False, max_iterations=0)
+    except RigcalError:
+        return None
+    cov = r.lsq.covariance
+    names = [f"{c}/{n}" for c in cams for n in r.sigma[c]]
+    if cov is None or cov.shape[0] < len(names):
+        return None
+    return {"names": names, "matrix": np.array(cov[:len(names), :len(names)], dtype=float),
+            "source": f"Gauss–Newton at the {cal.method} solution (the method estimates none)"}
+
+
+def working_distance_m(cal: Calibration) -> float:
+    """The median distance (m) of the board centres from the first camera over the views; 1 m
+    when the calibration has no board views."""
+    d = [float(np.linalg.norm(v.T_rig_board[:3, 3])) for v in cal.views if v.T_rig_board is not None]
+    d = [x for x in d if np.isfinite(x) and x > 0]
+    return float(np.median(d)) if d else 1.0
+
+
+# --- fit --------------------------------------------------------------------------------------
+def fit_checks(cal: Calibration, cam: str, dets: Mapping[Any, Any] | None,
+               options: AssessOptions) -> list[VerdictCheck]:
+    """``fit`` and ``view_fit`` of one camera (see the module text)."""
+    rms = float(cal.cameras[cam].rms_px)
+    if dets is None:
+        return [VerdictCheck("fit", rms, float("nan"), "px", False,
+                             "the detections are not at hand, so the detector's noise is unknown",
+                             "calibrate from the images or the session", camera=cam)]
+    noise = detector_noise(dets)
+    if not noise.known:
+        return [VerdictCheck("fit", rms, float("nan"), "px", False,
+                             f"the detector's noise could not be estimated ({noise.samples} runs of four "
+                             "neighbouring corners)", "use a board with at least four corners in a row", camera=cam)]
+    expected = np.sqrt(2.0) * noise.sigma_px
+    limit = options.fit_ratio_limit * expected
+    ok = bool(np.isfinite(rms) and rms <= limit)
+    detail = (f"rms {rms:.3g} px against {expected:.3g} px from the detector's noise "
+              f"({noise.sigma_px:.3g} px per coordinate, {noise.samples} samples)")
+    action = "" if ok else (
+        f"the model does not fit the lens ({cal.cameras[cam].model.name}, rms {rms / expected:.1f}× the noise): "
+        "choose a model that can (--model auto), or look for a moved board or wrong target size")
+    out = [VerdictCheck("fit", rms, limit, "px", ok, detail, action, camera=cam)]
+    views = [(v.rms_px[cam], v.name) for v in cal.views if cam in v.rms_px and np.isfinite(v.rms_px[cam])]
+    if views:
+        vlimit = options.view_ratio_limit * expected
+        bad = sorted([(r, n) for r, n in views if r > vlimit], reverse=True)
+        worst = max(views)
+        vok = not bad
+        names = ", ".join(f"{n} ({r:.2g} px)" for r, n in bad[:6]) + (" …" if len(bad) > 6 else "")
+        out.append(VerdictCheck(
+            "view_fit", worst[0], vlimit, "px", vok,
+            f"worst view {worst[1]} at {worst[0]:.3g} px" if vok else f"{len(bad)} view(s) far off the fit: {names}",
+            "" if vok else "drop or recapture those views (blur, a moved board, a wrong detection)", camera=cam))
+    return out
+
+
+# --- whole-image uncertainty ------------------------------------------------------------------
+def uncovered_regions(cal: Calibration, cam: str, dets: Mapping[Any, Any] | None) -> list[str]:
+    """The names of the nine image regions (3 × 3) where no corner of ``dets`` was seen."""
+    if not dets:
+        return []
+    w, h = cal.cameras[cam].model.image_size
+    seen = np.zeros((3, 3), dtype=bool)
+    for d in dets.values():
+        if d is None:
+            continue
+        q = np.asarray(d.q, dtype=float).reshape(-1, 2)
+        q = q[np.all(np.isfinite(q), axis=1)]
+        col = np.clip((q[:, 0] / w * 3).astype(int), 0, 2)
+        row = np.clip((q[:, 1] / h * 3).astype(int), 0, 2)
+        seen[row, col] = True
+    return [REGION_NAMES[r][c] for r in range(3) for c in range(3) if not seen[r, c]]
+
+
+def uncertainty_checks(cal: Calibration, cam: str, dets: Mapping[Any, Any] | None, distance_m: float,
+                       options: AssessOptions) -> list[VerdictCheck]:
+    """``uncertainty`` of one camera (mode ``camera``; and mode ``rig`` for a camera whose
+    transform into the rig was estimated)."""
+    limit = options.uncertainty_limit_px
+    try:
+        cov = camera_covariance(cal, cam)
+    except RigcalError:
+        return [VerdictCheck("uncertainty", float("nan"), limit, "px", False,
+                             f"method {cal.method} gives no covariance, so the projection uncertainty over the "
+                             "image is unknown", "calibrate with --method bundle to know it", camera=cam)]
+    model = cal.cameras[cam].model
+    out = []
+    modes = ["camera"] + (["rig"] if any(n.startswith("rig/") for n in cov.names) else [])
+    missing = uncovered_regions(cal, cam, dets)
+    for mode in modes:
+        try:
+            u = projection_uncertainty(model, cov, mode=mode, distance_m=distance_m,
+                                       T_rig_cam=cal.cameras[cam].T_rig_cam, grid_step_px=options.grid_step_px)
+        except RigcalError as e:
+            out.append(VerdictCheck("uncertainty", float("nan"), limit, "px", False,
+                                    f"the projection uncertainty could not be computed: {e}",
+                                    "calibrate again", camera=cam))
+            continue
+        s = u.sigma_px
+        finite = np.isfinite(s)
+        if not finite.any():
+            out.append(VerdictCheck("uncertainty", float("nan"), limit, "px", False,
+                                    "the model maps no pixel of the image to a ray", "calibrate again", camera=cam))
+            continue
+        worst = float(np.nanmax(s))
+        iy, ix = np.unravel_index(int(np.nanargmax(s)), s.shape)
+        where = _region_of(u.grid, ix, iy, model.image_size)
+        corners = [s[0, 0], s[0, -1], s[-1, 0], s[-1, -1]]
+        corners = [float(c) for c in corners if np.isfinite(c)]
+        corner_text = f", image corners up to {max(corners):.3g} px" if corners else ""
+        centre = float(np.nanmedian(s[focus_mask(u.grid, model.image_size)]))
+        ok = worst <= limit
+        what = "of the camera" if mode == "camera" else "of rig points in this camera"
+        detail = (f"projection σ {what} at {distance_m:.2g} m: worst {worst:.3g} px ({where}){corner_text}, "
+                  f"centre {centre:.3g} px")
+        if ok:
+            action = ""
+        elif missing:
+            action = f"capture views with the board in the {', '.join(missing)} of {cam}'s image"
+        else:
+            action = (f"capture more views with the board near the {where} of {cam}'s image, tilted, at "
+                      "several distances")
+        out.append(VerdictCheck("uncertainty" if mode == "camera" else "rig_uncertainty", worst, limit, "px",
+                                ok, detail, action, camera=cam))
+    return out
+
+
+def _region_of(grid: PixelGrid, ix: int, iy: int, image_size: tuple[int, int]) -> str:
+    w, h = image_size
+    col = min(2, int(grid.u[ix] / w * 3))
+    row = min(2, int(grid.v[iy] / h * 3))
+    return REGION_NAMES[row][col]
+
+
+# --- identifiability --------------------------------------------------------------------------
+def identifiability_check(cal: Calibration, cam: str) -> VerdictCheck:
+    """``identifiability`` of one camera's intrinsics (value: the worst σ/|value| or |ρ|)."""
+    try:
+        cov = camera_covariance(cal, cam)
+    except RigcalError:
+        return VerdictCheck("identifiability", float("nan"), SIGMA_RATIO_LIMIT, "ratio", False,
+                            f"method {cal.method} gives no covariance, so what the data support is unknown",
+                            "calibrate with --method bundle", camera=cam)
+    n = len(cov.intrinsic_names)
+    bad = unsupported_terms(cov.intrinsic_names, cal.cameras[cam].model.params_dict(), cov.matrix[:n, :n])
+    if not bad:
+        return VerdictCheck("identifiability", 0.0, 0.0, "terms", True,
+                            f"every one of the {n} free parameters is supported by the data", camera=cam)
+    text = "; ".join(f"{u.name} {u.reason}" for u in bad)
+    names = ", ".join(u.name for u in bad)
+    return VerdictCheck(
+        "identifiability", float(len(bad)), 0.0, "terms", False,
+        f"the data cannot support {names} (limits σ/|value| ≤ {SIGMA_RATIO_LIMIT:g}, |ρ| ≤ {CORRELATION_LIMIT}): "
+        f"{text}",
+        f"drop {names} from the model (the board methods' --model auto keeps only supported terms; --fix holds "
+        "a term at its start), or capture views that constrain them (the board near the image edges and corners)",
+        camera=cam)
+
+
+# --- cross-validation -------------------------------------------------------------------------
+def cross_validation_checks(cal: Calibration, detections: Detections | None, distance_m: float,
+                            options: AssessOptions, refit: Refit | None) -> list[VerdictCheck]:
+    """``cross_validation`` of every camera (see the module text); advisory when not run."""
+    if not options.cross_validation:
+        return []
+    if refit is None or detections is None:
+        return [VerdictCheck("cross_validation", float("nan"), float("nan"), "σ", True,
+                             f"not run: method {cal.method} is not refitted on halves of its views",
+                             advisory=True)]
+    keys = sorted({v for c in detections for v in detections[c]}, key=lambda k: (str(type(k)), k))
+    a, b = split_views(keys, "alternate")
+    if min(len(a), len(b)) < 4:
+        return [VerdictCheck("cross_validation", float("nan"), float("nan"), "σ", False,
+                             f"{len(keys)} views are too few to calibrate two halves of at least 4",
+                             "capture at least 8 views", )]
+    halves = []
+    for part in (set(a), set(b)):
+        sub = {c: {v: d for v, d in detections[c].items() if v in part} for c in detections}
+        try:
+            halves.append(refit(sub))
+        except RigcalError as e:
+            return [VerdictCheck("cross_validation", float("nan"), float("nan"), "σ", False,
+                                 f"a half of the views could not be calibrated: {e}",
+                                 "capture more views, spread over the image")]
+    out = []
+    for cam in cal.cameras:
+        out.append(_halves_check(cam, halves[0], halves[1], distance_m, options))
+    return out
+
+
+def _halves_check(cam: str, ha: Calibration, hb: Calibration, distance_m: float,
+                  options: AssessOptions) -> VerdictCheck:
+    ma, mb = ha.cameras[cam].model, hb.cameras[cam].model
+    try:
+        ca, cb = camera_covariance(ha, cam), camera_covariance(hb, cam)
+        diff = projection_difference(ma, mb, distance_m=distance_m, grid_step_px=options.grid_step_px)
+        ua = projection_uncertainty(ma, ca, mode="camera", distance_m=distance_m, grid_step_px=options.grid_step_px)
+        ub = projection_uncertainty(mb, cb, mode="camera", distance_m=distance_m, grid_step_px=options.grid_step_px)
+    except RigcalError as e:
+        return VerdictCheck("cross_validation", float("nan"), float("nan"), "σ", False,
+                            f"the halves could not be compared: {e}", "calibrate again", camera=cam)
+    C = ua.cov_px + ub.cov_px
+    known = np.all(np.isfinite(C), axis=(-2, -1))
+    lam = np.linalg.eigvalsh(np.where(known[..., None, None], C, 0.0))[..., -1]
+    # the difference over its worst-direction σ: never above its Mahalanobis length (lenient by
+    # at most the ratio of the two axes, where the difference lies across the worst direction)
+    z = np.full(lam.shape, np.nan)
+    use = known & (lam > 0) & np.isfinite(diff.diff_px)
+    z[use] = diff.diff_px[use] / np.sqrt(lam[use])
+    P = len(ca.intrinsic_names)
+    limit = float(np.sqrt(chdtri(P, options.cross_validation_alpha)))  # χ²_P quantile at 1 − α
+    if not np.isfinite(z).any():
+        return VerdictCheck("cross_validation", float("nan"), limit, "σ", False,
+                            "the halves map no common pixel", "calibrate again", camera=cam)
+    zmax = float(np.nanmax(z))
+    worst_px = float(np.nanmax(diff.diff_px))
+    ok = zmax <= limit
+    return VerdictCheck(
+        "cross_validation", zmax, limit, "σ", ok,
+        f"two halves of the views differ by up to {worst_px:.3g} px over the image, {zmax:.2g}× the σ their "
+        f"covariances predict (limit {limit:.2g}: α {options.cross_validation_alpha:g} over {P} parameters)",
+        "" if ok else "the halves disagree beyond their noise: the model misses something that depends on where "
+        "the board was (a moving board, rolling shutter, a lens the model cannot represent); check the views "
+        "with the largest residuals, or try a richer model", camera=cam)
