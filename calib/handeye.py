@@ -63,6 +63,7 @@ from .lsq import solve_least_squares
 from .models.base import CameraModel
 from .trace import NULL_TRACE, Trace
 from .turntable import fit_turntable_axis
+from .verdict import VerdictCheck
 
 #: OpenCV's hand-eye methods, by name
 HAND_EYE_METHODS = {
@@ -342,6 +343,13 @@ class StageAxis:
     poses: int
     models_out: dict[str, CameraModel] = field(default_factory=dict)
     T_rig_cam_out: dict[str, np.ndarray] = field(default_factory=dict)
+    #: the fit's sum of squared corner residuals (px²), its residual count (2 per corner) and its
+    #: unknowns, for the test of the commanded motions (:func:`stage_constraint_check`)
+    rss_px2: float = float("nan")
+    residual_count: int = 0
+    parameter_count: int = 0
+    #: views whose board pose the commanded angles fix (the constraint's 6 dof per view)
+    constrained_views: int = 0
 
 
 def _rotate_about_line(d: np.ndarray, c: np.ndarray, theta: float) -> np.ndarray:
@@ -503,10 +511,95 @@ def fit_stage_axis(
         T_rig_board0=ref, rms_px={cam: float(np.sqrt(np.mean(e))) for cam, e in per.items()},
         angle_residuals_rad=ang_res, poses=len(keys),
         models_out=ms_out, T_rig_cam_out={cam: invert_T(T) for cam, T in tcr_out.items()},
+        rss_px2=float(np.sum(res.residuals**2)), residual_count=int(res.residuals.size), parameter_count=col,
+        constrained_views=len({o.view for o in obs if o.view not in loose}),
     )
     trace.stage("handeye/turntable", direction=d, point=point, sigma_direction_rad=out.sigma_direction_rad,
                 sigma_point_m=out.sigma_point_m)
     return out
+
+
+#: the false-alarm rate of the commanded-motion test: one clean session in a thousand fails it
+STAGE_TEST_FALSE_ALARM = 1e-3
+#: the factor on F's quantile for errors shared by the corners of one view. Independent corner
+#: noise gives F = 0.77–1.21 on clean simulated sweeps (21 views, four seeds), as F(k, n − p)
+#: should; corners detected on rendered frames give 1.24–1.67 (8 views, five seeds): part of a
+#: view's detection error moves all its corners together, which the camera-only fit's free pose
+#: absorbs and the stage model cannot. With that inflation below 2, a clean session exceeds
+#: twice the quantile less often than the false-alarm rate.
+SHARED_VIEW_ERROR_ALLOWANCE = 2.0
+#: what fixes a stage whose motions disagree with what the cameras saw
+STAGE_ACTION = ("the stage did not move as commanded: check the step size, the axis's steps per unit and its "
+                "backlash, or re-home it, then capture the sweep again")
+
+
+def free_pose_rss(
+    models: Mapping[str, CameraModel],
+    T_rig_cam: Mapping[str, np.ndarray],
+    T_rig_board: Mapping[int, np.ndarray],
+    observations: Sequence[BoardObservation],
+) -> tuple[float, int]:
+    """The camera-only fit's sum of squared corner residuals (px²) and residual count (2 per
+    corner) over ``observations``: every board at its own estimated pose ``T_rig_board[view]``."""
+    rss, count = 0.0, 0
+    for o in observations:
+        T = invert_T(np.asarray(T_rig_cam[o.camera], float)) @ np.asarray(T_rig_board[o.view], float)
+        q = models[o.camera].project(o.p_board @ T[:3, :3].T + T[:3, 3])
+        rss += float(np.sum((q - o.q) ** 2))
+        count += 2 * o.ids.shape[0]
+    return rss, count
+
+
+def stage_constraint_check(
+    rss_free_px2: float,
+    rss_constrained_px2: float,
+    residual_count: int,
+    constrained_parameters: int,
+    constraints: int,
+    *,
+    false_alarm: float = STAGE_TEST_FALSE_ALARM,
+    allowance: float = SHARED_VIEW_ERROR_ALLOWANCE,
+) -> VerdictCheck:
+    """Check ``handeye_residual``: do the commanded motions agree with what the cameras saw?
+
+    The camera-only fit gives every board its own pose; the stage fit ties them to the commanded
+    motions, removing ``constraints`` unknowns (turntable: 6 per posed view less the axis' 4 and the
+    reference pose's 6, eq. H2). Both fits use the same ``residual_count`` corner coordinates, and
+    the stage fit has ``constrained_parameters`` unknowns, the camera-only one that plus
+    ``constraints``. With the noise variance estimated from the camera-only fit,
+    σ̂² = RSS_free / (n − p_free), the increase of the residual when the constraint holds is
+    RSS_constrained − RSS_free ~ σ²·χ²_k, so
+
+        F = ((RSS_constrained − RSS_free) / k) / σ̂²  ~  F(k, n − p_free)
+
+    (the extra-sum-of-squares test of nested least-squares fits). The check's value is F, its
+    limit F's (1 − ``false_alarm``) quantile times ``allowance`` (corner errors shared within a
+    view, :data:`SHARED_VIEW_ERROR_ALLOWANCE`): a session whose stage moved as commanded fails it
+    at most at the rate ``false_alarm``; the detail gives the p-value of F under independent
+    noise and both fits' RMS.
+    """
+    from scipy.stats import f as f_dist
+
+    n, k = int(residual_count), int(constraints)
+    dof = n - int(constrained_parameters) - k
+    if k <= 0 or dof <= 0 or not (rss_free_px2 > 0 and np.isfinite(rss_constrained_px2)):
+        return VerdictCheck(
+            "handeye_residual", float("nan"), float("nan"), "F", False,
+            f"the commanded motions could not be tested ({k} constraints, {dof} residual degrees of freedom)",
+            "capture more poses of the stage sweep (at least 3 commanded positions seen by the cameras)")
+    s2 = rss_free_px2 / dof
+    F = max(0.0, (rss_constrained_px2 - rss_free_px2) / k) / s2
+    limit = allowance * float(f_dist.isf(false_alarm, k, dof))
+    p = float(f_dist.sf(F, k, dof))
+    passed = F <= limit
+    rms_free = float(np.sqrt(2.0 * rss_free_px2 / n))
+    rms_con = float(np.sqrt(2.0 * rss_constrained_px2 / n))
+    verb = "agree with" if passed else "disagree with"
+    detail = (f"the commanded motions {verb} the board poses the cameras saw: RMS {rms_con:.3f} px with the stage "
+              f"model against {rms_free:.3f} px camera-only, F = {F:.3g} on ({k}, {dof}) dof (p = {p:.2g} under "
+              f"independent corner noise; the limit is {allowance:g}x F's {1 - false_alarm:.3g} quantile)")
+    return VerdictCheck("handeye_residual", float(F), limit, "F", bool(passed), detail,
+                        "" if passed else STAGE_ACTION)
 
 
 def _sparse(blocks: list[tuple[int, slice, np.ndarray]], rows: int, cols: int) -> sp.csr_matrix:

@@ -87,8 +87,7 @@ def _rectified_views(inp: MethodInput, res: Any) -> dict[str, float]:
 
 def handeye(inp: MethodInput) -> Calibration:
     """The stage in rig coordinates from a session's commanded positions and its board poses."""
-    from rigcal.calib.bundle import BoardObservation
-    from rigcal.calib.handeye import fit_linear_axes, fit_stage_axis
+    from rigcal.calib.handeye import fit_linear_axes, fit_stage_axis, free_pose_rss, stage_constraint_check
     from rigcal.calib.rig_from_boards import calibrate_rig
 
     if inp.session is None:
@@ -106,13 +105,18 @@ def handeye(inp: MethodInput) -> Calibration:
     index = {name: i for i, name in enumerate(sorted(views, key=lambda n: (len(n), n)))}
     if len(axes) == 1 and kinds[axes[0]] == "rotary":
         ax = axes[0]
-        obs = [BoardObservation(c, index[v], d.ids, d.q, d.p_board)
-               for c, dets in inp.detections.items() for v, d in dets.items() if v in index and len(d) >= 6]
+        obs = _inlier_observations(inp, cal, index)
+        models = {c: r.model for c, r in cal.cameras.items()}
+        T_rig_cam = {c: r.T_rig_cam for c, r in cal.cameras.items()}
+        T_rig_board = {index[v]: T for v, T in views.items()}
         res = fit_stage_axis(
-            {c: r.model for c, r in cal.cameras.items()}, {c: r.T_rig_cam for c, r in cal.cameras.items()}, obs,
-            {index[v]: commanded[v][ax] for v in index if ax in commanded[v]},
-            {index[v]: T for v, T in views.items()}, trace=inp.trace,
+            models, T_rig_cam, obs, {index[v]: commanded[v][ax] for v in index if ax in commanded[v]},
+            T_rig_board, trace=inp.trace,
         )
+        # the same corners at the camera-only fit's own board poses: the yardstick of the stage model
+        rss_free, n = free_pose_rss(models, T_rig_cam, T_rig_board, obs)
+        cal.checks.append(stage_constraint_check(
+            rss_free, res.rss_px2, n, res.parameter_count, 6 * res.constrained_views - 10))
         cal.extra["stage"] = {
             "kind": "rotary", "axis": ax, "direction_rig": res.direction.tolist(), "point_rig_m": res.point.tolist(),
             "sigma_direction_rad": res.sigma_direction_rad, "sigma_point_m": res.sigma_point_m,
@@ -136,6 +140,26 @@ def handeye(inp: MethodInput) -> Calibration:
         f"session {inp.session}: axes {', '.join(f'{a} ({kinds[a]})' for a in axes)}; --method handeye solves one "
         "rotary axis (a turntable) or linear axes; for a robot or tracker, give its poses to calib.handeye.hand_eye"
     )
+
+
+def _inlier_observations(inp: MethodInput, cal: Calibration, index: dict[str, int]) -> list[Any]:
+    """The corners of the posed views the camera-only fit kept (its outliers left out), as the
+    stage fit's observations (view = ``index[name]``)."""
+    from rigcal.calib.bundle import BoardObservation
+
+    rejected: dict[tuple[str, str], set[int]] = {}
+    for o in cal.outliers:
+        rejected.setdefault((o.camera, o.view), set()).add(o.corner_id)
+    out = []
+    for c, dets in inp.detections.items():
+        for v, d in dets.items():
+            if v not in index or len(d) < 6:
+                continue
+            ids = np.asarray(d.ids)
+            keep = ~np.isin(ids, sorted(rejected.get((c, v), ())))
+            if keep.sum() >= 6:
+                out.append(BoardObservation(c, index[v], ids[keep], np.asarray(d.q)[keep], np.asarray(d.p_board)[keep]))
+    return out
 
 
 def _with_source(cal: Calibration, inp: MethodInput) -> Calibration:
