@@ -21,8 +21,8 @@ HOLDS: dict[str, str] = {
     "R_i, T_i (camera 0 into camera i)",
     "ros": "1 or 2 cameras (camera_info YAML, a pair in a folder): pinhole plumb_bob (k1 k2 p1 p2 k3), "
     "rational_polynomial (+ k4 k5 k6), equidistant (kannala-brandt)",
-    "kalibr": "any number of cameras (camchain): pinhole radtan (k1 k2 p1 p2) or equidistant (kannala-brandt); "
-    "rig poses as T_cn_cnm1; reads omni (Mei) cameras with --approximate",
+    "kalibr": "any number of cameras (camchain): pinhole radtan (k1 k2 p1 p2) or equidistant (kannala-brandt), "
+    "omni radtan (omnidir without skew), ds none (double-sphere), eucm none (eucm); rig poses as T_cn_cnm1",
     "colmap": "any number of cameras (cameras.txt, or binary when FILE ends in .bin): PINHOLE, OPENCV "
     "(k1 k2 p1 p2), FULL_OPENCV (k1..k6), OPENCV_FISHEYE (kannala-brandt, rays in front of the camera "
     "only); intrinsics only, "
@@ -36,9 +36,16 @@ HOLDS: dict[str, str] = {
     "vins": "1 or 2 cameras of one size (a folder: camodocal <camera>.yaml each and vins_config.yaml with "
     "body_T_cam0/1): PINHOLE (k1 k2 p1 p2), KANNALA_BRANDT (kannala-brandt), MEI (omnidir without skew); "
     "read: the config, or camera files",
+    "opencv-omnidir": "1 camera (cv2.omnidir's K, D, xi in FileStorage YAML, or XML when FILE ends in .xml, keys "
+    "of OpenCV's omni_calibration sample: camera_matrix, distortion_coefficients, xi): omnidir (skew included); "
+    "a pinhole with k1 k2 p1 p2 only as xi = 0",
+    "basalt": "any number of cameras (Basalt's calibration JSON, T_imu_cam per camera): ds (double-sphere), "
+    "eucm, kb4 (kannala-brandt), pinhole without distortion; IMU keys kept from a file read, else Basalt's defaults",
 }
-FORMATS_OUT = ("opencv", "ros", "kalibr", "colmap", "mrcal", "orbslam3", "vins", "json", "rigcal")
-FORMATS_IN = ("rigcal", "json", "opencv", "ros", "kalibr", "colmap", "mrcal", "orbslam3", "vins")
+FORMATS_OUT = ("opencv", "ros", "kalibr", "colmap", "mrcal", "orbslam3", "vins", "opencv-omnidir", "basalt", "json",
+               "rigcal")
+FORMATS_IN = ("rigcal", "json", "opencv", "ros", "kalibr", "colmap", "mrcal", "orbslam3", "vins", "opencv-omnidir",
+              "basalt")
 
 
 def formats_help() -> str:

@@ -90,10 +90,12 @@ class ExportReport:
                     "model": h.model.name,
                     "kind": h.kind.name,
                     "exact": h.refit is None,
+                    # lossless: the format's model is the same projection (difference 0 px by its equations)
+                    "conversion": "lossless" if h.refit is None else "lossy",
                     **(
                         {"max_px": h.refit.max_px, "rms_px": h.refit.rms_px, "pixels": h.refit.pixels}
                         if h.refit
-                        else {}
+                        else {"max_px": 0.0}
                     ),
                 }
                 for h in self.held

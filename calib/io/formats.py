@@ -3,7 +3,9 @@
 Formats: ``rigcal`` (calibration.yaml), ``json``, ``opencv`` (FileStorage YAML), ``ros``
 (camera_info per camera), ``kalibr`` (camchain), ``colmap`` (cameras.txt / cameras.bin),
 ``mrcal`` (.cameramodel per camera), ``orbslam3`` (ORB-SLAM3 1.0 settings), ``vins`` (VINS-Fusion:
-camodocal file per camera and a config with body_T_camN, in a folder).
+camodocal file per camera and a config with body_T_camN, in a folder), ``opencv-omnidir``
+(cv2.omnidir's K, D, xi as OpenCV's omni_calibration sample saves them), ``basalt`` (Basalt's
+calibration JSON).
 Reading returns a Calibration; writing returns an :class:`ExportReport` (files written,
 which cameras were refitted and by how much).
 """
@@ -16,12 +18,14 @@ from pathlib import Path
 
 from ..calibration import Calibration
 from ..errors import FileFormatError, InputError
+from .basalt import looks_like_basalt, read_basalt, write_basalt
 from .calibration_yaml import read_calibration, write_calibration
 from .colmap import looks_like_colmap_binary, looks_like_colmap_text, read_colmap, write_colmap
 from .convert import ExportReport, select_cameras
 from .json_format import looks_like_json, read_json, write_json
 from .kalibr import looks_like_kalibr, read_kalibr, write_kalibr
 from .mrcal_model import looks_like_mrcal, read_mrcal, write_mrcal
+from .opencv_omnidir import looks_like_opencv_omnidir, read_opencv_omnidir, write_opencv_omnidir
 from .opencv_xml import looks_like_opencv_xml, parse_opencv_xml
 from .opencv_yaml import looks_like_opencv, parse_opencv_text, read_opencv, write_opencv
 from .orbslam3 import looks_like_orbslam3, read_orbslam3, write_orbslam3
@@ -29,9 +33,10 @@ from .ros_camera_info import looks_like_ros, read_ros, write_ros
 from .vins import looks_like_vins, read_vins, write_vins
 from .yamlsafe import load_json, load_yaml, read_text
 
-FORMATS: tuple[str, ...] = ("rigcal", "json", "opencv", "ros", "kalibr", "colmap", "mrcal", "orbslam3", "vins")
+FORMATS: tuple[str, ...] = ("rigcal", "json", "opencv", "ros", "kalibr", "colmap", "mrcal", "orbslam3", "vins",
+                            "opencv-omnidir", "basalt")
 _SUFFIX = {"rigcal": ".yaml", "json": ".json", "opencv": ".yml", "ros": ".yaml", "kalibr": ".yaml", "colmap": ".txt",
-           "mrcal": ".cameramodel", "orbslam3": ".yaml", "vins": ""}
+           "mrcal": ".cameramodel", "orbslam3": ".yaml", "vins": "", "opencv-omnidir": ".yml", "basalt": ".json"}
 #: Formats that write one file per camera: several cameras go to a folder.
 PER_CAMERA: tuple[str, ...] = ("ros", "mrcal")
 #: Formats whose export is always a folder.
@@ -41,12 +46,14 @@ FOLDER_FORMATS: tuple[str, ...] = ("vins",)
 #: Readers of the formats that are one file, and of those that may be several.
 _ONE_FILE_READERS: dict[str, Callable[..., Calibration]] = {
     "rigcal": read_calibration, "json": read_json, "colmap": read_colmap, "orbslam3": read_orbslam3,
+    "opencv-omnidir": read_opencv_omnidir, "basalt": read_basalt,
 }
 _FILES_READERS: dict[str, Callable[..., Calibration]] = {"ros": read_ros, "mrcal": read_mrcal, "vins": read_vins}
 #: Writers of the foreign formats: (calibration, out, cameras, approximate) -> report.
 _WRITERS: dict[str, Callable[..., ExportReport]] = {
     "opencv": write_opencv, "ros": write_ros, "kalibr": write_kalibr, "colmap": write_colmap,
     "mrcal": write_mrcal, "orbslam3": write_orbslam3, "vins": write_vins,
+    "opencv-omnidir": write_opencv_omnidir, "basalt": write_basalt,
 }
 
 
@@ -97,12 +104,14 @@ def detect_format(path: str | os.PathLike[str]) -> str:
         return "mrcal"
     if looks_like_opencv_xml(text):
         d = parse_opencv_xml(text, str(path))
+        if looks_like_opencv_omnidir(d):
+            return "opencv-omnidir"
         if "camera_matrix" in d or "M1" in d or "M2" in d or "camera_count" in d:
             return "opencv"
     if looks_like_json(text):
         try:
-            load_json(text, str(path), allow_nan=True)
-            return "json"
+            parsed = load_json(text, str(path), allow_nan=True)
+            return "basalt" if looks_like_basalt(parsed) else "json"
         except FileFormatError:
             pass  # a YAML flow mapping also starts with "{"
     # The structure decides; a YAML directive or OpenCV's matrix tag alone does not.
@@ -118,6 +127,8 @@ def detect_format(path: str | os.PathLike[str]) -> str:
             return "ros"
         if looks_like_kalibr(d):
             return "kalibr"
+        if looks_like_opencv_omnidir(d):
+            return "opencv-omnidir"
         if "camera_matrix" in d or "M1" in d or "M2" in d or "camera_count" in d:
             return "opencv"
     raise FileFormatError(
@@ -144,7 +155,7 @@ def read_any(
     fmt = fmt or detect_format(ps[0])
     if fmt not in FORMATS:
         raise InputError(f"--from {fmt}: unknown format; known: {', '.join(FORMATS)}")
-    if fmt in ("rigcal", "json", "kalibr", "colmap", "orbslam3") and len(ps) != 1:
+    if fmt in ("rigcal", "json", "kalibr", "colmap", "orbslam3", "opencv-omnidir", "basalt") and len(ps) != 1:
         raise InputError(f"{fmt} calibrations are one file; got {len(ps)}")
     if fmt in _ONE_FILE_READERS:
         return _ONE_FILE_READERS[fmt](ps[0]), fmt

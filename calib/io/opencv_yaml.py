@@ -277,6 +277,8 @@ def opencv_from_dict(d: dict[str, Any], image_size: tuple[int, int] | None = Non
     """Build a Calibration from the parsed keys of OpenCV calibration file(s)."""
     if "camera_count" in d:
         return opencv_cameras_from_dict(d, where)
+    if "xi" in d:
+        raise FileFormatError("xi: a cv2.omnidir camera (K, D, xi), not a pinhole; read it with --from opencv-omnidir")
     size = _image_size(d, image_size)
     fisheye = bool(_integer(d["fisheye_model"], "fisheye_model")) if "fisheye_model" in d else False
     cameras: dict[str, CameraResult] = {}

@@ -178,6 +178,7 @@ def _seeds(tmp: Path) -> dict[str, bytes]:
     from rigcal.calib.io.calibration_yaml import write_calibration
     from rigcal.calib.io.colmap import write_colmap
     from rigcal.calib.io.json_format import write_json
+    from rigcal.calib.io.opencv_omnidir import write_opencv_omnidir
     from rigcal.calib.io.opencv_yaml import write_opencv
 
     cal = _calibration()
@@ -193,7 +194,17 @@ def _seeds(tmp: Path) -> dict[str, bytes]:
         "mrcal": (FIXTURES / "mrcal_test_cam0.opencv8.cameramodel").read_bytes(),
         "orbslam3": (FIXTURES / "orbslam3_stereo_TUM-VI.yaml").read_bytes(),
         "vins": (FIXTURES / "vins_euroc_cam0_mei.yaml").read_bytes(),
+        "opencv-omnidir": _written(tmp, lambda p: write_opencv_omnidir(_omnidir_calibration(), p), "omni.yml"),
+        "basalt": (FIXTURES / "basalt_euroc_ds_calib.json").read_bytes(),
     }
+
+
+def _omnidir_calibration():
+    from rigcal.calib.calibration import Calibration, CameraResult, Residuals
+    from rigcal.calib.models.omnidir import Omnidir
+
+    return Calibration(method="import", cameras={"cam0": CameraResult(model=Omnidir.example())},
+                       residuals=Residuals(rms_px=float("nan"), views=0, points=0))
 
 
 @pytest.fixture(scope="module")
@@ -210,12 +221,14 @@ def _report_counts(fuzz_stats):
 
 # ---- the readers ----------------------------------------------------------------------------------
 def _calib_readers() -> dict[str, Callable[[Path], Any]]:
+    from rigcal.calib.io.basalt import read_basalt
     from rigcal.calib.io.calibration_yaml import read_calibration
     from rigcal.calib.io.colmap import read_colmap
     from rigcal.calib.io.formats import detect_format, read_any
     from rigcal.calib.io.json_format import read_json
     from rigcal.calib.io.kalibr import read_kalibr
     from rigcal.calib.io.mrcal_model import read_mrcal
+    from rigcal.calib.io.opencv_omnidir import read_opencv_omnidir
     from rigcal.calib.io.opencv_yaml import read_opencv
     from rigcal.calib.io.orbslam3 import read_orbslam3
     from rigcal.calib.io.ros_camera_info import read_ros
@@ -233,17 +246,21 @@ def _calib_readers() -> dict[str, Callable[[Path], Any]]:
         "mrcal": read_mrcal,
         "orbslam3": read_orbslam3,
         "vins": read_vins,
+        "opencv-omnidir": read_opencv_omnidir,
+        "basalt": read_basalt,
         "detect_format": lambda p: (detect_format(p), read_any(p)),
     }
 
 
 #: the file name each reader is given (some formats are told apart by their suffix)
 CALIB_FILE_NAMES = {"calibration.json": "in.json", "opencv-xml": "in.xml", "colmap-txt": "cameras.txt",
-                    "colmap-bin": "cameras.bin", "mrcal": "in.cameramodel"}
+                    "colmap-bin": "cameras.bin", "mrcal": "in.cameramodel", "opencv-omnidir": "in.yml",
+                    "basalt": "in.json"}
 
 
 @pytest.mark.parametrize("name", ["calibration.yaml", "calibration.json", "opencv", "opencv-xml", "ros", "kalibr",
-                                  "colmap-txt", "colmap-bin", "mrcal", "orbslam3", "vins", "detect_format"])
+                                  "colmap-txt", "colmap-bin", "mrcal", "orbslam3", "vins", "opencv-omnidir",
+                                  "basalt", "detect_format"])
 def test_calibration_readers_survive_mutated_files(tmp_path, seeds, name):
     read = _calib_readers()[name]
     seed = seeds["calibration.yaml" if name == "detect_format" else name]
