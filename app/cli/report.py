@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from rigcal.app.services.report import write_report
 
     r = write_report(options_from_args(args))
-    human = [f"wrote {r.path} ({r.bytes / 1e6:.2f} MB, {len(r.figures)} figures)"]
+    human = [r.verdict.line, f"wrote {r.path} ({r.bytes / 1e6:.2f} MB, {len(r.figures)} figures)"]
     if r.recording:
         human.append(f"figures logged to {r.recording}")
     v = r.validation

@@ -29,6 +29,7 @@ import rerun as rr
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.geometry import transform_points
 from rigcal.calib.io.atomic import OutputError, check_output_file, output_error
+from rigcal.calib.verdict import Verdict
 
 APPLICATION_ID = "rigcal"
 RESIDUAL_ARROW_SCALE = 20.0  # residual arrows drawn 20x longer than they are, to be seen
@@ -190,6 +191,32 @@ class Recording:
                 f"{cal.residuals.views} views; {cal.residuals.outliers} outliers"
             ),
         )
+        self.verdict(cal.verdict)
+
+    def verdict(self, verdict: Verdict | None, entity: str = "results/verdict") -> None:
+        """Log a calibration's verdict: its line as a text log entry at ``entity`` (a warning when
+        it fails), its checks as a Markdown table at ``entity/checks`` and each check's value as a
+        scalar at ``entity/<check>/<camera>`` (in the check's unit). A calibration without a verdict
+        is logged as such, never as passing."""
+        from rigcal.app.output.report.verdicts import NO_VERDICT
+
+        if verdict is None:
+            self.rec.log(entity, rr.TextLog(f"NOT TRUSTWORTHY: {NO_VERDICT}", level=rr.TextLogLevel.WARN))
+            return
+        level = rr.TextLogLevel.INFO if verdict.passed else rr.TextLogLevel.WARN
+        self.rec.log(entity, rr.TextLog(verdict.line(), level=level))
+        rows = ["| check | value | limit | unit | result | what was measured | what to do |",
+                "|---|---|---|---|---|---|---|"]
+        for c in verdict.checks:
+            cells = (c.label, f"{c.value:.4g}", f"{c.limit:.4g}", c.unit,
+                     ("pass" if c.passed else "FAIL") + (" (advisory)" if c.advisory else ""), c.detail,
+                     "" if c.passed else c.action)
+            rows.append("| " + " | ".join(str(x).replace("|", "\\|") for x in cells) + " |")
+            if math.isfinite(c.value):
+                # name/camera: rerun escapes the brackets of a label in an entity path
+                self.rec.log(f"{entity}/{c.name}" + (f"/{c.camera}" if c.camera else ""), rr.Scalars([float(c.value)]))
+        self.rec.log(f"{entity}/checks", rr.TextDocument(f"**{verdict.line()}**\n\n" + "\n".join(rows),
+                                                          media_type=rr.MediaType.MARKDOWN))
 
     def truth_points(self, entity: str, T_rig_x: np.ndarray, points: np.ndarray) -> None:
         """Log points given in frame x at their place in the rig frame (for truth overlays)."""
@@ -209,7 +236,10 @@ class Recording:
 def log_report(path: Path | str, figures: Sequence[Any], inp: Any) -> None:
     """Write the report's figures (``app/output/report`` Figure: name, BGR ``image``) as images
     and its per-step and per-view figures as scalars into a new recording at ``path``; ``inp``
-    is the report's ReportInputs."""
+    is the report's ReportInputs; the badge and line head ``report/summary``, the calibration's
+    verdict is at ``report/verdict`` (:meth:`Recording.verdict`)."""
+    from rigcal.app.output.report.verdicts import report_verdict
+
     with Recording(path) as rec:
         r = rec.rec
         for f in figures:
@@ -224,9 +254,12 @@ def log_report(path: Path | str, figures: Sequence[Any], inp: Any) -> None:
             for c, x in view.rms_px.items():
                 if math.isfinite(x):
                     r.log(f"report/residuals/{c}/view_rms_px", rr.Scalars([float(x)]))
-        verdict = "no stage validation" if v is None else ("PASS" if v.passed else "FAIL")
-        r.log("report/summary", rr.TextDocument(f"{inp.title}: RMS {inp.calibration.residuals.rms_px:.4f} px; "
-                                                f"stage validation {verdict}"), static=True)
+        stage = "no stage validation" if v is None else ("PASS" if v.passed else "FAIL")
+        badge = report_verdict(inp)
+        r.log("report/summary", rr.TextDocument(f"{inp.title}: {badge.badge}: {badge.line}\n\n"
+                                                f"RMS {inp.calibration.residuals.rms_px:.4f} px; "
+                                                f"stage validation {stage}"), static=True)
+        rec.verdict(inp.calibration.verdict, "report/verdict")
 
 
 def recorded_entities(path: Path | str) -> set[str]:

@@ -22,6 +22,7 @@ import numpy as np
 
 from rigcal.app.capture.session import Session
 from rigcal.app.output.report import ReportInputs, write_html
+from rigcal.app.output.report.verdicts import SessionVerdict, report_verdict
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.errors import FileFormatError, InputError, RigcalError
 from rigcal.calib.rig_from_boards import CalibrationOptions
@@ -67,9 +68,17 @@ class ReportResult:
     def validation(self) -> ValidationReport | None:
         return self.inputs.validation
 
+    @property
+    def verdict(self) -> SessionVerdict:
+        """The report's badge and line: the calibration's verdict with the stage validation."""
+        return report_verdict(self.inputs)
+
     def to_dict(self) -> dict[str, Any]:
-        return {"ok": True, "report": str(self.path), "figures": list(self.figures), "bytes": self.bytes,
-                "recording": str(self.recording) if self.recording else None, **self.inputs.summary()}
+        """``ok`` is the badge: a report of a result that cannot be vouched for is not ok."""
+        v = self.verdict
+        return {"ok": v.passed, "report": str(self.path), "figures": list(self.figures), "bytes": self.bytes,
+                "recording": str(self.recording) if self.recording else None, "verdict": v.to_dict(),
+                **self.inputs.summary()}
 
 
 def calibration_path(options: ReportOptions) -> Path:

@@ -159,26 +159,84 @@ class Plot:
             y += 16
 
 
-def _viridis(values: np.ndarray, vmax: float) -> np.ndarray:
-    v = np.clip(np.nan_to_num(values / max(vmax, 1e-300), nan=0.0), 0.0, 1.0)
+def _viridis(t: np.ndarray) -> np.ndarray:
+    """Viridis colours (BGR uint8) of ``t`` in [0, 1] (clipped; NaN as 0)."""
+    v = np.clip(np.nan_to_num(np.asarray(t, float), nan=0.0), 0.0, 1.0)
     return cv2.applyColorMap((v * 255).astype(np.uint8), cv2.COLORMAP_VIRIDIS)
+
+
+@dataclass(frozen=True)
+class ColourScale:
+    """The colours of a heatmap: values from ``lo`` (dark) to ``hi`` (yellow) in ``unit``, spaced
+    linearly or by their logarithm (``log``). ``hi`` is what the colour bar's top states; a scale
+    from :meth:`spanning` makes it the largest value of the map, so nothing is clipped."""
+
+    lo: float
+    hi: float
+    unit: str
+    log: bool = False
+
+    @classmethod
+    def spanning(cls, values: np.ndarray, unit: str, decades: float = 4.0) -> ColourScale:
+        """A logarithmic scale from the smallest to the largest finite value of ``values``, at most
+        ``decades`` decades deep (smaller values get the darkest colour): a map of 0.02 px in the
+        calibrated area and 50 px in an image corner shows both, and states 50 px at the top."""
+        v = np.asarray(values, float)
+        pos = v[np.isfinite(v) & (v > 0)]
+        if not pos.size:
+            return cls(0.0, 1.0, unit)
+        hi = float(pos.max())
+        lo = max(float(pos.min()), hi * 10.0 ** -decades)
+        if hi <= lo * 1.0001:  # one value: a decade around it
+            lo = hi / 10.0
+        return cls(lo, hi, unit, log=True)
+
+    def fraction(self, values: np.ndarray) -> np.ndarray:
+        """Where ``values`` fall on the bar: 0 at ``lo``, 1 at ``hi`` (outside clipped; NaN stays)."""
+        v = np.asarray(values, float)
+        if self.log:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = (np.log10(np.maximum(v, self.lo)) - math.log10(self.lo)) / math.log10(self.hi / self.lo)
+        else:
+            t = (v - self.lo) / max(self.hi - self.lo, 1e-300)
+        return np.where(np.isfinite(v), np.clip(t, 0.0, 1.0), np.nan)
+
+    def ticks(self) -> list[float]:
+        """Tick values on the bar: round values inside it, then ``hi`` itself (the top is stated)."""
+        if self.log:
+            k0, k1 = math.ceil(math.log10(self.lo) - 1e-9), math.floor(math.log10(self.hi) + 1e-9)
+            steps = (1,) if k1 - k0 >= 2 else (1, 2, 5)
+            inner = [m * 10.0 ** k for k in range(k0 - 1, k1 + 1) for m in steps
+                     if self.lo * (1 - 1e-9) <= m * 10.0 ** k <= self.hi]
+        else:
+            inner = [float(t) for t in nice_ticks(self.lo, self.hi, 4)]
+        # a round tick just under the top would print over the top's value
+        inner = [t for t in inner if self.fraction(np.array([t]))[0] < 0.9]
+        return [*inner, self.hi]
+
+    def describe(self) -> str:
+        """The scale in words, for the figure's caption."""
+        kind = "logarithmic" if self.log else "linear"
+        return f"{kind} colour scale from {_fmt(self.lo)} to {_fmt(self.hi)} {self.unit} (the largest value)"
 
 
 def heatmap(values: np.ndarray, grid: PixelGrid, image_size: tuple[int, int], *, title: str, unit: str,
             region: np.ndarray | None = None, vmax: float | None = None, points: np.ndarray | None = None,
-            width: int = 440) -> np.ndarray:
+            width: int = 440, scale: ColourScale | None = None) -> np.ndarray:
     """A heatmap of ``values`` (H', W') sampled on ``grid`` over an image of ``image_size``, with a
-    colour bar; NaN is grey, ``region`` outlined in white, ``points`` (N, 2) pixels dotted."""
+    colour bar whose top states the scale's ``hi``; NaN is grey, ``region`` outlined in white,
+    ``points`` (N, 2) pixels dotted. ``scale`` (default linear from 0 to ``vmax``, else to the
+    largest finite value: never a clip that hides the worst part of the map)."""
     W, H = image_size
     s = width / W
     h_img = int(round(H * s))
     vals = np.asarray(values, float)
-    finite = vals[np.isfinite(vals)]
-    if vmax is None:
-        ref = vals[np.asarray(region, bool) & np.isfinite(vals)] if region is not None else finite
-        vmax = float(np.percentile(ref, 99)) if ref.size else 1.0
-        vmax = vmax if vmax > 0 else 1.0
-    colour = _viridis(vals, vmax)
+    if scale is None:
+        finite = vals[np.isfinite(vals)]
+        if vmax is None:
+            vmax = float(finite.max()) if finite.size else 1.0
+        scale = ColourScale(0.0, vmax if vmax > 0 else 1.0, unit)
+    colour = _viridis(scale.fraction(vals))
     big = cv2.resize(colour, (width, h_img), interpolation=cv2.INTER_LINEAR)
     nan = cv2.resize((~np.isfinite(vals)).astype(np.uint8), (width, h_img), interpolation=cv2.INTER_NEAREST) > 0
     big[nan] = (128, 128, 128)
@@ -192,23 +250,26 @@ def heatmap(values: np.ndarray, grid: PixelGrid, image_size: tuple[int, int], *,
     top, bar_w, right = 30, 18, 90
     canvas = np.full((h_img + top + 10, width + right, 3), 255, np.uint8)
     canvas[top:top + h_img, :width] = big
-    ramp = _viridis(np.linspace(1.0, 0.0, h_img)[:, None] * vmax, vmax)
+    ramp = _viridis(np.linspace(1.0, 0.0, h_img)[:, None])
     canvas[top:top + h_img, width + 10:width + 10 + bar_w] = np.repeat(ramp, bar_w, axis=1)
-    for t in nice_ticks(0.0, vmax, 4):
-        y = top + int(round((1 - t / vmax) * (h_img - 1)))
+    for t in scale.ticks():
+        y = top + int(round((1 - scale.fraction(np.array([t]))[0]) * (h_img - 1)))
         cv2.line(canvas, (width + 10 + bar_w, y), (width + 14 + bar_w, y), BLACK, 1)
         _text(canvas, _fmt(t), (width + 17 + bar_w, y + 4), 0.38)
-    _text(canvas, unit, (width + 10, top - 6), 0.4)
+    _text(canvas, unit + (" (log)" if scale.log else ""), (width + 10, top - 6), 0.4)
     _text(canvas, title, (4, 20), 0.5)
     return canvas
 
 
-
 @dataclass
 class Figure:
+    """One figure of the report: ``name`` (its anchor and recording entity), ``caption``, the BGR
+    ``image``, and the ``scale`` of its colours (heatmaps)."""
+
     name: str
     caption: str
     image: np.ndarray
+    scale: ColourScale | None = None
 
 
 def coverage_figures(inp: ReportInputs) -> list[Figure]:
@@ -228,10 +289,11 @@ def coverage_figures(inp: ReportInputs) -> list[Figure]:
                                                                               [-0.5, nu * cell - 0.5]])
         grid = PixelGrid(np.arange(nu) * cell + cell / 2 - 0.5, np.arange(nv) * cell + cell / 2 - 0.5)
         vals = np.where(counts > 0, counts, np.nan)
+        scale = ColourScale(0.0, float(max(counts.max(), 1)), "corners/cell")
         img = heatmap(vals, grid, (W, H), title=f"{cam}: {len(q)} corners in {len(dets)} views",
-                      unit="corners/cell", points=q, vmax=float(max(counts.max(), 1)))
+                      unit="corners/cell", points=q, scale=scale)
         out.append(Figure(f"coverage_{cam}", f"{cam}: detected corners (red) and their density per "
-                          f"{int(cell)} px cell; grey = never seen", img))
+                          f"{int(cell)} px cell; grey = never seen", img, scale))
     return out
 
 

@@ -16,10 +16,10 @@ import numpy as np
 
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.io.atomic import atomic_write_text
-from rigcal.calib.validate import ValidationReport
 
 from .data import TABLE4, ReportInputs
 from .figures import (
+    ColourScale,
     Figure,
     circle_figure,
     circle_residual_figure,
@@ -29,6 +29,7 @@ from .figures import (
     residual_figure,
     step_figure,
 )
+from .verdicts import CheckLine, SessionVerdict, report_verdict
 
 CSS = """
 body{font-family:DejaVu Sans,Arial,sans-serif;margin:16px 20px;color:#222;max-width:1220px}
@@ -41,7 +42,7 @@ text-align:right} th{background:#eef2f8} td.l,th.l{text-align:left}
 .note{color:#555;font-size:13px} figure{display:inline-table;margin:4px 0;vertical-align:top}
 figcaption{display:table-caption;caption-side:bottom;font-size:12px;color:#444} .meta td{text-align:left}
 .row{display:flex;flex-wrap:wrap;gap:4px 18px;align-items:flex-start} .row>table{margin-top:6px}
-td.d{text-align:left;color:#444}
+td.d,th.d{text-align:left;color:#444}
 """
 
 
@@ -49,13 +50,13 @@ def _e(s: Any) -> str:
     return html.escape(str(s))
 
 
-def _table(header: Sequence[str], rows: Sequence[Sequence[Any]], left: int = 1, text_last: bool = False) -> str:
-    """An HTML table; cells are HTML already; the first ``left`` columns (and the last with
+def _table(header: Sequence[str], rows: Sequence[Sequence[Any]], left: int = 1, text_last: int = 0) -> str:
+    """An HTML table; cells are HTML already; the first ``left`` columns (and the last
     ``text_last``) are left-aligned text. No header row when every header cell is empty."""
     n = len(header)
 
     def cls(i: int) -> str:
-        return "l" if i < left else ("d" if text_last and i == n - 1 else "")
+        return "l" if i < left else ("d" if n - i <= int(text_last) else "")
 
     h = "".join(f'<th class="{cls(i)}">{_e(x)}</th>' for i, x in enumerate(header))
     body = "".join("<tr>" + "".join(f'<td class="{cls(i)}">{x}</td>' for i, x in enumerate(r))
@@ -81,6 +82,21 @@ def _badge(ok: bool) -> str:
     return '<span class="pass">PASS</span>' if ok else '<span class="fail">FAIL</span>'
 
 
+def _heatmap_figure(name: str, caption: str, values: np.ndarray, grid: Any, image_size: tuple[int, int], *,
+                    region: np.ndarray, title: str) -> Figure:
+    """A map in pixels on a logarithmic scale that reaches its largest value (stated at the top of
+    the bar and in the caption): an image corner tens of pixels off never looks like 0.05 px."""
+    scale = ColourScale.spanning(values, "px")
+    img = heatmap(values, grid, image_size, unit="px", region=region, title=title, scale=scale)
+    return Figure(name, f"{caption}; {scale.describe()}", img, scale)
+
+
+def _largest(values: np.ndarray) -> float:
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    return float(v.max()) if v.size else float("nan")
+
+
 def _num(v: Any, fmt: str = ".4g") -> str:
     try:
         x = float(v)
@@ -104,7 +120,9 @@ def render_html(inp: ReportInputs) -> tuple[str, list[Figure]]:
 
     parts = [f"<h1>{_e(inp.title)}</h1>",
              f'<p class="note">{_e(inp.software)} &middot; report written {_e(inp.created)}</p>']
-    parts.append(_section("summary", "Summary", _summary(inp)))
+    verdict = report_verdict(inp)
+    parts.append(_section("summary", "Summary", _summary(inp, verdict)))
+    parts.append(_section("verdict", "Verdict", _verdict(verdict)))
     parts.append(_section("rig", "Rig and devices", _rig(inp)))
     parts.append(_section("target", "Target", _target(inp)))
 
@@ -126,8 +144,8 @@ def render_html(inp: ReportInputs) -> tuple[str, list[Figure]]:
     v = inp.validation
     if v is not None and v.turntable is not None:
         d = v.turntable.to_dict()
-        body = f"<p>Stage validation on {len(v.views)} poses of a turntable: {_badge(v.passed)}</p>"
-        body += _checks(v)
+        body = (f"<p>Stage validation on {len(v.views)} poses of a turntable: {_badge(v.passed)} "
+                f'(its checks: <a href="#verdict">Verdict</a>)</p>')
         figures_table = _table(["figure", "value"], [
             ["axis in the rig frame", ", ".join(f"{x:+.5f}" for x in d["axis_rig"])],
             ["point on the axis (mm)", ", ".join(f"{x * 1e3:+.2f}" for x in d["point_on_axis_rig"])],
@@ -147,8 +165,8 @@ def render_html(inp: ReportInputs) -> tuple[str, list[Figure]]:
         body += _row(fig(step_figure(v)), fig(circle_figure(v)), fig(circle_residual_figure(v)))
     elif v is not None and v.linear is not None:
         d = v.linear.to_dict()
-        body = f"<p>Stage validation on {len(v.views)} poses of a linear stage: {_badge(v.passed)}</p>"
-        body += _checks(v)
+        body = (f"<p>Stage validation on {len(v.views)} poses of a linear stage: {_badge(v.passed)} "
+                f'(its checks: <a href="#verdict">Verdict</a>)</p>')
         body += _table(["figure", "value"], [
             ["direction in the rig frame", ", ".join(f"{x:+.5f}" for x in d["direction_rig"])],
             ["straightness RMS / largest", f"{d['straightness_rms_m'] * 1e3:.4f} / "
@@ -169,13 +187,15 @@ def render_html(inp: ReportInputs) -> tuple[str, list[Figure]]:
         for cam, u in inp.uncertainty.items():
             st = u.stats()
             m = cal.cameras[cam].model
-            figs.append(fig(Figure(f"uncertainty_{cam}", f"{cam}: 1σ projection uncertainty, px",
-                                   heatmap(u.sigma_px, u.grid, m.image_size, unit="px", region=u.region,
-                                           title=f"{cam}: 1-sigma projection uncertainty"))))
+            figs.append(fig(_heatmap_figure(f"uncertainty_{cam}", f"{cam}: 1σ projection uncertainty, px",
+                                            u.sigma_px, u.grid, m.image_size, region=u.region,
+                                            title=f"{cam}: 1-sigma projection uncertainty")))
             rig = (inp.uncertainty_rig or {}).get(cam)
             rows.append([_e(cam), _num(st["median_px"], ".4f"), _num(st["max_px"], ".4f"),
+                         _num(_largest(u.sigma_px), ".4f"),
                          _num(rig.stats()["median_px"], ".4f") if rig is not None else "–"])
         body += _row(*figs) + _table(["camera", "median in area (px)", "largest in area (px)",
+                                      "largest over the image (px)",
                                       f"rig point at {inp.distance_m:g} m, median (px)"], rows)
     else:
         body = f'<p class="note">No uncertainty: {_e(inp.uncertainty_error or "no covariance")}.</p>'
@@ -191,13 +211,13 @@ def render_html(inp: ReportInputs) -> tuple[str, list[Figure]]:
         rows, figs = [], []
         for cam, d in cv.differences.items():
             m = cal.cameras[cam].model
-            figs.append(fig(Figure(f"crossval_{cam}", f"{cam}: half A against half B, px",
-                                   heatmap(d.diff_px, d.grid, m.image_size, unit="px", region=d.region,
-                                           title=f"{cam}: projection difference of the halves"))))
+            figs.append(fig(_heatmap_figure(f"crossval_{cam}", f"{cam}: half A against half B, px",
+                                            d.diff_px, d.grid, m.image_size, region=d.region,
+                                            title=f"{cam}: projection difference of the halves")))
             rows.append([_e(cam), _num(d.rms_px, ".4f"), _num(d.median_px, ".4f"), _num(d.max_px, ".4f"),
-                         f"{d.rotation_deg:.4f}"])
-        body += _row(*figs) + _table(["camera", "RMS (px)", "median (px)", "largest (px)",
-                                      "implied rotation (deg)"], rows)
+                         _num(_largest(d.diff_px), ".4f"), f"{d.rotation_deg:.4f}"])
+        body += _row(*figs) + _table(["camera", "RMS in area (px)", "median in area (px)", "largest in area (px)",
+                                      "largest over the image (px)", "implied rotation (deg)"], rows)
     else:
         body += f'<p class="note">No cross-validation: {_e(inp.cross_error or "not computed")}.</p>'
     if inp.comparison:
@@ -205,11 +225,13 @@ def render_html(inp: ReportInputs) -> tuple[str, list[Figure]]:
         rows, figs = [], []
         for cam, d in inp.comparison.items():
             m = cal.cameras[cam].model
-            figs.append(fig(Figure(f"compare_{cam}", f"{cam}: this calibration against the other, px",
-                                   heatmap(d.diff_px, d.grid, m.image_size, unit="px", region=d.region,
-                                           title=f"{cam}: projection difference"))))
-            rows.append([_e(cam), _num(d.rms_px, ".4f"), _num(d.max_px, ".4f"), f"{d.rotation_deg:.4f}"])
-        body += _row(*figs) + _table(["camera", "RMS (px)", "largest (px)", "implied rotation (deg)"], rows)
+            figs.append(fig(_heatmap_figure(f"compare_{cam}", f"{cam}: this calibration against the other, px",
+                                            d.diff_px, d.grid, m.image_size, region=d.region,
+                                            title=f"{cam}: projection difference")))
+            rows.append([_e(cam), _num(d.rms_px, ".4f"), _num(d.max_px, ".4f"), _num(_largest(d.diff_px), ".4f"),
+                         f"{d.rotation_deg:.4f}"])
+        body += _row(*figs) + _table(["camera", "RMS in area (px)", "largest in area (px)",
+                                      "largest over the image (px)", "implied rotation (deg)"], rows)
     parts.append(_section("differences", "Projection differences", body))
 
     parts.append(_section("software", "Software", _table(["", ""], [
@@ -224,13 +246,15 @@ def render_html(inp: ReportInputs) -> tuple[str, list[Figure]]:
     return page, figures
 
 
-def _summary(inp: ReportInputs) -> str:
+def _summary(inp: ReportInputs, verdict: SessionVerdict) -> str:
     cal = inp.calibration
-    rows = [["calibration", _e(inp.calibration_path)], ["method", _e(cal.method)],
+    rows = [["verdict", f'<span id="verdict-badge">{_badge(verdict.passed)}</span> '
+             f'<span id="verdict-line">{_e(verdict.line)}</span>'],
+            ["calibration", _e(inp.calibration_path)], ["method", _e(cal.method)],
             ["RMS reprojection", f"{cal.residuals.rms_px:.4f} px over {cal.residuals.points} corners, "
              f"{cal.residuals.views} views, {cal.residuals.outliers} outliers rejected"]]
     if inp.session_path is not None:
-        rows.insert(0, ["session", _e(inp.session_path)])
+        rows.insert(1, ["session", _e(inp.session_path)])
     if inp.validation is not None:
         failed = ", ".join(c.name for c in inp.validation.failed)
         rows.append(["stage validation", _badge(inp.validation.passed) + (f" {_e(failed)}" if failed else "")])
@@ -306,11 +330,24 @@ def _stage_fit(inp: ReportInputs) -> str:
             + '<p class="note">A stage that moves as commanded leaves both RMS alike.</p></div>')
 
 
-def _checks(v: ValidationReport) -> str:
-    rows = [[_e(c.name), _num(c.written_value), _num(c.written_limit, "g"), _e(c.written_unit), _badge(c.passed),
-             _e(c.description)]
-            for c in v.checks]
-    return _table(["check", "value", "limit", "unit", "", "what"], rows, text_last=True)
+def _check_table(lines: Sequence[CheckLine]) -> str:
+    """Checks as a table: value, limit, unit, pass/fail, what was measured, what fixes it."""
+    rows = [[_e(c.label), _num(c.value), _num(c.limit, "g"), _e(c.unit),
+             _badge(c.passed) + (" advisory" if c.advisory else ""), _e(c.detail), _e(c.action)] for c in lines]
+    return _table(["check", "value", "limit", "unit", "", "what was measured", "what to do"], rows, text_last=2)
+
+
+def _verdict(verdict: SessionVerdict) -> str:
+    """The badge and its line, then the calibration's checks and the stage validation's."""
+    body = "<h3>Calibration checks</h3>"
+    if verdict.calibration is None:
+        body += _table(["check", "result"], [["calibration verdict", "none stored: calibrate again"]], left=2)
+    else:
+        body += _check_table(verdict.calibration)
+    if verdict.validation is not None:
+        body += ('<h3>Stage validation checks (figures in <a href="#validation">Stage validation</a>)</h3>'
+                 + _check_table(verdict.validation))
+    return body
 
 
 

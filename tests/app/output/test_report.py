@@ -111,13 +111,13 @@ def test_report_renders_in_headless_chromium(report, tmp_path):
     loaded = re.search(r'data-images-loaded="(\d+)/(\d+)"', body.group(1))
     assert loaded and loaded.group(1) == loaded.group(2) and int(loaded.group(2)) >= 10, body.group(1)
     height = int(re.search(r'data-height="(\d+)"', body.group(1)).group(1))
-    assert height <= 4000, f"the report is {height} px tall; the screenshot shows 4000"
+    assert height <= 4400, f"the report is {height} px tall; the screenshot shows 4400"
 
     shot = tmp_path / "report.png"
-    subprocess.run(chromium_args(tmp_path / "profile-shot") + ["--window-size=1280,4000", f"--screenshot={shot}",
+    subprocess.run(chromium_args(tmp_path / "profile-shot") + ["--window-size=1280,4400", f"--screenshot={shot}",
                    out.resolve().as_uri()], capture_output=True, timeout=120, check=True)
     img = cv2.imread(str(shot))
-    assert img is not None and img.shape[:2] == (4000, 1280)
+    assert img is not None and img.shape[:2] == (4400, 1280)
     content = img[:height]
     assert np.mean(np.any(content < 245, axis=2)) > 0.15  # text, tables, figures: not a blank page
     # the viridis heatmaps (green-blue-yellow) and the red FAIL badge are on screen
