@@ -41,11 +41,11 @@ import numpy as np
 from scipy.special import chdtri
 
 from .calibration import Calibration
-from .compare import PixelGrid, focus_mask, projection_difference
+from .compare import PixelGrid, focus_mask, projection_difference, scene_points
 from .errors import RigcalError
 from .identifiability import CORRELATION_LIMIT, SIGMA_RATIO_LIMIT, unsupported_terms
 from .noise import detector_noise
-from .uncertainty import camera_covariance, projection_uncertainty
+from .uncertainty import camera_covariance, intrinsics_jacobian, projection_uncertainty
 from .validate import split_views
 from .verdict import Verdict, VerdictCheck
 
@@ -100,7 +100,7 @@ def assess_calibration(
         dets = None if detections is None else detections.get(cam)
         checks.extend(fit_checks(cal, cam, dets, options))
         checks.extend(uncertainty_checks(cal, cam, dets, distance, options))
-        checks.append(identifiability_check(cal, cam))
+        checks.append(identifiability_check(cal, cam, options.grid_step_px, options.uncertainty_limit_px))
     checks.extend(cross_validation_checks(cal, detections, distance, options, refit))
     checks.extend(cal.checks)
     return Verdict(checks)
@@ -265,8 +265,24 @@ def _region_of(grid: PixelGrid, ix: int, iy: int, image_size: tuple[int, int]) -
 
 
 # --- identifiability --------------------------------------------------------------------------
-def identifiability_check(cal: Calibration, cam: str) -> VerdictCheck:
-    """``identifiability`` of one camera's intrinsics (value: the worst σ/|value| or |ρ|)."""
+def term_effects_px(model: Any, cov: Any, grid_step_px: float) -> dict[str, float]:
+    """How far one σ of each free intrinsic alone moves the projection, at worst over the image
+    (px): ``σ_k · max |∂q/∂k|`` over a pixel grid's rays."""
+    grid = PixelGrid.over(model.image_size, grid_step_px)
+    p = scene_points(model, grid.points(), 1.0)
+    p = p[np.all(np.isfinite(p), axis=1)]
+    if not p.shape[0]:
+        return {}
+    J = intrinsics_jacobian(model, p, cov)  # (N, 2, F)
+    reach = np.nanmax(np.linalg.norm(J, axis=1), axis=0)
+    sig = np.sqrt(np.clip(np.diag(cov.matrix)[:J.shape[2]], 0.0, None))
+    return {n: float(sig[i] * reach[i]) for i, n in enumerate(cov.intrinsic_names)}
+
+
+def identifiability_check(cal: Calibration, cam: str, grid_step_px: float = 24.0,
+                          effect_limit_px: float = 0.5) -> VerdictCheck:
+    """``identifiability`` of one camera's intrinsics: the terms :func:`unsupported_terms` names,
+    among those whose σ alone moves some pixel by more than ``effect_limit_px``."""
     try:
         cov = camera_covariance(cal, cam)
     except RigcalError:
@@ -274,7 +290,10 @@ def identifiability_check(cal: Calibration, cam: str) -> VerdictCheck:
                             f"method {cal.method} gives no covariance, so what the data support is unknown",
                             "calibrate with --method bundle", camera=cam)
     n = len(cov.intrinsic_names)
-    bad = unsupported_terms(cov.intrinsic_names, cal.cameras[cam].model.params_dict(), cov.matrix[:n, :n])
+    model = cal.cameras[cam].model
+    effect = term_effects_px(model, cov, grid_step_px)
+    bad = unsupported_terms(cov.intrinsic_names, model.params_dict(), cov.matrix[:n, :n],
+                            effect_px=effect, effect_limit_px=effect_limit_px)
     if not bad:
         return VerdictCheck("identifiability", 0.0, 0.0, "terms", True,
                             f"every one of the {n} free parameters is supported by the data", camera=cam)
@@ -284,9 +303,8 @@ def identifiability_check(cal: Calibration, cam: str) -> VerdictCheck:
         "identifiability", float(len(bad)), 0.0, "terms", False,
         f"the data cannot support {names} (limits σ/|value| ≤ {SIGMA_RATIO_LIMIT:g}, |ρ| ≤ {CORRELATION_LIMIT}): "
         f"{text}",
-        f"drop {names} from the model (the board methods' --model auto keeps only supported terms; --fix holds "
-        "a term at its start), or capture views that constrain them (the board near the image edges and corners)",
-        camera=cam)
+        f"drop {names} from {cam}'s model (--model auto keeps only supported terms), or capture views with the "
+        "board near the image edges and corners", camera=cam)
 
 
 # --- cross-validation -------------------------------------------------------------------------

@@ -45,15 +45,25 @@ def unsupported_terms(
     *,
     sigma_ratio_limit: float = SIGMA_RATIO_LIMIT,
     correlation_limit: float = CORRELATION_LIMIT,
+    effect_px: Mapping[str, float] | None = None,
+    effect_limit_px: float = 0.0,
 ) -> list[UnsupportedTerm]:
     """The terms among ``names`` (the covariance's rows, (P, P), in the parameters' units) that
     the data cannot support, the least supported first; names outside ``values`` (rig terms) are
-    left out of the σ test but kept in the correlation test."""
+    left out of the σ test but kept in the correlation test.
+
+    ``effect_px``: how far one σ of each term alone moves the projection, at worst over the image
+    (px); given, a term is reported only when that exceeds ``effect_limit_px``: a term the data
+    pin to a negligible size (a tangential term of 1e-5 ± 1e-4, moving no pixel by 0.1 px) is
+    supported as negligible, not unsupported."""
     C = np.asarray(covariance, dtype=float)
     sig = np.sqrt(np.clip(np.diag(C), 0.0, None))
     out: list[UnsupportedTerm] = []
+    def negligible(n: str) -> bool:
+        return effect_px is not None and not (effect_px.get(n, np.inf) > effect_limit_px)
+
     for i, n in enumerate(names):
-        if n in _ALWAYS_NEEDED or n not in values or not np.isfinite(sig[i]):
+        if n in _ALWAYS_NEEDED or n not in values or not np.isfinite(sig[i]) or negligible(n):
             continue
         v = abs(float(values[n]))
         ratio = sig[i] / v if v > 0 else float("inf")
@@ -72,7 +82,7 @@ def unsupported_terms(
                 continue
             # name the term a model can drop: the later (higher-order) one of the pair
             term, partner = (names[j], names[i]) if names[j] not in _ALWAYS_NEEDED else (names[i], names[j])
-            if term in flagged:
+            if term in flagged or negligible(term):
                 continue
             flagged.add(term)
             out.append(UnsupportedTerm(term, f"correlated {r:+.4f} with {partner}", correlation=float(r),

@@ -98,7 +98,7 @@ class ProjectionUncertainty:
         return {"median_px": float(np.median(s)), "max_px": float(s.max()), "min_px": float(s.min())}
 
 
-def _intrinsics_jacobian(model: CameraModel, p_cam: np.ndarray, cov: ParameterCovariance) -> np.ndarray:
+def intrinsics_jacobian(model: CameraModel, p_cam: np.ndarray, cov: ParameterCovariance) -> np.ndarray:
     """d q / d (free intrinsics in ``cov`` order) (N, 2, F), tied parameters folded into their source."""
     _, Jp, Jk = model.project_jacobians(p_cam)
     names = list(model.param_names)
@@ -146,7 +146,7 @@ def projection_uncertainty(
     ok = np.all(np.isfinite(p), axis=1)
     n_intr = len(cov.intrinsic_names)
     J = np.full((q.shape[0], 2, len(cov.names) if mode == "rig" else n_intr), np.nan)
-    J[ok, :, :n_intr] = _intrinsics_jacobian(model, p[ok], cov)
+    J[ok, :, :n_intr] = intrinsics_jacobian(model, p[ok], cov)
     if mode == "camera":
         Jw = np.full((q.shape[0], 2, 3), np.nan)
         Jw[ok] = rotation_jacobian(model, p[ok])

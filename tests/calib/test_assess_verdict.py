@@ -1,0 +1,216 @@
+"""The verdict of a calibration (calib/assess.py, calib/noise.py, calib/verdict.py).
+
+Synthetic views of a chessboard through a known camera with Gaussian corner noise: where the
+board reached, how far the calibration is from the truth, and what the verdict says of it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rigcal.calib.assess import AssessOptions, assess_calibration, uncovered_regions
+from rigcal.calib.compare import PixelGrid, projection_difference
+from rigcal.calib.detect import Detection
+from rigcal.calib.geometry import T_from_rvec_tvec
+from rigcal.calib.models.kannala_brandt import KannalaBrandt
+from rigcal.calib.models.pinhole import PinholeOpenCV
+from rigcal.calib.noise import detector_noise
+from rigcal.calib.rig_from_boards import CalibrationOptions, calibrate_rig
+from rigcal.calib.uncertainty import calibration_uncertainty
+from rigcal.calib.verdict import NOT_TRUSTWORTHY, TRUSTWORTHY, Verdict, VerdictCheck
+
+SIZE = (640, 480)
+TRUTH = PinholeOpenCV(SIZE, np.array([500.0, 502.0, 321.0, 238.0, -0.25, 0.08, 0.0, 0.0, 0.0]))
+COLS, ROWS, SQUARE = 10, 7, 0.03
+GRID = np.array([[i * SQUARE, j * SQUARE, 0.0] for j in range(ROWS) for i in range(COLS)])
+CENTRE = GRID.mean(axis=0)
+
+
+def views(model, *, n: int, spread: float, noise_px: float, seed: int, distance_m: float = 0.55):
+    """``n`` views of the board with its centre aimed at pixels spread over ``spread`` of the
+    image (1: the whole image, 0.2: its centre), tilted up to 35°; corners outside the image
+    dropped; noise ``noise_px`` per coordinate."""
+    rng = np.random.default_rng(seed)
+    w, h = model.image_size
+    out = {}
+    for k in range(n * 4):
+        if len(out) == n:
+            break
+        target = np.array([(w - 1) / 2, (h - 1) / 2]) + spread * (rng.uniform(-0.5, 0.5, 2) * [w, h])
+        ray = model.unproject(target[None])[1][0]
+        rv = np.radians(rng.uniform(-35, 35, 3)) * [1, 1, 0.3]
+        T = T_from_rvec_tvec(rv, np.zeros(3))
+        T[:3, 3] = ray / ray[2] * distance_m * rng.uniform(0.85, 1.15) - T[:3, :3] @ CENTRE
+        p = GRID @ T[:3, :3].T + T[:3, 3]
+        q = model.project(p)
+        keep = np.all(np.isfinite(q), axis=1) & (q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (
+            q[:, 1] <= h - 1)
+        if keep.sum() < 20:
+            continue
+        qn = q[keep] + rng.normal(0.0, noise_px, (int(keep.sum()), 2))
+        out[f"{k:03d}"] = Detection(np.flatnonzero(keep).astype(np.int64), qn, GRID[keep])
+    return {"cam0": out}
+
+
+def solve(dets, model="pinhole-opencv", distortion=("k1", "k2", "p1", "p2", "k3")):
+    opts = CalibrationOptions(model=model, model_options={"distortion": list(distortion)} if distortion else {})
+    cal = calibrate_rig(dets, {"cam0": SIZE}, opts)
+    refit = (lambda sub: calibrate_rig(sub, {"cam0": SIZE}, opts))  # noqa: E731
+    return cal, refit
+
+
+def by_name(verdict: Verdict, name: str) -> VerdictCheck:
+    return next(c for c in verdict.checks if c.name == name)
+
+
+# --- the detector's noise -----------------------------------------------------------------------
+@pytest.mark.parametrize("noise_px", [0.05, 0.3])
+def test_the_noise_estimate_recovers_the_corner_noise_from_the_detections_alone(noise_px):
+    est = detector_noise(views(TRUTH, n=20, spread=1.0, noise_px=noise_px, seed=1)["cam0"])
+    # ~1,000 third differences: the median-based estimate's relative σ is about 4 %
+    assert est.samples > 800
+    assert est.sigma_px == pytest.approx(noise_px, rel=0.12)
+
+
+def test_the_noise_estimate_takes_unequal_spacings_as_zhangs_squares_have():
+    # squares of 2 cm with 1 cm gaps: the corners' x values are 0, 2, 3, 5, 6, 8 … cm
+    xs = np.array([0, 2, 3, 5, 6, 8, 9, 11]) * 0.01
+    grid = np.array([[x, y, 0.0] for y in xs for x in xs])
+    rng = np.random.default_rng(3)
+    dets = {}
+    for k in range(12):
+        T = T_from_rvec_tvec(np.radians(rng.uniform(-30, 30, 3)) * [1, 1, 0.2], [-0.05, -0.05, 0.5])
+        q = TRUTH.project(grid @ T[:3, :3].T + T[:3, 3]) + rng.normal(0, 0.1, (grid.shape[0], 2))
+        dets[k] = Detection(np.arange(grid.shape[0]), q, grid)
+    est = detector_noise(dets)
+    assert est.samples > 500
+    assert est.sigma_px == pytest.approx(0.1, rel=0.12)
+
+
+def test_no_noise_estimate_from_scattered_points():
+    rng = np.random.default_rng(0)
+    p = np.c_[rng.uniform(0, 0.3, (40, 2)), np.zeros(40)]
+    est = detector_noise({0: Detection(np.arange(40), TRUTH.project(p + [0, 0, 0.5]), p)})
+    assert not est.known
+
+
+# --- verdicts -----------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def covered():
+    dets = views(TRUTH, n=24, spread=1.0, noise_px=0.1, seed=2)
+    cal, refit = solve(dets, distortion=("k1", "k2"))
+    return dets, cal, assess_calibration(cal, dets, refit=refit)
+
+
+def test_a_calibration_of_views_over_the_whole_image_is_trustworthy(covered):
+    dets, cal, verdict = covered
+    assert verdict.passed, verdict.line()
+    assert verdict.line() == TRUSTWORTHY
+    fit = by_name(verdict, "fit")
+    # a model that fits leaves an RMS of √2 σ of the noise (here 0.1 px per coordinate)
+    assert fit.value == pytest.approx(np.sqrt(2) * 0.1, rel=0.1)
+    assert by_name(verdict, "uncertainty").value < 0.5
+    # the truth is where the uncertainty says: the whole-image difference is a few σ at most
+    diff = projection_difference(TRUTH, cal.cameras["cam0"].model, grid_step_px=24)
+    assert np.nanmax(diff.diff_px) < 4 * by_name(verdict, "uncertainty").value
+
+
+def test_a_calibration_of_views_in_the_image_centre_only_is_not_trustworthy_and_names_the_corners():
+    dets = views(TRUTH, n=16, spread=0.15, noise_px=0.1, seed=4, distance_m=0.9)
+    cal, refit = solve(dets)
+    verdict = assess_calibration(cal, dets, refit=refit)
+    assert not verdict.passed
+    u = by_name(verdict, "uncertainty")
+    assert not u.passed and u.value > 0.5
+    assert set(uncovered_regions(cal, "cam0", dets["cam0"])) >= {"top-left", "top-right", "bottom-left",
+                                                                    "bottom-right"}
+    assert "top-left" in u.action and "bottom-right" in u.action
+    line = verdict.line()
+    assert line.startswith(NOT_TRUSTWORTHY + ": ") and "uncertainty[cam0]" in line
+    # the fit itself is fine: what fails is what the data cannot say
+    assert by_name(verdict, "fit").passed
+
+
+def test_a_pinhole_fitted_to_a_wide_fisheye_fails_the_fit_check():
+    # corners to ~75° off the axis, where r = f θ and a pinhole's f tan θ part ways
+    fisheye = KannalaBrandt(SIZE, np.array([200.0, 200.0, 320.0, 240.0, 0.05, -0.01, 0.002, 0.0]))
+    dets = views(fisheye, n=10, spread=1.0, noise_px=0.03, seed=5, distance_m=0.35)
+    cal, _ = solve(dets)
+    fit = by_name(assess_calibration(cal, dets, AssessOptions(cross_validation=False)), "fit")
+    assert not fit.passed
+    assert fit.value > 2 * fit.limit  # 5 × the noise: a lens the model cannot represent
+    assert "does not fit the lens" in fit.action
+
+
+def test_a_term_the_data_cannot_support_is_named():
+    dets = views(TRUTH, n=12, spread=0.3, noise_px=0.2, seed=6, distance_m=0.8)
+    cal, _ = solve(dets)
+    ident = by_name(assess_calibration(cal, dets, AssessOptions(cross_validation=False)), "identifiability")
+    assert not ident.passed
+    assert "k3" in ident.detail and "k3" in ident.action
+
+
+def test_a_negligible_term_pinned_near_zero_is_supported(covered):
+    # p1 and p2 are 0 in the truth: σ larger than the value, but a σ that moves no pixel by 0.5 px
+    dets, _, _ = covered
+    cal, _ = solve(dets, distortion=("k1", "k2", "p1", "p2"))
+    ident = by_name(assess_calibration(cal, dets, AssessOptions(cross_validation=False)), "identifiability")
+    assert ident.passed, ident.detail
+
+
+def test_a_method_without_covariance_or_detections_is_never_trustworthy(covered):
+    dets, cal, _ = covered
+    cal2 = calibrate_rig(dets, {"cam0": SIZE}, CalibrationOptions(model_options={"distortion": ["k1", "k2"]}))
+    cal2.extra.pop("covariance")
+    verdict = assess_calibration(cal2, None)
+    assert not verdict.passed
+    assert not by_name(verdict, "fit").passed and "noise is unknown" in by_name(verdict, "fit").detail
+    assert "no covariance" in by_name(verdict, "uncertainty").detail
+
+
+def test_a_methods_own_failed_check_fails_the_verdict(covered):
+    dets, cal, _ = covered
+    cal.checks = [VerdictCheck("handeye_residual", 9.0, 3.0, "σ", False, "the stage did not move as commanded",
+                               "check the step size")]
+    try:
+        verdict = assess_calibration(cal, dets, AssessOptions(cross_validation=False))
+    finally:
+        cal.checks = []
+    assert not verdict.passed
+    assert "handeye_residual 9 σ (limit 3 σ)" in verdict.line() and "check the step size" in verdict.line()
+
+
+def test_the_verdict_survives_calibration_yaml(covered, tmp_path):
+    from rigcal.calib.io.calibration_yaml import read_calibration, write_calibration
+
+    _, cal, verdict = covered
+    cal.verdict = verdict
+    write_calibration(cal, tmp_path / "c.yaml")
+    text = (tmp_path / "c.yaml").read_text()
+    assert text.index("verdict:") < text.index("cameras:")
+    back = read_calibration(tmp_path / "c.yaml").verdict
+    assert back.to_dict() == verdict.to_dict()
+
+
+# --- the predicted uncertainty against the truth ------------------------------------------------
+def test_the_predicted_worst_sigma_matches_the_actual_worst_error_over_20_sessions():
+    """The whole image's worst predicted σ against its worst actual error (the truth against the
+    calibration, after the same compensating rotation), over 20 sessions whose views reach half,
+    three quarters or all of the image. One session's worst error is one draw of an error of few
+    degrees of freedom (the parameters' errors), so its ratio to σ scatters: 18 of these 20 fall
+    in [0.5, 2] (median 0.85); a σ off by a factor 2 moves the median out of [0.6, 1.5]."""
+    ratios = []
+    for seed in range(20):
+        spread = (0.5, 0.75, 1.0)[seed % 3]
+        dets = views(TRUTH, n=16, spread=spread, noise_px=0.15, seed=300 + seed)
+        cal, _ = solve(dets, distortion=("k1", "k2", "k3"))
+        u = calibration_uncertainty(cal, "cam0", distance_m=0.55, grid_step_px=24)
+        diff = projection_difference(TRUTH, cal.cameras["cam0"].model, distance_m=0.55, grid_step_px=24)
+        assert diff.diff_px.shape == u.sigma_px.shape == PixelGrid.over(SIZE, 24).shape
+        ratios.append(np.nanmax(diff.diff_px) / np.nanmax(u.sigma_px))
+    ratios = np.array(ratios)
+    assert np.mean((ratios > 0.5) & (ratios < 2.0)) >= 0.85, np.round(ratios, 2)
+    assert 0.6 <= np.median(ratios) <= 1.5
+    # never far on the optimistic side: the actual worst error within 3 × the predicted
+    assert ratios.max() < 3.0
