@@ -70,7 +70,9 @@ def human_text(v: ValidationResult) -> str:
                      f"(limit {c.written_limit:g})")
     if v.views.excluded:
         lines.append(f"left out: {', '.join(f'pose {k} ({why})' for k, why in v.views.excluded.items())}")
-    lines.append(f"validation {'PASS' if r.passed else 'FAIL'}")
+    lines.append(f"stage validation {'PASS' if r.passed else 'FAIL'}")
+    lines.append(f"calibration: {v.calibration_line()}")
+    lines.append(f"validation {'PASS' if v.passed else 'FAIL'}")
     return "\n".join(lines)
 
 

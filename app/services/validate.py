@@ -76,16 +76,30 @@ class ValidationResult:
     truth: dict[str, Any] | None = None
 
     @property
+    def calibration_passed(self) -> bool:
+        """The calibration's own verdict (a calibration without one is not vouched for)."""
+        return self.calibration.verdict is not None and self.calibration.verdict.passed
+
+    @property
     def passed(self) -> bool:
-        """The bench's verdict (the truth comparison is shown beside it, never instead)."""
-        return self.report.passed
+        """The bench's verdict: the stage validation's checks and the calibration's own verdict
+        (the truth comparison is shown beside it, never instead)."""
+        return self.report.passed and self.calibration_passed
+
+    def calibration_line(self) -> str:
+        v = self.calibration.verdict
+        return ("NOT TRUSTWORTHY: the calibration carries no verdict; calibrate again" if v is None
+                else v.line())
 
     def summary(self) -> dict[str, Any]:
-        """Plain figures for JSON and YAML, in the units people read."""
+        """Plain figures for JSON and YAML, in the units people read: ``ok`` is :attr:`passed`,
+        ``pass`` the stage validation's checks alone, ``calibration_verdict`` the calibration's."""
         out: dict[str, Any] = {"ok": self.passed, "session": str(self.session.path),
                                "calibration": str(self.calibration_path), "axis": self.axis, "unit": self.unit,
                                "excluded": {str(k): v for k, v in self.views.excluded.items()}}
         out.update(self.report.to_dict())
+        out["calibration_verdict"] = (None if self.calibration.verdict is None
+                                      else self.calibration.verdict.to_dict())
         if self.truth is not None:
             out["truth"] = self.truth
         return out
