@@ -1,0 +1,540 @@
+"""The camera model chosen from the data (``--model auto``): the smallest model the corners support.
+
+Candidates (:func:`candidates`): pinhole-opencv with nested distortion terms (none; k1; k1 k2;
+k1 k2 k3; k1 k2 p1 p2; k1 k2 p1 p2 k3), and — when the lens may be wide (below) — Kannala–Brandt
+with k1, k1 k2, k1…k3, k1…k4, the unified (omnidir) model with k1 k2 and with k1 k2 p1 p2, double
+sphere and EUCM. Every candidate is solved by the same bundle adjustment as a fixed model:
+
+1. each model class once from scratch with :func:`~rigcal.calib.rig_from_boards.calibrate_rig`
+   and the caller's outlier rule (its *reference* fit): pinhole-opencv k1 k2 p1 p2 k3 always,
+   and each wide class when the lens may be wide;
+2. the common corner set: the inliers of the reference fit that keeps the most corners (within
+   1 %, the lower RMS); every candidate is scored on exactly these corners;
+3. every candidate refitted on that set without rejection, started from its class's reference
+   fit (terms it lacks removed, or held at zero), so a refit costs a few iterations;
+4. the score, per camera, is the Bayesian information criterion of Gaussian residuals with a known
+   variance, ``BIC = SSR / σ² + k ln n`` (Schwarz 1978): SSR the camera's sum of squared
+   residuals (px²), n its residual coordinates, k its free intrinsics, and σ² per coordinate
+   estimated from the reference fit over the common set, ``σ² = SSR_ref / (n − k_ref − 6 V)``
+   (V views: the board poses' share);
+5. a candidate is rejected when its solve fails (no convergence, a start the model refuses),
+   when its RMS exceeds :data:`CANNOT_FIT_RATIO` times the best candidate's (it cannot fit the
+   lens), or when it keeps a term that :func:`~rigcal.calib.identifiability.unsupported_terms`
+   rejects (the verdict's identifiability check: σ above the value, or correlated beyond 0.99);
+   of the others the lowest BIC is chosen.
+
+The choice is made per camera (the cameras of a rig may differ: each camera's residuals and
+free intrinsics enter its own score), from the joint fits in which every camera has the
+candidate; the result is one last joint bundle of the chosen models over every corner with the
+caller's outlier rule, started from the candidates' fits.
+
+The lens may be wide (:func:`wide_reason`) when the pinhole reference fails, puts a corner more
+than :data:`WIDE_ANGLE_DEG` off the axis, leaves an RMS above :data:`WIDE_RMS_PX`, or rejects
+more than :data:`WIDE_OUTLIER_FRACTION` of the corners; otherwise the wide classes are not tried
+(a pinhole lens is not made slower by fisheye fits it would not choose).
+
+The record of the choice is stored in ``cal.extra["model_selection"]``
+(:func:`selection_summary` reads it, :func:`selection_lines` prints it).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from .bundle import BoardObservation, bundle_adjust
+from .calibration import Calibration
+from .errors import InputError, RigcalError
+from .identifiability import unsupported_terms
+from .models.base import CameraModel
+from .models.pinhole import PinholeOpenCV
+from .rig_from_boards import (
+    MIN_CORNERS,
+    CalibrationOptions,
+    DetectionLike,
+    _to_calibration,
+    calibrate_rig,
+)
+from .trace import NULL_TRACE, Trace
+from .uncertainty import camera_covariance
+
+#: the value of ``--model`` that chooses the model from the data
+AUTO = "auto"
+#: the name of the score in the record and the printout
+RULE = "BIC"
+#: a candidate whose RMS exceeds this multiple of the best candidate's cannot fit the lens
+CANNOT_FIT_RATIO = 1.5
+#: a pinhole fit that puts a corner further off the axis than this (degrees) may be a wide lens
+WIDE_ANGLE_DEG = 60.0
+#: a pinhole fit with an RMS above this (px) is far above any detector's noise
+WIDE_RMS_PX = 1.0
+#: a pinhole fit that rejects more than this fraction of the corners does not hold the lens
+WIDE_OUTLIER_FRACTION = 0.1
+#: a candidate's refit for its score stops at this relative cost drop: the score needs the sum of
+#: squares to a few digits, not to rounding
+SCORE_FTOL = 1e-10
+#: two reference fits whose corner counts differ by less than this fraction keep the same corners
+SAME_CORNERS_FRACTION = 0.01
+
+_PINHOLE_TERM_SETS: tuple[tuple[str, ...], ...] = (
+    (), ("k1",), ("k1", "k2"), ("k1", "k2", "k3"), ("k1", "k2", "p1", "p2"), ("k1", "k2", "p1", "p2", "k3"),
+)
+_KB_TERMS = ("k1", "k2", "k3", "k4")
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One model a camera may be given: ``label`` as printed (``"pinhole-opencv k1 k2"``), the
+    registered ``model`` with its structural ``model_options``, the ``terms`` it estimates, the
+    terms it holds at zero (``zero``), and its ``family`` (``pinhole`` or ``wide``)."""
+
+    label: str
+    model: str
+    model_options: Mapping[str, Any]
+    terms: tuple[str, ...]
+    zero: tuple[str, ...] = ()
+    family: str = "pinhole"
+
+
+def _pinhole(terms: tuple[str, ...]) -> Candidate:
+    return Candidate(" ".join(("pinhole-opencv", *terms)) if terms else "pinhole-opencv (no distortion)",
+                     "pinhole-opencv", {"distortion": list(terms)}, terms)
+
+
+def candidates(wide: bool) -> list[Candidate]:
+    """The candidates in the order they are listed: pinhole-opencv's nested term sets, then (with
+    ``wide``) Kannala–Brandt's, the unified model's, double sphere and EUCM. The first candidate
+    of each model class is its reference (the largest of the class)."""
+    out = [_pinhole(t) for t in reversed(_PINHOLE_TERM_SETS)]
+    if wide:
+        for n in range(4, 0, -1):
+            kept = _KB_TERMS[:n]
+            out.append(Candidate(" ".join(("kannala-brandt", *kept)), "kannala-brandt", {}, kept,
+                                 _KB_TERMS[n:], "wide"))
+        out.append(Candidate("omnidir k1 k2 p1 p2", "omnidir", {}, ("k1", "k2", "p1", "p2"), (), "wide"))
+        out.append(Candidate("omnidir k1 k2", "omnidir", {}, ("k1", "k2"), ("p1", "p2"), "wide"))
+        out.append(Candidate("double-sphere", "double-sphere", {}, (), (), "wide"))
+        out.append(Candidate("eucm", "eucm", {}, (), (), "wide"))
+    return out
+
+
+@dataclass
+class CandidateScore:
+    """A candidate's fit on the common corners, over the cameras: ``rms_px``, ``params`` (free
+    intrinsics k), ``points`` (corners), ``bic`` (None when it did not solve), ``rejected`` (why;
+    None when it may be chosen) and the ``unsupported`` terms among the reasons."""
+
+    label: str
+    model: str
+    terms: tuple[str, ...]
+    family: str
+    rms_px: float = float("nan")
+    params: int = 0
+    points: int = 0
+    bic: float | None = None
+    rejected: str | None = None
+    unsupported: tuple[str, ...] = ()
+
+    def to_dict(self, best_bic: float | None) -> dict[str, Any]:
+        return {
+            "label": self.label, "model": self.model, "terms": list(self.terms), "family": self.family,
+            "rms_px": _num(self.rms_px), "params": self.params, "points": self.points,
+            "score": _num(self.bic),
+            "delta": None if self.bic is None or best_bic is None else float(self.bic - best_bic),
+            "rejected": self.rejected,
+        }
+
+
+def _num(v: float | None) -> float | None:
+    return None if v is None or not math.isfinite(v) else float(v)
+
+
+@dataclass
+class _Fit:
+    """A candidate's joint fit (or why it has none)."""
+
+    candidate: Candidate
+    cal: Calibration | None = None
+    error: str | None = None
+
+
+@dataclass
+class _Problem:
+    """The usable corners of every camera, indexed as :func:`calibrate_rig` indexes views."""
+
+    detections: dict[str, dict[Any, DetectionLike]]
+    sizes: Mapping[str, tuple[int, int]]
+    view_keys: list[Any]
+    cams: list[str] = field(default_factory=list)
+
+    @classmethod
+    def of(cls, detections: Mapping[str, Mapping[Any, DetectionLike]],
+           sizes: Mapping[str, tuple[int, int]]) -> _Problem:
+        usable = {c: {v: d for v, d in detections[c].items() if d is not None and len(d.ids) >= MIN_CORNERS}
+                  for c in detections}
+        keys = sorted({v for c in usable for v in usable[c]}, key=lambda k: (str(type(k)), k))
+        return cls(usable, sizes, keys, list(usable))
+
+    def observations(self, drop: set[tuple[str, str, int]] | None = None) -> list[BoardObservation]:
+        """Every usable corner as the bundle's observations, less the ``(camera, view, id)`` in ``drop``."""
+        out = []
+        for vi, v in enumerate(self.view_keys):
+            for c in self.cams:
+                d = self.detections[c].get(v)
+                if d is None:
+                    continue
+                ids = np.asarray(d.ids)
+                keep = np.ones(len(ids), bool)
+                if drop:
+                    keep = np.array([(c, str(v), int(i)) not in drop for i in ids], bool)
+                if keep.sum() >= MIN_CORNERS:
+                    out.append(BoardObservation(c, vi, ids[keep], np.asarray(d.q)[keep], np.asarray(d.p_board)[keep]))
+        return out
+
+
+def _outlier_set(cal: Calibration) -> set[tuple[str, str, int]]:
+    return {(o.camera, o.view, int(o.corner_id)) for o in cal.outliers}
+
+
+def _points(cal: Calibration, cam: str) -> int:
+    return int(sum(v.points.get(cam, 0) for v in cal.views))
+
+
+def _views(cal: Calibration, cam: str) -> int:
+    return int(sum(1 for v in cal.views if v.points.get(cam, 0) > 0))
+
+
+def _free(model: CameraModel, cand: Candidate, options: CalibrationOptions) -> list[str]:
+    """The parameters that move: the caller's ``fix`` (names the candidate lacks are absent, that
+    is zero, already) and the candidate's zero terms held."""
+    held = set(options.fix) | set(cand.zero)
+    return [n for n in model.param_names if n not in held]
+
+
+def _ties(options: CalibrationOptions) -> dict[str, tuple[str, float]]:
+    return {"fy": ("fx", 1.0 / options.aspect_ratio)} if options.fix_aspect_ratio else {}
+
+
+def _free_count(model: CameraModel, cand: Candidate, options: CalibrationOptions) -> int:
+    n = len(_free(model, cand, options))
+    return n - 1 if options.fix_aspect_ratio and "fy" in _free(model, cand, options) else n
+
+
+def _start(ref: CameraModel, cand: Candidate) -> CameraModel:
+    """The candidate's start from its class's reference fit: terms it lacks removed (pinhole) or
+    set to zero (held there)."""
+    values = ref.params_dict()
+    if cand.model == "pinhole-opencv":
+        terms = list(cand.model_options["distortion"])
+        kept = {n: 0.0 if n in cand.zero else values.get(n, 0.0) for n in ("fx", "fy", "cx", "cy", *terms)}
+        return PinholeOpenCV.from_values(ref.image_size, kept, distortion=terms)
+    for n in cand.zero:
+        values[n] = 0.0
+    return type(ref).from_values(ref.image_size, values, **ref.options())
+
+
+def _reference(problem: _Problem, cand: Candidate, options: CalibrationOptions, trace: Trace) -> _Fit:
+    """The class's largest candidate solved from scratch with the caller's outlier rule."""
+    opts = replace(options, model=cand.model, model_options=dict(cand.model_options),
+                   fix=[*options.fix, *cand.zero])
+    try:
+        cal = calibrate_rig(problem.detections, problem.sizes, opts, trace=trace)
+    except (RigcalError, ValueError, np.linalg.LinAlgError, FloatingPointError) as e:
+        return _Fit(cand, error=f"did not solve: {e}")
+    if not math.isfinite(cal.residuals.rms_px):
+        return _Fit(cand, error="did not solve: the residuals are not finite")
+    return _Fit(cand, cal)
+
+
+def _refit(problem: _Problem, cand: Candidate, start: Calibration, poses_from: Calibration,
+           obs: list[BoardObservation], options: CalibrationOptions, outliers: str,
+           models: Mapping[str, CameraModel] | None = None, ftol: float | None = None) -> Calibration:
+    """``cand`` solved by one joint bundle over ``obs``, started from ``start``'s models (or
+    ``models``) and ``poses_from``'s camera and board poses; ``ftol`` as :func:`bundle_adjust`'s."""
+    m0 = dict(models) if models else {c: _start(start.cameras[c].model, cand) for c in problem.cams}
+    by_name = {v.name: v.T_rig_board for v in poses_from.views}
+    poses = {vi: by_name[str(v)] for vi, v in enumerate(problem.view_keys) if str(v) in by_name}
+    obs = [o for o in obs if o.view in poses]
+    result = bundle_adjust(
+        m0, {c: poses_from.cameras[c].T_rig_cam for c in problem.cams}, poses, obs,
+        free={c: _free(m0[c], cand, options) for c in problem.cams},
+        ties={c: _ties(options) for c in problem.cams},
+        outliers=outliers, outlier_k=options.outlier_k, max_iterations=options.max_iterations,
+        **({} if ftol is None else {"ftol": ftol}),
+    )
+    return _to_calibration(result, problem.cams, problem.view_keys, _solved_options(options, cand))
+
+
+def wide_reason(ref: _Fit, total_corners: int, board: np.ndarray) -> str | None:
+    """Why the wide models are tried after the pinhole reference ``ref`` (None: they are not);
+    ``board`` (M, 3) the board's outer points (metres) whose angles off the axis are measured."""
+    if ref.cal is None:
+        return f"the pinhole fit {ref.error}"
+    cal = ref.cal
+    if cal.residuals.rms_px > WIDE_RMS_PX:
+        return f"the pinhole fit leaves {cal.residuals.rms_px:.2f} px RMS (> {WIDE_RMS_PX} px)"
+    if total_corners and cal.residuals.outliers > WIDE_OUTLIER_FRACTION * total_corners:
+        return (f"the pinhole fit rejects {cal.residuals.outliers} of {total_corners} corners "
+                f"(> {WIDE_OUTLIER_FRACTION:.0%})")
+    angle = _largest_off_axis_deg(cal, board)
+    if angle > WIDE_ANGLE_DEG:
+        return f"corners lie {angle:.0f}° off the axis (> {WIDE_ANGLE_DEG:.0f}°)"
+    return None
+
+
+def _largest_off_axis_deg(cal: Calibration, corners: np.ndarray) -> float:
+    """The largest angle between a camera's axis and the board's outer points ``corners`` (M, 3)
+    in the views it saw (degrees)."""
+    best = 0.0
+    for c, cam in cal.cameras.items():
+        T_cam_rig = np.linalg.inv(cam.T_rig_cam)
+        for v in cal.views:
+            if v.points.get(c, 0) <= 0:
+                continue
+            p = corners @ (T_cam_rig @ v.T_rig_board)[:3, :3].T + (T_cam_rig @ v.T_rig_board)[:3, 3]
+            ang = np.degrees(np.arctan2(np.linalg.norm(p[:, :2], axis=1), p[:, 2]))
+            best = max(best, float(ang.max()))
+    return best
+
+
+def _extent(problem: _Problem) -> np.ndarray:
+    """The board points' bounding corners (4, 3), metres, from every detection."""
+    p = np.concatenate([np.asarray(d.p_board, float) for c in problem.cams for d in problem.detections[c].values()])
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    return np.array([[lo[0], lo[1], lo[2]], [hi[0], lo[1], lo[2]], [lo[0], hi[1], hi[2]], [hi[0], hi[1], hi[2]]])
+
+
+def _score(fit: _Fit, cams: list[str], options: CalibrationOptions, sigma2: Mapping[str, float]) -> CandidateScore:
+    """The candidate's BIC summed over the cameras, its RMS, free intrinsics and corners over
+    them, and why it is rejected when a camera's fit keeps a term the data do not support."""
+    cand = fit.candidate
+    s = CandidateScore(cand.label, cand.model, cand.terms, cand.family)
+    if fit.cal is None:
+        s.rejected = fit.error
+        return s
+    sse, bic, reasons = 0.0, 0.0, []
+    for cam in cams:
+        res = fit.cal.cameras[cam]
+        n_pts, k = _points(fit.cal, cam), _free_count(res.model, cand, options)
+        if not math.isfinite(res.rms_px) or n_pts == 0:
+            s.rejected = f"did not solve: no finite residuals of {cam}"
+            return s
+        sse += res.rms_px**2 * n_pts
+        bic += res.rms_px**2 * n_pts / sigma2[cam] + k * math.log(2 * n_pts)
+        s.params += k
+        s.points += n_pts
+        where = f"{cam}: " if len(cams) > 1 else ""
+        try:
+            cov = camera_covariance(fit.cal, cam)
+        except InputError:
+            reasons.append(f"{where}no covariance (the fit is singular)")
+            continue
+        values = res.model.params_dict()
+        bad = unsupported_terms(cov.names, values, cov.matrix)
+        reasons += [where + _why(b, values, cov) for b in bad]
+        s.unsupported += tuple(b.name for b in bad if b.name not in s.unsupported)
+    s.rms_px, s.bic = math.sqrt(sse / s.points), float(bic)
+    s.rejected = "; ".join(reasons) or None
+    return s
+
+
+def _why(b: Any, values: Mapping[str, float], cov: Any) -> str:
+    if b.partner is None and b.name in values:
+        i = cov.names.index(b.name)
+        sig = math.sqrt(max(float(cov.matrix[i, i]), 0.0))
+        return f"{b.name} unsupported: σ {sig:.2g} > |{values[b.name]:.2g}|"
+    return f"{b.name} unsupported: {b.reason}"
+
+
+def _scored_fit(problem: _Problem, cand: Candidate, base: _Fit, common: list[BoardObservation],
+                options: CalibrationOptions) -> _Fit:
+    """``cand`` refitted on the common corners without rejection, started from ``base``."""
+    if base.cal is None:
+        return _Fit(cand, error=base.error)
+    try:
+        return _Fit(cand, _refit(problem, cand, base.cal, base.cal, common, options, "keep", ftol=SCORE_FTOL))
+    except (RigcalError, ValueError, np.linalg.LinAlgError, FloatingPointError) as e:
+        return _Fit(cand, error=f"did not solve: {e}")
+
+
+def _without(cand: Candidate, score: CandidateScore, known: list[Candidate]) -> Candidate | None:
+    """``cand`` with the terms ``score`` found unsupported held at zero, when they are all among its
+    estimated terms (not ξ, α, β), the radial terms left are the lowest orders (k1 … kn: a higher
+    order without a lower one is not a smaller model) and no candidate of ``known`` already
+    estimates the same terms. Tangential terms may be held one at a time (p2 = 0 keeps p1)."""
+    bad = set(score.unsupported)
+    if not bad or score.bic is None or not bad <= set(cand.terms):
+        return None
+    terms = tuple(t for t in cand.terms if t not in bad)
+    order = list(cand.model_options.get("distortion") or (*cand.terms, *cand.zero))
+    radial = [t for t in order if t.startswith("k")]
+    kept_radial = [t for t in terms if t.startswith("k")]
+    if kept_radial != radial[:len(kept_radial)]:  # a radial polynomial keeps its lower orders
+        return None
+    if any(k.model == cand.model and k.terms == terms for k in known):
+        return None
+    if cand.model == "pinhole-opencv":  # the radial terms left out, the tangential pair held
+        tangential = any(t.startswith("p") for t in terms)
+        present = [t for t in order if t in terms or (tangential and t.startswith("p"))]
+        zero = tuple(t for t in present if t not in terms)
+        name = " ".join(("pinhole-opencv", *terms))
+        options: Mapping[str, Any] = {"distortion": present}
+    else:
+        zero = tuple(t for t in order if t not in terms)
+        name = " ".join((cand.model, *terms))
+        options = cand.model_options
+    label = f"{name} ({', '.join(f'{t} = 0' for t in zero)})" if zero else name
+    return Candidate(label, cand.model, options, terms, zero, cand.family)
+
+
+def _solved_options(options: CalibrationOptions, cand: Candidate) -> CalibrationOptions:
+    """The fixed-model options the chosen candidate is solved with (what solving again repeats)."""
+    return replace(options, model=cand.model, model_options=dict(cand.model_options),
+                   fix=[*options.fix, *(z for z in cand.zero if z not in options.fix)])
+
+
+def select_model(
+    detections: Mapping[str, Mapping[Any, DetectionLike]],
+    image_sizes: Mapping[str, tuple[int, int]],
+    options: CalibrationOptions | None = None,
+    *,
+    wide: str = "auto",
+    trace: Trace = NULL_TRACE,
+) -> Calibration:
+    """Calibrate ``detections[camera][view]`` with the model the data support (module text);
+    ``options`` as for :func:`calibrate_rig` (its ``model`` and ``model_options`` are not used);
+    ``wide``: ``auto`` (the wide models when the pinhole fit says the lens may be wide), ``always``
+    or ``never``.
+
+    One model for every camera of a rig: its score is the sum of the cameras' scores, and it is
+    rejected when any camera's fit keeps an unsupported term. (One model keeps the result solvable
+    again by the fixed-model solver: ``solve`` holds the chosen model's options.) The result's
+    ``extra["model_selection"]`` records the choice and every candidate with its score.
+    """
+    if wide not in ("auto", "always", "never"):
+        raise InputError(f"wide must be auto, always or never, got {wide!r}")
+    options = options or CalibrationOptions()
+    problem = _Problem.of(detections, image_sizes)
+    total = sum(len(d.ids) for c in problem.cams for d in problem.detections[c].values())
+
+    pinhole = candidates(False)[0]
+    trace.progress(0, 3, "model choice: the pinhole reference fit")
+    refs = {pinhole.model: _reference(problem, pinhole, options, trace)}
+    why_wide = None if wide == "never" else ("asked for" if wide == "always"
+                                            else wide_reason(refs[pinhole.model], total, _extent(problem)))
+    cands = candidates(why_wide is not None)
+    for cand in cands:
+        if cand.model not in refs:
+            trace.progress(1, 3, f"model choice: the {cand.model} reference fit")
+            refs[cand.model] = _reference(problem, cand, options, trace)
+    solved = [f for f in refs.values() if f.cal is not None]
+    if not solved:
+        raise _no_candidate(refs)
+    most = max(f.cal.residuals.points for f in solved)
+    ref = min((f for f in solved if f.cal.residuals.points >= (1.0 - SAME_CORNERS_FRACTION) * most),
+              key=lambda f: f.cal.residuals.rms_px)
+    dropped = _outlier_set(ref.cal)
+    common = problem.observations(dropped)
+
+    trace.progress(2, 3, f"model choice: {len(cands)} candidates on the common corners")
+    fits = [ref if cand == ref.candidate  # its own fit ended on exactly these corners
+            else _scored_fit(problem, cand, refs[cand.model], common, options) for cand in cands]
+
+    sigma2 = {}
+    for cam in problem.cams:
+        r = ref.cal.cameras[cam]
+        n_pts = _points(ref.cal, cam)
+        dof = 2 * n_pts - _free_count(r.model, ref.candidate, options) - 6 * _views(ref.cal, cam)
+        sigma2[cam] = float(r.rms_px**2 * n_pts / max(dof, 1))
+    scores = [_score(f, problem.cams, options, sigma2) for f in fits]
+    # a candidate refused only for terms the data do not support, with those held at zero
+    for f, sc in list(zip(fits, scores)):
+        cand = _without(f.candidate, sc, cands)
+        if cand is not None and f.cal is not None:
+            cands.append(cand)
+            fits.append(_scored_fit(problem, cand, f, common, options))
+            scores.append(_score(fits[-1], problem.cams, options, sigma2))
+    finite = [s.rms_px for s in scores if s.bic is not None]
+    best_rms = min(finite)
+    for s in scores:
+        if s.rejected is None and s.bic is not None and s.rms_px > CANNOT_FIT_RATIO * best_rms:
+            s.rejected = f"cannot fit the lens: {s.rms_px:.3f} px RMS against {best_rms:.3f} px"
+    ok = [s for s in scores if s.rejected is None and s.bic is not None]
+    fallback = None
+    if not ok:  # nothing passes: the lowest score, marked, for the verdict to fail
+        ok = [s for s in scores if s.bic is not None]
+        fallback = "every candidate was rejected: the lowest score is kept, with terms the data do not support"
+    pick = min(ok, key=lambda s: s.bic)
+    chosen = next(c for c in cands if c.label == pick.label)
+    solved_with = _solved_options(options, chosen)
+
+    trace.progress(3, 3, "model choice: the chosen model over every corner")
+    if chosen == ref.candidate:
+        cal = ref.cal
+    else:
+        fit = next(f for f in fits if f.candidate == chosen)
+        cal = _refit(problem, chosen, fit.cal, fit.cal, problem.observations(), options, options.outliers,
+                     models={c: fit.cal.cameras[c].model for c in problem.cams})
+    cal.solve.update(solved_with.to_dict())
+    cal.extra["model_selection"] = {
+        "rule": RULE, "chosen": chosen.label, "model": chosen.model, "terms": list(chosen.terms),
+        "model_options": dict(chosen.model_options), "reference": ref.candidate.label, "wide": why_wide,
+        "noise_px": {c: float(math.sqrt(v)) for c, v in sigma2.items()}, "fallback": fallback,
+        "candidates": [s.to_dict(pick.bic) for s in scores],
+    }
+    return cal
+
+
+def _no_candidate(refs: Mapping[str, _Fit]) -> RigcalError:
+    from .errors import DegenerateInputError
+
+    reasons = "; ".join(f"{name}: {f.error}" for name, f in refs.items())
+    return DegenerateInputError(f"no camera model could be fitted ({reasons}); capture more views of the board "
+                                "at different tilts and distances")
+
+
+def selection_summary(cal: Calibration) -> dict[str, Any] | None:
+    """The model choice as plain data for ``--json`` and the file (None when the model was given):
+    ``rule`` (BIC), the ``chosen`` label with its ``model``, ``terms`` and ``model_options``,
+    ``reference`` (the fit the noise and the common corners come from), ``noise_px`` per camera,
+    ``wide`` (why the wide models were tried, or None), ``fallback`` (None unless every candidate
+    was rejected), and every candidate with its ``score``, ``delta`` from the chosen one,
+    ``rms_px``, ``params`` (free intrinsics over the cameras), ``points`` and why ``rejected``."""
+    rec = cal.extra.get("model_selection") if isinstance(cal.extra, dict) else None
+    return dict(rec) if rec else None
+
+
+def selection_lines(cal: Calibration, *, listed: int = 3) -> list[str]:
+    """The printout of the choice (empty when the model was given): the chosen model and the rule,
+    then the ``listed`` closest alternatives with their score difference and why they lost."""
+    rec = selection_summary(cal)
+    if not rec:
+        return []
+    noise = ", ".join(f"{c} {v:.3f} px" for c, v in rec["noise_px"].items())
+    lines = [f"model: {rec['chosen']} chosen by {rec['rule']} (noise {noise})"]
+    if rec.get("fallback"):
+        lines.append(f"  {rec['fallback']}")
+    if rec.get("wide"):
+        lines.append(f"  wide-angle models tried: {rec['wide']}")
+    others = [s for s in rec["candidates"] if s["label"] != rec["chosen"]]
+    others.sort(key=lambda s: (s["delta"] is None, s["delta"] if s["delta"] is not None else 0.0))
+    for s in others[:listed]:
+        score = "no score" if s["delta"] is None else f"{rec['rule']} {s['delta']:+.1f}"
+        rms = "" if s["rms_px"] is None else f", {s['rms_px']:.3f} px"
+        lines.append(f"  rejected {s['label']} ({score}{rms}): {s['rejected'] or 'higher score'}")
+    if len(others) > listed:
+        lines.append(f"  and {len(others) - listed} more candidates (extra.model_selection of the file)")
+    return lines
+
+
+def candidate_labels(wide: bool = True) -> list[str]:
+    """The labels of every candidate (for help texts and documentation)."""
+    return [c.label for c in candidates(wide)]
+
+
+__all__ = ["AUTO", "Candidate", "CandidateScore", "candidate_labels", "candidates", "select_model",
+           "selection_lines", "selection_summary", "wide_reason"]
