@@ -47,6 +47,7 @@ from .geometry import T_from_rvec_tvec, invert_T, make_T, rvec_tvec_from_T, tran
 from .lsq import solve_least_squares
 from .models.tsai import TsaiModel
 from .trace import NULL_TRACE, Trace
+from .verdict import VerdictCheck
 
 F_MIRROR = np.diag([1.0, -1.0, 1.0])
 
@@ -680,3 +681,40 @@ def _multi_result(bundle: BundleResult, per: list[TsaiViewResult]) -> TsaiMultiR
         raise SolverError("the joint refinement did not return a Tsai model")
     Ts = [bundle.T_rig_board[v] for v in sorted(bundle.T_rig_board)]
     return TsaiMultiResult(model, Ts, per, bundle, dict(bundle.sigma["cam0"]), bundle.rms_total_px)
+
+
+# --- the method's own check ----------------------------------------------------------------
+#: what calibrates the image centre that one coplanar view cannot
+CENTRE_ACTION = "give a non-coplanar target or several views, or --fix-center to hold it at the sensor's centre"
+
+
+def single_view_check(result: TsaiMultiResult, fix_center: bool) -> VerdictCheck:
+    """Check ``tsai_single_view``: is the image centre calibrated?
+
+    §10.2 of seed 000 ends, after eq. 10.34: "Since the calibration points were in a plane, the
+    scale factor τ_x cannot be determined. Also, the location of the image center, c_x and c_y,
+    has not been calibrated." One coplanar view therefore holds (cx, cy) at the sensor's nominal
+    centre and sx at 1 (:func:`calibrate_view`), and its f and σ_f hold only if the centre really
+    is there. Value: the terms held that nobody asked to hold (cx and cy: 2, else 0), limit 0.
+    Passes for non-coplanar points or several views (the centre is refined), and for a centre held
+    by ``fix_center``, saying so.
+    """
+    m = result.model
+    cx, cy = m.param("cx"), m.param("cy")
+    f, sf = m.param("f"), result.sigma.get("f", float("nan"))
+    single_plane = result.bundle is None and result.per_view[0].coplanar
+    if fix_center:
+        detail = f"image centre held at the sensor's centre ({cx:.1f}, {cy:.1f}) px, as --fix-center asks"
+        if single_plane:
+            detail += "; sx held at 1 (one coplanar view cannot determine it, §10.2)"
+        return VerdictCheck("tsai_single_view", 0.0, 0.0, "terms", True, detail)
+    if single_plane:
+        return VerdictCheck(
+            "tsai_single_view", 2.0, 0.0, "terms", False,
+            f"image centre (cx, cy) not calibrated: one coplanar view (Tsai's method, Jain, Kasturi & Schunck "
+            f"§10.2); held at the sensor's centre ({cx:.1f}, {cy:.1f}) px and sx at 1, so f = {f:.4g} ± {sf:.2g} "
+            "holds only if the true centre is there",
+            CENTRE_ACTION)
+    how = ("several views" if result.bundle is not None else "non-coplanar points")
+    return VerdictCheck("tsai_single_view", 0.0, 0.0, "terms", True,
+                        f"image centre calibrated from {how}: ({cx:.1f}, {cy:.1f}) px")
