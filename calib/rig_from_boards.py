@@ -31,6 +31,8 @@ from .init import (
 from .models.base import CameraModel, model_class
 from .models.pinhole import PinholeOpenCV
 from .trace import NULL_TRACE, Trace
+from .verdict import VerdictCheck
+from .wide_init import WIDE_MODELS, WideStart, wide_start
 
 MIN_VIEWS = 3
 MIN_CORNERS = 6
@@ -196,6 +198,23 @@ def calibrate_rig(
                 f"camera {c}: {len(usable[c])} usable views (board found with ≥ {MIN_CORNERS} corners); "
                 f"at least {MIN_VIEWS} are needed — capture more views with the board at different tilts"
             )
+    # wide-angle models start without homographies; a view that cannot be started is left out
+    # and named (cal.extra["skipped_views"]), never fatal to the run
+    wide: dict[str, WideStart] = {}
+    skipped: list[dict[str, str]] = []
+    if options.model in WIDE_MODELS:
+        for c in cams:
+            skipped += [{"camera": c, "view": str(v), "reason": f"{len(d.ids)} corners, fewer than {MIN_CORNERS}"}
+                        for v, d in detections[c].items() if d is not None and 0 < len(d.ids) < MIN_CORNERS]
+            wide[c] = wide_start(options.model, options.model_options, image_sizes[c], usable[c], options.fix)
+            skipped += [{"camera": c, "view": str(v), "reason": why} for v, why in wide[c].skipped.items()]
+            usable[c] = {v: d for v, d in usable[c].items() if v in wide[c].poses}
+            if len(usable[c]) < MIN_VIEWS:
+                raise DegenerateInputError(
+                    f"camera {c}: {len(usable[c])} views could be started, at least {MIN_VIEWS} are needed "
+                    f"(left out: {'; '.join(f'view {k}: {why}' for k, why in wide[c].skipped.items())}) — "
+                    "capture more views with most of the board's corners found"
+                )
     view_keys = sorted({v for c in cams for v in usable[c]}, key=lambda k: (str(type(k)), k))
     index = {v: i for i, v in enumerate(view_keys)}
 
@@ -205,14 +224,16 @@ def calibrate_rig(
         trace.progress(ci, len(cams) + 1, f"calibrating {c}")
         dets = usable[c]
         det_list = list(dets.values())
-        planar = planar_homographies(det_list) if options.model != "kannala-brandt" else None
-        m0 = initial_model(options.model, options.model_options, image_sizes[c], det_list, planar)
+        planar = None if c in wide else planar_homographies(det_list)
+        m0 = wide[c].model if c in wide else initial_model(
+            options.model, options.model_options, image_sizes[c], det_list, planar)
         if options.fix_aspect_ratio:
             names = list(m0.param_names)
             p = m0.params.copy()
             p[names.index("fy")] = p[names.index("fx")] / options.aspect_ratio
             m0 = m0.with_params(p)
-        poses = dict(zip((index[v] for v in dets), initial_poses(m0, det_list, planar)))
+        poses = ({index[v]: wide[c].poses[v] for v in dets} if c in wide
+                 else dict(zip((index[v] for v in dets), initial_poses(m0, det_list, planar))))
         obs = [BoardObservation(c, index[v], d.ids, d.q, d.p_board) for v, d in dets.items()]
         trace.stage(f"init/{c}", camera=c, params=m0.params_dict())
         free, ties = _free_and_ties(m0, options)
@@ -263,7 +284,44 @@ def calibrate_rig(
             max_iterations=options.max_iterations, trace=trace,
         )
     trace.progress(1, 1, "done")
-    return _to_calibration(result, cams, view_keys, options)
+    cal = _to_calibration(result, cams, view_keys, options)
+    if skipped:
+        cal.extra["skipped_views"] = skipped
+    if options.model in WIDE_MODELS:
+        cal.checks.extend(convergence_checks(result, cams))
+    return cal
+
+
+#: a wide-angle bundle that ends above this RMS (px) has not found the lens: detectors leave
+#: 0.05–0.5 px on corners they find, so a fit this far above that is a wrong start or a wrong
+#: model's range, not noise
+CONVERGENCE_RMS_LIMIT_PX = 1.0
+
+
+def convergence_checks(result: BundleResult, cams: list[str]) -> list[VerdictCheck]:
+    """One ``convergence`` check per camera: failed when the bundle stopped without converging
+    (iteration limit) or ended above :data:`CONVERGENCE_RMS_LIMIT_PX`."""
+    checks = []
+    for c in cams:
+        rms = float(result.rms_px[c])
+        if not result.lsq.converged:
+            detail = (f"the bundle did not converge: {result.lsq.message} after {result.lsq.iterations} "
+                      f"iterations (RMS {rms:.3g} px)")
+        elif not rms <= CONVERGENCE_RMS_LIMIT_PX:
+            detail = (f"the bundle did not converge to the lens: it ended at RMS {rms:.3g} px, far above a "
+                      f"detector's noise (limit {CONVERGENCE_RMS_LIMIT_PX:g} px)")
+        else:
+            detail = f"the bundle converged ({result.lsq.message}) at RMS {rms:.3g} px"
+        passed = bool(result.lsq.converged and rms <= CONVERGENCE_RMS_LIMIT_PX)
+        checks.append(VerdictCheck(
+            name="convergence", value=rms, limit=CONVERGENCE_RMS_LIMIT_PX, unit="px", passed=passed,
+            detail=detail, camera=c,
+            action="" if passed else (
+                "capture views whose corners all lie inside the lens's image circle with most of the board "
+                "found, check the target description, or try another wide model (--model omnidir, "
+                "double-sphere, eucm)"),
+        ))
+    return checks
 
 
 def _to_calibration(

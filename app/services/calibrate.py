@@ -435,6 +435,8 @@ def summary(cal: Calibration) -> dict[str, Any]:
         out["cameras"][name] = entry
     if cal.baseline_m is not None:
         out["baseline_m"] = cal.baseline_m
+    if cal.extra.get("skipped_views"):
+        out["skipped_views"] = list(cal.extra["skipped_views"])
     out.update(verdict_summary(cal))
     return out
 
@@ -474,5 +476,7 @@ def human_summary(cal: Calibration) -> str:
         lines.append("  rejected corners (view/camera/id: px): " + ", ".join(
             f"{o.view}/{o.camera}/{o.corner_id}: {o.residual_px:.2f}" for o in worst
         ) + (" …" if len(cal.outliers) > 8 else ""))
+    for s in cal.extra.get("skipped_views") or []:  # views the start could not use, and why
+        lines.append(f"  view {s['view']} of {s['camera']} left out: {s['reason']}")
     lines.append(verdict_text(cal))
     return "\n".join(lines)

@@ -1,0 +1,159 @@
+"""Simulated wide-angle lenses of 190–220° and board scenes around them, corners past 90°.
+
+A lens here is a calib camera model (Kannala–Brandt, Mei's unified ``omnidir``, double sphere,
+EUCM) whose image circle — the rays up to half the field of view — fills ``RIM_FRACTION`` of the
+shorter image side, wrapped in a :class:`~rigcal.drivers.sim.generic_cameras.FieldStop` at that
+angle so that the renderer (``drivers/sim/render.py``) draws the dark surround of a circular
+fisheye. Scenes place a board at directions from the optical axis out to past 90°, facing the
+camera, tilted, at a distance where it spans ``BOARD_SPAN_DEG``. Corners come either exactly
+(the lens's projection plus Gaussian noise: :func:`exact_corners`) or from rendered frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rigcal.calib.geometry import invert_T, make_T, transform_points
+from rigcal.calib.models.base import CameraModel, model_class
+from rigcal.drivers.sim.generic_cameras import FieldStop
+from rigcal.drivers.sim.generic_scenes import _frame_facing
+
+#: the image circle's radius as a fraction of half the shorter image side
+RIM_FRACTION = 0.94
+#: the board's angular size seen from the camera (across its longer side)
+BOARD_SPAN_DEG = 50.0
+#: the lens kinds and their shape terms (the focal length is set from the field of view)
+SHAPES: dict[str, dict[str, float]] = {
+    "kannala-brandt": {"k1": 0.021, "k2": -0.0043, "k3": 0.0011, "k4": -0.00012},
+    "omnidir": {"xi": 1.6, "k1": -0.1, "k2": 0.02, "p1": 2e-4, "p2": -1.5e-4},
+    "double-sphere": {"xi": -0.18, "alpha": 0.59},
+    "eucm": {"alpha": 0.63, "beta": 1.04},
+}
+
+
+def wide_lens(kind: str, image_size: tuple[int, int] = (640, 640), fov_deg: float = 200.0, *,
+              rim: str = "circle", centre_offset_px: tuple[float, float] = (3.2, -2.1),
+              aspect: float = 1.0015, shape: dict[str, float] | None = None) -> CameraModel:
+    """A ``kind`` lens (a name of :data:`SHAPES`) whose rays at ``fov_deg``/2 from the axis land on
+    the image circle (``rim="circle"``: a circular fisheye, the circle :data:`RIM_FRACTION` of half
+    the shorter side) or on the image corners (``rim="diagonal"``: a full-frame fisheye); principal
+    point ``centre_offset_px`` from the image centre, fy = aspect fx; ``shape`` replaces some of
+    the kind's shape terms (e.g. ``{"k4": 0.0}``)."""
+    if kind not in SHAPES:
+        raise ValueError(f"wide lenses are {', '.join(SHAPES)}, not {kind!r}")
+    if rim not in ("circle", "diagonal"):
+        raise ValueError(f"rim is 'circle' or 'diagonal', not {rim!r}")
+    w, h = image_size
+    cls = model_class(kind)
+    values = {n: 0.0 for n in cls.example().param_names}
+    values.update(SHAPES[kind], **(shape or {}))
+    values.update(fx=1.0, fy=1.0, cx=0.0, cy=0.0)
+    unit = cls.from_values(image_size, values)
+    half = np.radians(fov_deg / 2.0)
+    r = float(unit.project(np.array([[np.sin(half), 0.0, np.cos(half)]]))[0, 0])
+    if not np.isfinite(r) or r <= 0:
+        raise ValueError(f"a {kind} lens of shape {SHAPES[kind]} does not reach {fov_deg}°")
+    radius_px = RIM_FRACTION * 0.5 * min(w, h) if rim == "circle" else 0.5 * np.hypot(w, h)
+    f = radius_px / r
+    values.update(fx=f, fy=aspect * f, cx=(w - 1) / 2.0 + centre_offset_px[0], cy=(h - 1) / 2.0 + centre_offset_px[1])
+    return cls.from_values(image_size, values)
+
+
+def with_field_stop(model: CameraModel, fov_deg: float) -> FieldStop:
+    """``model`` as a ray provider whose rays end at ``fov_deg``/2 from the axis."""
+    return FieldStop(model, np.radians(fov_deg / 2.0))
+
+
+@dataclass(frozen=True)
+class WideScene:
+    """Board poses ``T_cam_board`` (4, 4 each, in the first camera's frame) and the off-axis angle
+    (radians) of each board's centre."""
+
+    T_cam_board: list[np.ndarray]
+    off_axis_rad: np.ndarray
+
+
+def board_scene(model: CameraModel, board_size_m: tuple[float, float], n_views: int, rng: np.random.Generator, *,
+                fov_deg: float = 200.0, reach: float = 0.9, max_tilt_deg: float = 35.0,
+                whole: np.ndarray | None = None) -> WideScene:
+    """``n_views`` board poses whose centres are seen at pixels spread evenly over the image (a
+    sunflower pattern over the disk out to ``reach`` of the rim, clipped to the image): each board
+    faces the camera, tilted up to ``max_tilt_deg``, at the distance where it spans
+    :data:`BOARD_SPAN_DEG`. With the image circle's rim at ``fov_deg``/2, centres near the rim are
+    ~90° off axis and their corners beyond. ``whole`` (N, 3): board points that must all be seen
+    (:func:`visible`): a board that would cross the image's or the lens's rim is moved towards
+    the image centre in steps of 4 % until they are, as a person holds a board for a detector
+    that needs all of it."""
+    bw, bh = board_size_m
+    dist = 0.5 * max(bw, bh) / np.tan(np.radians(BOARD_SPAN_DEG) / 2.0)
+    w, h = model.image_size
+    c = np.array([model.param("cx"), model.param("cy")])
+    # the rim: the radius (px) of the ray at fov/2, as far as the image reaches
+    half = np.radians(fov_deg / 2.0)
+    rim = float(np.linalg.norm(model.project(np.array([[np.sin(half), 0.0, np.cos(half)]]))[0] - c))
+    rim = min(rim, float(np.hypot(w, h)) / 2.0)
+    k = np.arange(n_views) + 0.5
+    r = reach * rim * np.sqrt(k / n_views)
+    phi = k * np.pi * (3.0 - np.sqrt(5.0)) + rng.uniform(0.0, 2 * np.pi)
+    px = c + np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1) + rng.normal(0.0, 0.01 * rim, (n_views, 2))
+    px = np.clip(px, 0.08 * np.array([w, h]), 0.92 * np.array([w, h]))
+    Ts, angles = [], []
+    for pk in px:
+        # the printed face looks back at the camera: the board's z axis points away from it
+        tilt = np.radians(rng.uniform(10.0, max_tilt_deg))
+        tilt_az, spin = rng.uniform(0, 2 * np.pi), rng.uniform(0, 2 * np.pi)
+        scale = dist * rng.uniform(0.9, 1.15)
+        for step in range(25):
+            _, d = model.unproject((c + (pk - c) * (1.0 - 0.04 * step))[None, :])
+            dk = d[0] / np.linalg.norm(d[0])
+            R = _frame_facing(-dk, tilt, tilt_az, spin)
+            T = make_T(R, scale * dk - R @ np.array([0.5 * bw, 0.5 * bh, 0.0]))
+            if whole is None or visible(model, T, whole, fov_deg).all():
+                break
+        Ts.append(T)
+        angles.append(float(np.arccos(np.clip(dk[2], -1.0, 1.0))))
+    return WideScene(Ts, np.array(angles))
+
+
+def stereo_pair(baseline_m: float = 0.12, toe_in_deg: float = 4.0) -> np.ndarray:
+    """T_rig_cam (4, 4) of the second camera of a wide stereo head: ``baseline_m`` along x,
+    turned by ``toe_in_deg`` about y and a little about the other axes."""
+    from rigcal.calib.geometry import rotation_about_axis
+
+    R = rotation_about_axis(np.array([0.0, 1.0, 0.0]), np.radians(-toe_in_deg)) @ rotation_about_axis(
+        np.array([1.0, 0.0, 0.0]), np.radians(0.7))
+    return make_T(R, np.array([baseline_m, 0.004, -0.002]))
+
+
+def visible(model: CameraModel, T_cam_board: np.ndarray, p_board: np.ndarray, fov_deg: float,
+            margin_px: float = 4.0) -> np.ndarray:
+    """Mask (N,) of the board points a camera sees: inside half the field of view, on the
+    board's printed face (the board's z axis away from the camera), projected inside the image."""
+    p = transform_points(T_cam_board, p_board)
+    rays = p / np.linalg.norm(p, axis=1, keepdims=True)
+    inside = np.arccos(np.clip(rays[:, 2], -1.0, 1.0)) < np.radians(fov_deg / 2.0)
+    # printed face: the ray meets the board with d_z > 0 in the board frame
+    n_cam = T_cam_board[:3, 2]
+    facing = rays @ n_cam > 0.05
+    q = model.project(p)
+    w, h = model.image_size
+    ok = np.all(np.isfinite(q), axis=1)
+    with np.errstate(invalid="ignore"):
+        ok &= (q[:, 0] > margin_px) & (q[:, 0] < w - 1 - margin_px)
+        ok &= (q[:, 1] > margin_px) & (q[:, 1] < h - 1 - margin_px)
+    return inside & facing & ok
+
+
+def exact_corners(model: CameraModel, T_cam_board: np.ndarray, p_board: np.ndarray, fov_deg: float,
+                  noise_px: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(mask (N,) of the visible points, pixels (M, 2) of those) with N(0, noise_px²) per coordinate."""
+    ok = visible(model, T_cam_board, p_board, fov_deg)
+    q = model.project(transform_points(T_cam_board, p_board[ok]))
+    return ok, q + rng.normal(0.0, noise_px, q.shape)
+
+
+def camera_pose(T_rig_cam: np.ndarray, T_rig_board: np.ndarray) -> np.ndarray:
+    """T_cam_board of a camera at ``T_rig_cam`` for a board at ``T_rig_board``."""
+    return invert_T(T_rig_cam) @ T_rig_board
