@@ -21,6 +21,10 @@ text's (ỹ up, the world mirrored in y; see ``calib/tsai.py``).
 Starting points: the text's initial conditions (ω = φ = κ = 0, p from the target's position and
 the distance, f the lens' focal length, x_p = y_p = 0, κ1..κ3 = 0), valid when the camera looks
 roughly straight at the target with its axes parallel to the target's; or Tsai's result.
+
+The result is the method's own camera model, :class:`rigcal.calib.models.jks_nonlinear.JKSNonlinear`
+(``jks-nonlinear``), with one standard deviation per free parameter from the fit's covariance;
+an OpenCV model of it is made only on export (``calib/io/convert.py``), with its loss.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ import scipy.sparse as sp
 
 from .errors import DegenerateInputError, InputError
 from .lsq import solve_least_squares
-from .models.pinhole import PinholeOpenCV
+from .models.jks_nonlinear import JKSNonlinear
 from .models.tsai import TsaiModel
 from .trace import NULL_TRACE, Trace
 from .tsai import COPLANAR_RATIO, F_MIRROR, Sensor, check_correspondences, image_plane, planarity, pose_from_J
@@ -75,10 +79,11 @@ class NonlinearResult:
     ``intrinsics`` {f (sensor unit), xp, yp (sensor unit, J frame: yp up), kappa1..3 (sensor unit⁻²ⁿ),
     sx}; ``poses`` per view {omega, phi, kappa (radians), px, py, pz (world unit, J frame)};
     ``T_cam_world`` per view (4, 4) in rigcal's frames; ``sigma`` one standard deviation per free
-    intrinsic; ``rms_px`` the RMS of the residuals (px, corrected image plane) and ``reprojection_rms_px``
-    through ``model``, the OpenCV pinhole equivalent (its ``conversion_max_px`` from the native model
-    over the image up to the polynomial's first fold, ``extra["conversion_coverage"]`` the fraction
-    of the image that is); ``principal_point_px`` (cx, cy).
+    intrinsic (same names as the model's parameters) and ``covariance`` their (nk, nk) block;
+    ``rms_px`` the RMS of the method's residuals
+    (eqs. 10.56–10.57 in the corrected image plane, over the pixel pitch) and ``reprojection_rms_px``
+    the RMS of measured minus projected pixels through ``model``, the §10.4 camera model
+    (``jks-nonlinear``); ``principal_point_px`` (cx, cy); ``start`` ``initial-conditions`` or ``given``.
     """
 
     intrinsics: dict[str, float]
@@ -87,14 +92,15 @@ class NonlinearResult:
     sigma: dict[str, float]
     rms_px: float
     residuals: list[np.ndarray]
-    model: PinholeOpenCV
-    conversion_max_px: float
+    model: JKSNonlinear
     reprojection_rms_px: float
     principal_point_px: tuple[float, float]
     iterations: int
     free: tuple[str, ...]
     start: str
     extra: dict[str, Any] = field(default_factory=dict)
+    #: (nk, nk) covariance of the free intrinsics (``free`` order), the views' poses marginalised
+    covariance: np.ndarray | None = None
 
 
 def initial_from_text(
@@ -172,13 +178,14 @@ def calibrate_nonlinear(
     if start is None:
         if focal_length is None or not focal_length > 0:
             raise InputError(
-                "the nonlinear method needs initial conditions: the lens' focal length (sensor unit) for "
-                "the text's start, or a Tsai result (--method nonlinear starts from Tsai by default)"
+                "the initial conditions of the nonlinear method (§10.4) need the lens' focal length: give "
+                "--focal-length F in the sensor unit (pixels without a sensor file), or start from Tsai's "
+                "result with --start tsai"
             )
         inits = [initial_from_text(pp, qq, (w, h), sensor, focal_length) for _, _, qq, pp in data]
         intr0 = inits[0][0]
         poses0 = [pz for _, pz in inits]
-        start_name = "text"
+        start_name = "initial-conditions"
     else:
         intr0, poses0 = dict(start[0]), [dict(p) for p in start[1]]
         if len(poses0) != len(views):
@@ -274,69 +281,15 @@ def calibrate_nonlinear(
     sigma = {n: float(sol.sigma[i]) for i, n in enumerate(free)}
     cx = cx0 + v["sx"] * v["xp"] / dpx
     cy = cy0 - v["yp"] / dpy
-    model, conv, coverage = _pinhole_equivalent(v, (w, h), dpx, dpy, cx, cy)
+    model = JKSNonlinear((w, h), np.array([v[n] for n in INTRINSIC_NAMES]), **sensor.constants((w, h)),
+                         cx_nominal=cx0, cy_nominal=cy0)
     rep = np.concatenate([model.project(pp @ T[:3, :3].T + T[:3, 3]) - qq for (_, _, qq, pp), T in zip(data, Ts)])
     rep_rms = float(np.sqrt(np.mean(np.sum(rep**2, axis=1))))
     trace.stage("nonlinear/done", rms_px=rms, reprojection_rms_px=rep_rms, iterations=sol.iterations, **v)
     return NonlinearResult(
         intrinsics=v, poses=poses, T_cam_world=Ts, sigma=sigma, rms_px=rms, residuals=res, model=model,
-        conversion_max_px=conv, reprojection_rms_px=rep_rms, principal_point_px=(float(cx), float(cy)),
+        reprojection_rms_px=rep_rms, principal_point_px=(float(cx), float(cy)),
         iterations=sol.iterations, free=tuple(free), start=start_name,
-        extra={"conversion_coverage": coverage},
+        covariance=None if sol.covariance is None else np.array(sol.covariance[:nk, :nk], dtype=float),
     )
 
-
-def _pinhole_equivalent(
-    v: dict[str, float], image_size: tuple[int, int], dpx: float, dpy: float, cx: float, cy: float, grid: int = 41
-) -> tuple[PinholeOpenCV, float, float]:
-    """The OpenCV pinhole model of the §10.4 camera, its largest projection difference (px) and
-    the fraction of the image where the native model is a camera (before its first fold).
-
-    The text's polynomial maps measured to corrected coordinates; OpenCV's maps ideal to
-    distorted, so k1..k3 (or, when that leaves more than 0.01 px, the rational k1..k6) are fitted
-    by linear least squares on the rays of a pixel lattice over the image, and the difference
-    measured by reprojecting those rays.
-    """
-    w, h = image_size
-    f, sx = v["f"], v["sx"]
-    fx, fy = f * sx / dpx, f / dpy
-    uu, vv = np.meshgrid(np.linspace(0, w - 1, grid), np.linspace(0, h - 1, grid))
-    q = np.stack([uu.ravel(), vv.ravel()], axis=1)
-    a = dpx * (q[:, 0] - cx) / sx  # x̃ − x_p
-    b = dpy * (q[:, 1] - cy)  # −(ỹ − y_p): back to y down
-    r2 = a * a + b * b
-    D = 1 + v["kappa1"] * r2 + v["kappa2"] * r2**2 + v["kappa3"] * r2**3
-    # the polynomial is a usable camera only where the corrected radius r D(r) still grows with r:
-    # beyond its first fold (outside the data, where κ2, κ3 extrapolate) pixels are left out
-    r_s = np.linspace(0.0, float(np.sqrt(r2.max())) * 1.0001, 4001)
-    g = r_s * (1 + v["kappa1"] * r_s**2 + v["kappa2"] * r_s**4 + v["kappa3"] * r_s**6)
-    falling = np.nonzero(np.diff(g) <= 0)[0]
-    r_fold = r_s[falling[0]] if falling.size else np.inf
-    keep = r2 < r_fold**2
-    q, a, b, D = q[keep], a[keep], b[keep], D[keep]
-    xn = np.stack([a * D / f, b * D / f], axis=1)
-    xd = np.stack([(q[:, 0] - cx) / fx, (q[:, 1] - cy) / fy], axis=1)
-    rn2 = np.sum(xn * xn, axis=1)
-    pc = np.c_[xn, np.ones(len(xn))]
-    best: tuple[PinholeOpenCV, float] | None = None
-    # radial k1..k3: xd − xn = xn (k1 r² + k2 r⁴ + k3 r⁶); rational k1..k6 (OpenCV's CALIB_RATIONAL_MODEL):
-    # xd (1 + k4 r² + k5 r⁴ + k6 r⁶) = xn (1 + k1 r² + k2 r⁴ + k3 r⁶), also linear in the k's
-    for terms in (("k1", "k2", "k3"), ("k1", "k2", "k3", "k4", "k5", "k6")):
-        cols = [(xn * (rn2**j)[:, None]).reshape(-1) for j in (1, 2, 3)]
-        if len(terms) == 6:
-            cols += [(-xd * (rn2**j)[:, None]).reshape(-1) for j in (1, 2, 3)]
-        A = np.stack(cols, axis=1)
-        scale = np.linalg.norm(A, axis=0)
-        scale[scale == 0] = 1.0
-        k = np.linalg.lstsq(A / scale, (xd - xn).reshape(-1), rcond=None)[0] / scale
-        values = dict(zip(terms, k))
-        dist = ("k1", "k2", "k3") if len(terms) == 3 else ("k1", "k2", "k3", "k4", "k5", "k6")
-        model = PinholeOpenCV(image_size, np.r_[fx, fy, cx, cy, [values[t] for t in dist]], distortion=dist)
-        diff = np.linalg.norm(model.project(pc) - q, axis=1)
-        err = float(np.nanmax(diff)) if np.all(np.isfinite(diff)) else float("inf")
-        if best is None or err < best[1]:
-            best = (model, err)
-        if err < 0.01:
-            break
-    assert best is not None
-    return best[0], best[1], float(keep.mean())

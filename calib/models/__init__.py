@@ -25,3 +25,4 @@ __all__ = [
 ]
 from .generic_central import GenericCentral as GenericCentral  # noqa: E402
 from .generic_noncentral import GenericNoncentral as GenericNoncentral  # noqa: E402
+from .jks_nonlinear import JKSNonlinear as JKSNonlinear  # noqa: E402

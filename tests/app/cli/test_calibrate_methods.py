@@ -100,7 +100,7 @@ def test_point_methods_on_the_first_camera(captured, capsys, tmp_path, method):
     assert status == 0 and s["method"] == method and s["views"] == POSES
     assert s["rms_px"] < 0.3  # 0.20 px seen
     cal = read_calibration(tmp_path / "c.yaml")
-    assert _fx_error(cal, truth, name="f" if method == "tsai" else "fx") < 0.003  # 0.12 % seen
+    assert _fx_error(cal, truth, name="f") < 0.003  # 0.12 % seen
 
 
 def test_affine_method_on_a_board_is_refused_in_one_line(captured, capsys, tmp_path):

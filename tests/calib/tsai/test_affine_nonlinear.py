@@ -113,7 +113,7 @@ def test_nonlinear_from_tsai_is_exact_on_tsai_data(synth):
     assert abs(v["kappa2"]) < 1e-9 and abs(v["sx"] - 1.006) < 1e-9
     assert np.allclose(nl.principal_point_px, (330.0, 241.0), atol=1e-7)
     assert max(np.max(np.abs(a - b)) for a, b in zip(nl.T_cam_world, Ts)) < 1e-9
-    assert nl.rms_px < 1e-8 and nl.conversion_max_px < 0.01
+    assert nl.rms_px < 1e-8 and nl.reprojection_rms_px < 1e-8
 
 
 def test_nonlinear_jacobian_against_central_differences(synth):
@@ -157,7 +157,7 @@ def test_nonlinear_from_the_texts_initial_conditions(synth):
     T = synth.pose_looking_at(p, [0.12, -0.1, 0.05], 0.55)
     q = synth.observe(m, T, p)
     nl = calibrate_nonlinear([(p, q)], synth.IMAGE, synth.SENSOR, focal_length=7.0, radial_terms=1)
-    assert nl.start == "text" and "xp" not in nl.free  # one plane: the centre is held
+    assert nl.start == "initial-conditions" and "xp" not in nl.free  # one plane: the centre is held
     assert abs(nl.intrinsics["f"] - 8.0) / 8.0 < 1e-7 and abs(nl.intrinsics["kappa1"] - 2e-3) / 2e-3 < 1e-6
     assert np.max(np.abs(nl.T_cam_world[0] - T)) < 1e-8
     with pytest.raises(InputError, match="initial conditions"):

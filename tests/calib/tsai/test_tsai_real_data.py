@@ -111,7 +111,7 @@ def test_calib1_against_bouguet(shared_data):
     nl = calibrate_points("nonlinear", pts.views, pts.image_size)
     Kn = nl.cameras["cam0"].model.K()
     assert abs(Kn[0, 0] - ref["fx"]) < 3 * ref["sigma"]["fx"] and abs(Kn[1, 1] - ref["fy"]) < 3 * ref["sigma"]["fy"]
-    assert nl.extra["native_rms_px"] <= tsai.residuals.rms_px + 1e-9  # κ1..κ3 fit at least as well
+    assert nl.residuals.rms_px <= tsai.residuals.rms_px + 1e-9  # κ1..κ3 fit at least as well
 
 
 def test_zhang_against_the_published_result(shared_data):
