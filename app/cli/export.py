@@ -11,6 +11,10 @@ from __future__ import annotations
 import argparse
 import textwrap
 
+#: what ``--approximate`` allows without a value (px); equal to ``calib.io.convert.APPROXIMATE_TOLERANCE_PX``,
+#: repeated here so that ``--help`` imports no numpy
+APPROXIMATE_TOLERANCE_PX = 0.1
+
 #: What each format holds: cameras, camera models (in rigcal's names), and what it keeps of the rig.
 HOLDS: dict[str, str] = {
     "rigcal": "every camera and model, the rig, residuals, views (calibration.yaml; exact)",
@@ -82,9 +86,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", "-o", metavar="FILE",
                    help="file to write (ROS or mrcal, several cameras, and VINS-Fusion: a folder); "
                    "default: beside CAL, named <stem>.<format> with the format's suffix")
-    p.add_argument("--approximate", action="store_true",
-                   help="refit a model the target format holds when it cannot hold the camera exactly, "
-                   "and report the largest projection difference in px")
+    p.add_argument("--approximate", nargs="?", type=float, const=APPROXIMATE_TOLERANCE_PX, default=None,
+                   metavar="PX",
+                   help="refit a model the target format holds when it cannot hold the camera exactly, and "
+                   "report the largest projection difference over the image; the export's verdict fails (exit "
+                   f"1, files written) when it exceeds PX (default {APPROXIMATE_TOLERANCE_PX} px, the detector's "
+                   "noise)")
     p.add_argument("--image-size", nargs=2, type=int, metavar=("W", "H"),
                    help="image size for OpenCV files that carry none")
 
@@ -94,28 +101,57 @@ def run(args: argparse.Namespace) -> int:
     from rigcal.calib.io.atomic import check_output_file, check_output_folder
     from rigcal.calib.io.formats import default_output, read_any, select_cameras, write_any, writes_folder
 
-    cal, source_format = read_any(args.cal, args.source_format, args.approximate,
+    approximate = args.approximate is not None
+    if approximate and not args.approximate > 0:
+        from rigcal.calib.errors import InputError
+
+        raise InputError(f"--approximate PX: the tolerance must be a positive number of pixels, got {args.approximate}")
+    cal, source_format = read_any(args.cal, args.source_format, approximate,
                                   tuple(args.image_size) if args.image_size else None)
-    n = len(select_cameras(cal, args.camera, args.format))
-    out = args.out or str(default_output(args.cal[0], args.format, n))
+    names = select_cameras(cal, args.camera, args.format)
+    out = args.out or str(default_output(args.cal[0], args.format, len(names)))
     # a path that cannot take the export is refused before anything is converted or written
-    if writes_folder(args.format, n):
+    if writes_folder(args.format, len(names)):
         check_output_folder(out)
     else:
         check_output_file(out)
-    report = write_any(cal, args.format, out, args.camera, args.approximate)
-    summary = {"ok": True, "input": list(args.cal), "from": source_format, **report.summary()}
+    report = write_any(cal, args.format, out, args.camera, approximate)
     refits = cal.extra.get("refit") if isinstance(cal.extra.get("refit"), dict) else {}
+    verdict = export_verdict(report, names, refits, args.approximate)
+    summary = {"ok": verdict.passed, "input": list(args.cal), "from": source_format, **report.summary(),
+               "verdict": verdict.to_dict()}
     if refits:
         summary["read_refits"] = refits
     lines = [f"read {', '.join(args.cal)} ({source_format}, cameras {', '.join(cal.cameras)})"]
     for h in report.held:
-        how = "exact" if h.refit is None else (
-            f"refitted: largest difference {h.refit.max_px:.4f} px, RMS {h.refit.rms_px:.4f} px "
+        how = "exact (lossless, 0 px)" if h.refit is None else (
+            f"refitted (lossy): largest difference {h.refit.max_px:.4f} px, RMS {h.refit.rms_px:.4f} px "
             f"over {h.refit.pixels} pixels")
         lines.append(f"  {h.camera}: {h.kind.name}, {how}")
     for name, r in refits.items():
         lines.append(f"  {name}: refitted on reading: largest difference {r['max_px']:.4f} px")
-    lines.append(f"wrote {', '.join(report.written)}")
+    lines.append(f"conversion: {verdict.line()}")
+    if cal.verdict is not None:
+        summary["calibration_verdict"] = cal.verdict.status
+        if not cal.verdict.passed:
+            lines.append(f"note: the calibration itself is marked {cal.verdict.line()}")
+    lines.append(f"wrote {', '.join(report.written)}" + ("" if verdict.passed else " (marked verdict: fail)"))
     emit(args, summary, "\n".join(lines))
-    return 0
+    # the files are written either way; the exit status is the verdict's
+    return 0 if verdict.passed else 1
+
+
+def export_verdict(report, names: list[str], refits: dict, tolerance_px: float | None):  # noqa: ANN201
+    """The export's verdict: a ``conversion_loss`` check per camera written (and per camera refitted
+    on reading) against ``tolerance_px`` (``--approximate PX``; None: a lossless export, limit
+    ``STORED_LOSS_LIMIT_PX``). rigcal's own formats hold every camera as it is (0 px)."""
+    from rigcal.calib.io.convert import STORED_LOSS_LIMIT_PX, conversion_loss_check
+    from rigcal.calib.verdict import Verdict
+
+    limit = STORED_LOSS_LIMIT_PX if tolerance_px is None else float(tolerance_px)
+    checks = report.loss_checks(limit)
+    if not report.held:  # rigcal, json: the model itself
+        checks = [conversion_loss_check(n, 0.0, limit, report.format, lossy=False) for n in names]
+    for name, r in refits.items():
+        checks.append(conversion_loss_check(name, float(r["max_px"]), limit, f"the model read from {name}"))
+    return Verdict(checks)

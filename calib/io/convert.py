@@ -5,7 +5,9 @@ pinhole whose absent terms are all zero is the same camera as one with fewer ter
 OpenCV 5-term camera with k3 = 0 goes into Kalibr's 4-term radtan exactly. Anything else is a
 lossy conversion: refused (:class:`LossyConversionError`) unless ``approximate=True``, which
 refits the format's closest model over the image (:mod:`.refit`) and reports the largest
-projection difference in pixels.
+projection difference in pixels. Every conversion states its loss as a ``conversion_loss``
+check (:func:`conversion_loss_check`): 0 px when lossless, the refit's largest difference when
+lossy, against the tolerance the user gave (``--approximate PX``) or :data:`STORED_LOSS_LIMIT_PX`.
 """
 
 from __future__ import annotations
@@ -21,12 +23,18 @@ from ..geometry import invert_T
 from ..models.base import CameraModel
 from ..models.kannala_brandt import KannalaBrandt
 from ..models.pinhole import PinholeOpenCV
+from ..verdict import VerdictCheck
 from .refit import RaySource, RefitError, RefitResult, linear_guess, refit
 
 #: A refit this close (largest difference, pixels) is taken without trying richer models.
 GOOD_REFIT_PX = 0.01
 #: Rays further than this from the optical axis (degrees) make a refit choose a fisheye model.
 WIDE_ANGLE_DEG = 75.0
+#: The largest projection difference (px) a stored model may have from the solved one.
+STORED_LOSS_LIMIT_PX = 0.01
+#: What ``rigcal export --approximate`` allows when no tolerance is given (px): the corner
+#: detector's noise, below which a refit changes no measurement.
+APPROXIMATE_TOLERANCE_PX = 0.1
 
 
 #: The formats that hold each wide-angle camera model exactly (rigcal's own files hold every model),
@@ -103,6 +111,26 @@ class ExportReport:
             "notes": list(self.notes),
         }
 
+    def loss_checks(self, limit_px: float) -> list[VerdictCheck]:
+        """One ``conversion_loss`` check per camera written (lossless: 0 px) against ``limit_px``."""
+        return [conversion_loss_check(h.camera, 0.0 if h.refit is None else h.refit.max_px, limit_px,
+                                      f"{self.format} {h.kind.name}", h.refit is not None) for h in self.held]
+
+
+def conversion_loss_check(camera: str, max_px: float, limit_px: float, into: str, lossy: bool = True) -> VerdictCheck:
+    """The ``conversion_loss`` check of one camera: ``max_px`` the largest projection difference over
+    the image (px) between the model written ``into`` (a format's kind, or the stored model) and
+    the solved one, against ``limit_px``."""
+    passed = bool(max_px <= limit_px)
+    if not lossy:
+        detail = f"{into} holds the solved model exactly (0 px)"
+    else:
+        detail = f"{into} differs from the solved model by up to {max_px:.4g} px over the image"
+    action = "" if passed else (
+        f"export to a format that holds the solved model, calibrate with a model {into} holds, or accept "
+        f"the loss with --approximate {_ceil_2_digits(max_px):g}")
+    return VerdictCheck("conversion_loss", float(max_px), float(limit_px), "px", passed, detail, action, camera)
+
 
 def pinhole_with_terms(model: CameraModel, terms: Sequence[str]) -> PinholeOpenCV | None:
     """``model`` as a pinhole with exactly ``terms``, or None if a term outside them is non-zero."""
@@ -177,6 +205,14 @@ def hold(
     if best is None:
         raise failure if failure is not None else LossyConversionError(f"{camera}: {fmt} has no model to refit")
     return best
+
+
+def _ceil_2_digits(x: float) -> float:
+    """``x`` rounded up to two significant digits (a tolerance that admits ``x``)."""
+    if not np.isfinite(x) or x <= 0:
+        return float(x)
+    step = 10.0 ** (np.floor(np.log10(x)) - 1)
+    return float(f"{np.ceil(x / step - 1e-9) * step:.2g}")
 
 
 def _describe(model: CameraModel) -> str:

@@ -79,10 +79,19 @@ def test_lossy_export_is_refused_then_approximated(tmp_path, capsys):
     assert status == 2
     assert "rigcal export: error: left: Kalibr cannot hold" in err and "--approximate" in err
     assert not (tmp_path / "calibration.kalibr.yaml").exists()
+    # radtan has no k3: the refit differs by 0.28 px, more than --approximate's default 0.1 px allows,
+    # so the file is written and the export's verdict fails (exit 1), naming the tolerance that admits it
     status, out, _ = _run(capsys, src, "--format", "kalibr", "--approximate", "--json")
-    assert status == 0
-    cams = json.loads(out)["cameras"]
-    assert cams["left"]["exact"] is False and 0 < cams["left"]["max_px"] < 0.5 and cams["left"]["pixels"] > 1000
+    summary = json.loads(out)
+    cams = summary["cameras"]
+    assert cams["left"]["exact"] is False and 0.1 < cams["left"]["max_px"] < 0.5 and cams["left"]["pixels"] > 1000
+    assert cams["left"]["conversion"] == "lossy"
+    assert status == 1 and summary["ok"] is False and (tmp_path / "calibration.kalibr.yaml").is_file()
+    check = {c["camera"]: c for c in summary["verdict"]["checks"]}["left"]
+    assert check["name"] == "conversion_loss" and check["value"] == cams["left"]["max_px"] and check["limit"] == 0.1
+    assert "--approximate 0.28" in check["action"]
+    status, out, _ = _run(capsys, src, "--format", "kalibr", "--approximate", "0.28", "--json")
+    assert status == 0 and json.loads(out)["ok"] is True
 
 
 def test_one_camera_and_unknown_camera(tmp_path, capsys):

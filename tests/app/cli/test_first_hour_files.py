@@ -34,7 +34,8 @@ def session_022(tmp_path_factory):
         assert main(["validate", str(out), "--out", str(out / "results" / "validation.yaml")]) in (0, 1)
         assert main(["report", str(out), "--no-cross-validation", "--no-recording"]) == 0
         for fmt in EXPORTS:
-            assert main(["export", str(cal), "--format", fmt, "--approximate"]) == 0, fmt
+            # the files are what is checked here, not the loss: a tolerance that admits Kalibr's refit (0.42 px)
+            assert main(["export", str(cal), "--format", fmt, "--approximate", "1"]) == 0, fmt
     finally:
         os.umask(old)
     return out
