@@ -64,11 +64,26 @@ def board_options_from_args(a: argparse.Namespace) -> BoardOptions:
 
 
 # ---- point methods: tsai, affine, nonlinear ----------------------------------------------------
+#: where ``--method nonlinear`` starts: Tsai's result, or the initial conditions of the text (§10.4)
+NONLINEAR_STARTS = ("tsai", "initial-conditions")
+
+
 @dataclass(frozen=True)
 class PointOptions:
-    """The point methods' one flag: ``fix_center`` holds the image centre at the sensor's nominal one."""
+    """The point methods' options: ``fix_center`` holds the image centre at the sensor's nominal one;
+    ``start`` where the nonlinear method starts (``tsai``, or ``initial-conditions``: the text's
+    ω = φ = κ = 0, x_p = y_p = 0, κ1..κ3 = 0 with ``focal_length``, the lens' focal length in the
+    sensor unit, pixels without a sensor file, as f)."""
 
     fix_center: bool = False
+    start: str = "tsai"
+    focal_length: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.start not in NONLINEAR_STARTS:
+            raise InputError(f"--start {self.start}: use one of {', '.join(NONLINEAR_STARTS)}")
+        if self.focal_length is not None and not self.focal_length > 0:
+            raise InputError(f"--focal-length must be positive (sensor unit), got {self.focal_length}")
 
 
 def add_point_method_arguments(p: argparse.ArgumentParser) -> None:
@@ -91,10 +106,16 @@ def add_point_method_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--image-size", metavar="WxH", help="image size, e.g. 640x480 (when the files do not state it)")
     g.add_argument("--fix-center", action="store_true",
                    help="hold the image centre at the sensor's nominal one (cx, cy of SENSOR.yaml or the middle)")
+    g.add_argument("--start", choices=list(NONLINEAR_STARTS), default="tsai",
+                   help="--method nonlinear: start from Tsai's result (default) or from the initial conditions "
+                   "of §10.4 (all angles, the principal-point correction and κ1..κ3 zero; needs --focal-length)")
+    g.add_argument("--focal-length", type=float, metavar="F",
+                   help="the lens' focal length in the sensor unit (pixels without --sensor), the f of "
+                   "--start initial-conditions")
 
 
 def point_options_from_args(a: argparse.Namespace) -> PointOptions:
-    return PointOptions(fix_center=bool(a.fix_center))
+    return PointOptions(fix_center=bool(a.fix_center), start=a.start, focal_length=a.focal_length)
 
 
 # ---- generic methods --------------------------------------------------------------------------
