@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from rigcal.app.methods.klt_tracks import klt_tracks
 from rigcal.app.methods.registry import MethodInput
@@ -32,9 +33,52 @@ from rigcal.calib.geometry import invert_T
 from rigcal.calib.models.pinhole import PinholeOpenCV
 from rigcal.calib.selfcal import SelfCalibration, SelfCalOptions, StereoView, self_calibrate
 from rigcal.calib.selfcal.bundle import INTRINSIC_NAMES
+from rigcal.calib.selfcal.infinity import SAME_PENCIL_COS
+from rigcal.calib.selfcal.motions import MIN_ROTATION_RAD
+from rigcal.calib.verdict import VerdictCheck
 
 #: Fewest KLT tracks carried from one position to the next below which the motions are too large.
 MIN_KLT_CARRIED = 50
+#: rotation axes closer than this (degrees) count as one direction: the angle of the pencils'
+#: comparison (``calib/selfcal/infinity.py`` SAME_PENCIL_COS = 0.98), below the spread of the
+#: noisy axes of one motion family
+SAME_AXIS_DEG = float(np.degrees(np.arccos(SAME_PENCIL_COS)))
+#: motions turning less than this carry no axis (``calib/selfcal/motions.py``)
+MIN_ROTATION_DEG = float(np.degrees(MIN_ROTATION_RAD))
+MOTIONS_ACTION = "move the rig about a different axis (at least 20° away from the others) and calibrate again"
+
+
+def motion_axes_check(T_left_world: np.ndarray, pairs: list[tuple[int, int]]) -> VerdictCheck:
+    """Check ``selfcal_motions``: do the motions used turn about at least two axis directions?
+
+    Seed 001: the plane at infinity follows from one general motion (Corollary 1.1) or from
+    n ≥ 2 planar motions with distinct motion planes (Corollary 1.2, eq. 20); K then follows from
+    the infinite homographies G∞ = K R K⁻¹ (eqs. 22, 25) by R Rᵀ = I, and rotations about one axis
+    direction n leave ω = K⁻ᵀK⁻¹ free along (K⁻ᵀn)(K⁻ᵀn)ᵀ: only the camera model's zero skew or
+    unit aspect then fixes K, which no data checks. Two directions are needed (Table II: six planar
+    motions in six distinct planes). Value: the largest angle (degrees) between the rotation axes
+    of the motions ``pairs`` (i, j) of positions ``T_left_world`` (P, 4, 4; world = the left
+    camera at position 0), in the world frame; passes when at least :data:`SAME_AXIS_DEG`.
+    """
+    axes = []
+    for i, j in pairs:
+        D = invert_T(T_left_world[j]) @ T_left_world[i]  # the rig's motion i → j in the world frame
+        rv = Rotation.from_matrix(D[:3, :3]).as_rotvec()
+        if np.degrees(np.linalg.norm(rv)) > MIN_ROTATION_DEG:
+            axes.append(rv / np.linalg.norm(rv))
+    if len(axes) < 2:
+        return VerdictCheck("selfcal_motions", float("nan"), SAME_AXIS_DEG, "deg", False,
+                            f"{len(axes)} of the {len(pairs)} motions used rotates: no second axis direction",
+                            MOTIONS_ACTION)
+    A = np.array(axes)
+    spread = float(np.degrees(np.arccos(np.clip(np.abs(A @ A.T).min(), 0.0, 1.0))))
+    passed = spread >= SAME_AXIS_DEG
+    detail = (f"the rotation axes of the {len(axes)} rotating motions span {spread:.1f}° "
+              f"({'at least' if passed else 'less than'} {SAME_AXIS_DEG:.1f}°: "
+              f"{'two axis directions' if passed else 'one axis direction'}, Horaud, Csurka & Demirdjian 2000 "
+              "Corollary 1.2 and eq. 22)")
+    return VerdictCheck("selfcal_motions", spread, SAME_AXIS_DEG, "deg", passed, detail,
+                        "" if passed else MOTIONS_ACTION)
 
 
 def _scene_faces(session: Path | None) -> list[dict[str, Any]] | None:
@@ -197,7 +241,7 @@ def to_calibration(r: SelfCalibration, names: list[str], sizes: tuple[tuple[int,
     }
     return Calibration("selfcal", cameras, Residuals(rms, len(names), r.observations,
                                                      int(r.stats.get("rejected_observations", 0))), views,
-                       extra=extra)
+                       extra=extra, checks=[motion_axes_check(r.T_left_world, list(r.stats["pairs"]))])
 
 
 def selfcal(inp: MethodInput) -> Calibration:
