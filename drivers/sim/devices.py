@@ -2,12 +2,13 @@
 
 Specs (options after ``?``, ``&``-separated ``key=value``, parsed strictly)::
 
-    sim:stereo[?model=pinhole|fisheye&seed=N&fail_after=N&noise=σ&blur=σ&vignetting=v&supersample=S]
+    sim:stereo[?model=pinhole|fisheye&seed=N&tilt=0|1&fail_after=N&noise=σ&blur=σ&vignetting=v&supersample=S]
     sim:mono[?camera=cam0&…same camera keys…]
     sim:turntable[?model=…&seed=…&time_scale=s&step_error_deg=e&speed_deg_s=v&accel_deg_s2=a]
     sim:linear[?time_scale=s&speed_mm_s=v&accel_mm_s2=a]      (X Y Z in mm, not part of the world)
 
-``model`` and ``seed`` choose the world: when they differ from the current world's, a new
+``model``, ``seed`` and ``tilt`` (1: the two-axis rig, the turntable on a tilt cradle with axis B)
+choose the world: when they differ from the current world's, a new
 world is built and becomes current (so ``sim:stereo?model=fisheye`` and a later plain
 ``sim:turntable`` share it). Keyword options of ``open_camera(spec, **options)`` count as
 spec options.
@@ -28,7 +29,21 @@ from .world import SimWorld, turntable_stereo_world
 _lock = threading.Lock()
 _world: SimWorld | None = None
 
-_WORLD_KEYS: dict[str, Callable[[str], Any]] = {"model": str, "seed": int}
+def _flag(value: str) -> bool:
+    """``1``/``true``/``yes`` or ``0``/``false``/``no``."""
+    v = value.strip().lower()
+    if v in ("1", "true", "yes"):
+        return True
+    if v in ("0", "false", "no"):
+        return False
+    raise ValueError(value)
+
+
+_flag.__name__ = "flag (0 or 1)"
+
+_WORLD_KEYS: dict[str, Callable[[str], Any]] = {"model": str, "seed": int, "tilt": _flag}
+#: a world parameter's value when the world's params do not name it
+_WORLD_DEFAULTS: dict[str, Any] = {"tilt": False}
 _CAMERA_KEYS: dict[str, Callable[[str], Any]] = {
     "fail_after": int,
     "noise": float,
@@ -72,7 +87,7 @@ def _world_for(opts: dict[str, Any]) -> SimWorld:
     global _world
     wanted = {k: opts[k] for k in _WORLD_KEYS if k in opts}
     with _lock:
-        if _world is not None and all(_world.params.get(k) == v for k, v in wanted.items()):
+        if _world is not None and all(_world.params.get(k, _WORLD_DEFAULTS.get(k)) == v for k, v in wanted.items()):
             return _world
         base = {k: _world.params[k] for k in _WORLD_KEYS if _world is not None and k in _world.params}
         _world = turntable_stereo_world(**(base | wanted))

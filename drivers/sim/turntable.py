@@ -329,6 +329,9 @@ class SimTurntable(SimStage):
     """A rotary table: axis ``A`` in degrees, soft limits ``limits_deg``, home at 0 deg.
 
     ``step_error_deg``: systematic over-travel per move (degrees) in the direction of motion.
+    ``tilt_limits_deg``: when given, the table stands on a tilt cradle, axis ``B`` in degrees with
+    these soft limits, home at 0 deg, moved at ``tilt_speed_deg_s`` and ``accel_deg_s2`` (the
+    world says where its hinge is: :class:`~rigcal.drivers.sim.world.TiltCradle`).
     """
 
     controller = "sim-turntable"
@@ -341,15 +344,25 @@ class SimTurntable(SimStage):
         speed_deg_s: float = 30.0,
         accel_deg_s2: float = 60.0,
         step_error_deg: float = 0.0,
+        tilt_limits_deg: tuple[float, float] | None = None,
+        tilt_speed_deg_s: float = 10.0,
         time_scale: float = 1.0,
         clock: SimClock | None = None,
     ) -> None:
         lo, hi = (float(v) for v in limits_deg)
+        axes = {"A": Axis("A", "deg", lo, hi)}
+        dynamics = {"A": AxisDynamics(speed_deg_s, accel_deg_s2)}
+        home = {"A": min(max(0.0, lo), hi)}
+        if tilt_limits_deg is not None:
+            blo, bhi = (float(v) for v in tilt_limits_deg)
+            axes["B"] = Axis("B", "deg", blo, bhi)
+            dynamics["B"] = AxisDynamics(tilt_speed_deg_s, accel_deg_s2)
+            home["B"] = min(max(0.0, blo), bhi)
         super().__init__(
             name,
-            {"A": Axis("A", "deg", lo, hi)},
-            {"A": AxisDynamics(speed_deg_s, accel_deg_s2)},
-            home={"A": min(max(0.0, lo), hi)},
+            axes,
+            dynamics,
+            home=home,
             step_error={"A": step_error_deg},
             time_scale=time_scale,
             clock=clock,

@@ -5,10 +5,14 @@ Frames (``T_a_b`` maps points of b into a; ``rig`` is ``cam0``):
 - ``T_rig_cam``: each camera in the rig;
 - ``T_rig_stage``: the turntable base; the platter turns about the stage z axis;
 - ``T_stage_tool(A)``: rotation about z by the TRUE angle A (degrees at the stage, radians here);
-- ``T_tool_board``: the board mounted on the platter (offset from the axis and tilted).
+- ``T_tool_board``: the board mounted on the platter (offset from the axis and tilted);
+- ``T_stage_tilt(B)``: a two-axis rig only (:class:`TiltCradle`): the plate under the turntable,
+  hinged about a horizontal line, tipped by the TRUE angle B; the identity at B = 0.
 
-So ``T_rig_board(A) = T_rig_stage @ T_stage_tool(A) @ T_tool_board``. :meth:`SimWorld.truth_dict`
-writes every one of them, with the cameras' models, in the ``calibration.yaml`` shape.
+So ``T_rig_board(A, B) = T_rig_stage @ T_stage_tilt(B) @ T_stage_tool(A) @ T_tool_board``, and
+``T_rig_board(A) = T_rig_stage @ T_stage_tool(A) @ T_tool_board`` on a turntable alone (or at
+B = 0). :meth:`SimWorld.truth_dict` writes every one of them, with the cameras' models, in the
+``calibration.yaml`` shape.
 """
 
 from __future__ import annotations
@@ -56,6 +60,34 @@ def T_stage_tool(A_deg: float) -> np.ndarray:
     return make_T(rotation_about_axis(np.array([0.0, 0.0, 1.0]), math.radians(A_deg)), np.zeros(3))
 
 
+@dataclass(frozen=True)
+class TiltCradle:
+    """The plate the turntable stands on, hinged about a horizontal line and tipped by axis B.
+
+    ``axis_stage`` (3,) the hinge's direction and ``pivot_stage`` (3,) a point of it (metres), both
+    in the turntable's base frame at B = 0 (z up along the turntable axis, y away from the
+    cameras); a positive B turns about ``axis_stage`` by the right-hand rule.
+    """
+
+    axis_stage: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    pivot_stage: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        u = np.asarray(self.axis_stage, float)
+        if u.shape != (3,) or not np.all(np.isfinite(u)) or np.linalg.norm(u) == 0:
+            raise DeviceSpecError(f"tilt cradle: axis_stage must be a non-zero 3-vector, got {self.axis_stage!r}")
+        if abs(u[2]) > 1e-9 * np.linalg.norm(u):
+            raise DeviceSpecError(f"tilt cradle: the hinge must be horizontal (no stage z), got {self.axis_stage!r}")
+
+    def T_stage_tilt(self, B_deg: float) -> np.ndarray:
+        """The turntable's base tipped by B degrees, in its frame at B = 0 (4, 4): rotation by B
+        about the hinge line, ``x -> R (x - c) + c``."""
+        u = np.asarray(self.axis_stage, float)
+        R = rotation_about_axis(u / np.linalg.norm(u), math.radians(B_deg))
+        c = np.asarray(self.pivot_stage, float)
+        return make_T(R, c - R @ c)
+
+
 @dataclass
 class SimWorld:
     """Everything a simulated capture needs, and its exact truth.
@@ -63,7 +95,10 @@ class SimWorld:
     ``target``: an object with ``texture(px_per_m, margin_m) -> BoardTexture``;
     ``cameras``: name -> (model, T_rig_cam (4, 4)), the first is the rig frame; ``stage``: the
     turntable (its TRUE angle poses the board); ``sweep_range_deg``: (start, stop, step) over
-    which the whole board stays visible in every camera; ``seed`` seeds the frames' noise.
+    which the whole board stays visible in every camera; ``seed`` seeds the frames' noise;
+    ``tilt``: the cradle under the turntable (the stage then has axis B too), None for a
+    turntable alone; ``tilt_poses_deg``: (A, B) pairs that bring the board to the image edges
+    and corners the sweep leaves out (see :func:`turntable_stereo_world`).
     """
 
     target: Any
@@ -77,6 +112,8 @@ class SimWorld:
     target_spec: str = ""
     #: How the world was built (model, seed, ...), so a spec can tell whether it matches.
     params: dict[str, Any] = field(default_factory=dict)
+    tilt: TiltCradle | None = None
+    tilt_poses_deg: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self) -> None:
         if not self.cameras:
@@ -88,6 +125,8 @@ class SimWorld:
             self.cameras[name] = (model, T)
         self.T_rig_stage = np.asarray(self.T_rig_stage, float)
         self.T_tool_board = np.asarray(self.T_tool_board, float)
+        if (self.tilt is not None) != ("B" in self.stage.axes):
+            raise DeviceSpecError("a tilt cradle needs a stage with axis B, and a stage with axis B a tilt cradle")
         self.rng = np.random.default_rng(self.seed)
         self._lock = threading.Lock()
         self._rays: dict[tuple[str, int], RayTable] = {}
@@ -104,14 +143,24 @@ class SimWorld:
     def true_angle_deg(self) -> float:
         return float(self.stage.true_position()["A"])
 
-    def T_rig_board(self, A_deg: float | None = None) -> np.ndarray:
-        """The board in the rig frame (4, 4) at platter angle A (default: the stage's TRUE angle)."""
-        A = self.true_angle_deg() if A_deg is None else float(A_deg)
-        return self.T_rig_stage @ T_stage_tool(A) @ self.T_tool_board
+    def true_tilt_deg(self) -> float:
+        """The cradle's TRUE angle B (degrees); 0 on a turntable alone."""
+        return float(self.stage.true_position()["B"]) if self.tilt is not None else 0.0
 
-    def T_cam_board(self, camera: str, A_deg: float | None = None) -> np.ndarray:
+    def T_rig_board(self, A_deg: float | None = None, B_deg: float | None = None) -> np.ndarray:
+        """The board in the rig frame (4, 4) at platter angle A and cradle angle B, degrees (each
+        by default the stage's TRUE angle; B is 0 on a turntable alone)."""
+        A = self.true_angle_deg() if A_deg is None else float(A_deg)
+        B = self.true_tilt_deg() if B_deg is None else float(B_deg)
+        if self.tilt is None:
+            if B != 0.0:
+                raise DeviceSpecError(f"B={B:g} deg: this simulated rig has no tilt cradle (a turntable alone)")
+            return self.T_rig_stage @ T_stage_tool(A) @ self.T_tool_board
+        return self.T_rig_stage @ self.tilt.T_stage_tilt(B) @ T_stage_tool(A) @ self.T_tool_board
+
+    def T_cam_board(self, camera: str, A_deg: float | None = None, B_deg: float | None = None) -> np.ndarray:
         """The board in camera ``camera``'s frame (4, 4)."""
-        return invert_T(self.camera_entry(camera)[1]) @ self.T_rig_board(A_deg)
+        return invert_T(self.camera_entry(camera)[1]) @ self.T_rig_board(A_deg, B_deg)
 
     def board_extent_m(self) -> tuple[float, float, float, float]:
         """The plate's corners in the board frame: (x_min, y_min, x_max, y_max) metres."""
@@ -126,13 +175,14 @@ class SimWorld:
         x0, y0, x1, y1 = self.board_extent_m()
         return np.array([[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0]])
 
-    def visibility(self, camera: str, A_deg: float, margin_px: float = 10.0) -> tuple[bool, float]:
-        """(whole plate inside the image by ``margin_px``, obliquity in degrees) at angle A.
+    def visibility(self, camera: str, A_deg: float, margin_px: float = 10.0, *,
+                   B_deg: float | None = None) -> tuple[bool, float]:
+        """(whole plate inside the image by ``margin_px``, obliquity in degrees) at angles A, B.
 
         Obliquity: angle between the board normal and the line of sight to the board centre.
         """
         model, _ = self.camera_entry(camera)
-        T = self.T_cam_board(camera, A_deg)
+        T = self.T_cam_board(camera, A_deg, B_deg)
         p = self.plate_corners_board() @ T[:3, :3].T + T[:3, 3]
         centre = p.mean(axis=0)
         normal = T[:3, 2]  # board z points into the board, away from a camera that sees it
@@ -186,11 +236,12 @@ class SimWorld:
         camera: str,
         *,
         A_deg: float | None = None,
+        B_deg: float | None = None,
         gain: float = 1.0,
         options: RenderOptions | None = None,
         rng: np.random.Generator | None = None,
     ) -> np.ndarray:
-        """Camera ``camera``'s image (H, W) uint8 of the board at angle A (default: TRUE angle).
+        """Camera ``camera``'s image (H, W) uint8 of the board at angles A, B (default: TRUE ones).
 
         ``gain`` multiplies the options' exposure (camera exposure time and gain controls);
         noise comes from ``rng`` (default: the world's own Generator, seeded by ``seed``).
@@ -198,7 +249,7 @@ class SimWorld:
         ro = options or self.render_options
         return render(
             self.ray_table(camera, ro.supersample),
-            self.T_cam_board(camera, A_deg),
+            self.T_cam_board(camera, A_deg, B_deg),
             self.texture(),
             blur_sigma_px=ro.blur_sigma_px,
             noise_sigma=ro.noise_sigma,
@@ -208,14 +259,14 @@ class SimWorld:
             rng=self.rng if rng is None else rng,
         )
 
-    def board_map(self, camera: str, A_deg: float | None = None) -> np.ndarray:
+    def board_map(self, camera: str, A_deg: float | None = None, B_deg: float | None = None) -> np.ndarray:
         """Exact board point seen by every pixel centre: (H, W, 2) metres, NaN off the plate.
 
         The dense pixel -> board matches that generic calibration (seed 002 §4) can take as
         truth instead of interpolating them from detected corners.
         """
         rays = self.ray_table(camera, 1)
-        xy = board_hits(rays, self.T_cam_board(camera, A_deg))[:, :, 0, :]
+        xy = board_hits(rays, self.T_cam_board(camera, A_deg, B_deg))[:, :, 0, :]
         x0, y0, x1, y1 = self.board_extent_m()
         with np.errstate(invalid="ignore"):
             off = ~((xy[..., 0] >= x0) & (xy[..., 0] <= x1) & (xy[..., 1] >= y0) & (xy[..., 1] <= y1))
@@ -267,6 +318,22 @@ class SimWorld:
             "true_positions": [float(m.true["A"]) for m in history if "A" in m.true],
             "current_true_deg": self.true_angle_deg(),
         }
+        if self.tilt is not None:
+            R, t = self.T_rig_stage[:3, :3], self.T_rig_stage[:3, 3]
+            out["stage"]["tilt"] = {
+                "axis": "B",
+                "unit": "deg",
+                "note": "T_rig_board(A, B) = T_rig_stage @ T_stage_tilt(B) @ T_stage_tool(A) @ T_tool_board; "
+                        "axis_rig and point_on_axis_rig above are the turntable's at B = 0",
+                "axis_stage": [float(v) for v in self.tilt.axis_stage],
+                "pivot_stage": [float(v) for v in self.tilt.pivot_stage],
+                "axis_rig": (R @ np.asarray(self.tilt.axis_stage, float)).tolist(),
+                "point_on_axis_rig": (R @ np.asarray(self.tilt.pivot_stage, float) + t).tolist(),
+                "step_error_deg": float(self.stage.step_error["B"]),
+                "commanded_positions": [float(m.commanded["B"]) for m in history if "B" in m.commanded],
+                "true_positions": [float(m.true["B"]) for m in history if "B" in m.true],
+                "current_true_deg": self.true_tilt_deg(),
+            }
         return out
 
     def camera_entry(self, camera: str) -> tuple[CameraModel, np.ndarray]:
@@ -289,6 +356,23 @@ DEFAULT_TARGET = "charuco:11x8:0.030:0.022:DICT_5X5_100"
 _LAYOUT = {
     "pinhole": {"distance_m": 0.65, "height_m": 0.27, "sweep": (-50.0, 50.0, 10.0)},
     "fisheye": {"distance_m": 0.30, "height_m": 0.30, "sweep": (-40.0, 40.0, 10.0)},
+}
+
+#: The two-axis rig (``tilt=True``), per model kind. The board stands ``board_offset_m`` (x across,
+#: y away from the cameras) from the turntable axis, in front of it, so that turning the platter
+#: carries it across the view; the turntable stands on a cradle hinged across the view (stage x)
+#: through ``hinge_m`` (stage frame: at the platter's level, in front of the axis), so that B lifts
+#: and lowers the board and leans it to and from the cameras. ``sweep`` is the platter's sweep at
+#: B = 0, ``poses`` the (A, B) pairs (degrees; every A one of the sweep's) that bring the board to
+#: the image edges and corners the sweep leaves out: chosen by projecting the board's corners with
+#: the true rig (a corner counts when the squares around it are inside the image, as the detector
+#: needs their markers) and counting them in the 10 x 10 image cells as the capture's coverage
+#: does (``app/capture/coverage.py``), each pose adding the most cells still empty in either camera.
+_TILT_LAYOUT = {
+    "pinhole": {"board_offset_m": (0.015, -0.25), "height_m": 0.22, "hinge_m": (0.0, -0.40, 0.0),
+                "limits_deg": (-50.0, 50.0), "sweep": (-40.0, 40.0, 20.0),
+                "poses": ((-40.0, 30.0), (-20.0, 20.0), (-20.0, -35.0), (-20.0, 30.0), (0.0, -45.0), (0.0, 20.0),
+                          (20.0, 20.0), (20.0, -30.0))},
 }
 
 
@@ -336,10 +420,11 @@ def turntable_stereo_world(
     target_spec: str = DEFAULT_TARGET,
     tilt_deg: float = 25.0,
     roll_deg: float = 8.0,
-    board_offset_m: tuple[float, float] = (0.015, -0.025),
+    board_offset_m: tuple[float, float] | None = None,
     step_error_deg: float = 0.0,
     time_scale: float = 0.0,
     render_options: RenderOptions | None = None,
+    tilt: bool = False,
 ) -> SimWorld:
     """A stereo head (baseline ~100 mm, cam1 toed in ~2 deg) before a turntable with a ChArUco board.
 
@@ -347,13 +432,25 @@ def turntable_stereo_world(
     The turntable axis is nearly vertical (rig -y, misaligned by about a degree, as a real one
     is), 0.65 m (fisheye: 0.30 m) in front of the cameras; its platter is 0.25 m below the
     optical axes and the board's centre stands 0.27 m (0.30 m) above it, offset ``board_offset_m`` (x across,
-    y away from the cameras, metres) from the axis, tilted back ``tilt_deg`` and rolled
+    y away from the cameras, metres; default (0.015, -0.025)) from the axis, tilted back ``tilt_deg`` and rolled
     ``roll_deg`` about its normal. ``seed`` seeds the frames' noise; ``time_scale`` the
     turntable's wall time per simulated second (0 = instantaneous moves).
+
+    ``tilt``: the two-axis rig that reaches the image corners (pinhole only): the turntable on a
+    tilt cradle (axis B, ±50°, hinged across the view at the platter's level 0.40 m in front of the
+    turntable axis) and the board's centre 0.25 m in front of the axis and 0.22 m above the platter
+    (default offset (0.015, -0.25));
+    its sweep and tilt poses are ``sweep_range_deg`` and ``tilt_poses_deg``. At B = 0 the board
+    moves as on a turntable alone.
     """
     if model not in _LAYOUT:
         raise DeviceSpecError(f"unknown simulated camera model {model!r}; use 'pinhole' or 'fisheye'")
+    if tilt and model not in _TILT_LAYOUT:
+        raise DeviceSpecError(f"the two-axis simulated rig has {', '.join(_TILT_LAYOUT)} cameras, not {model!r}")
     layout = _LAYOUT[model]
+    tilt_layout = _TILT_LAYOUT[model] if tilt else None
+    if board_offset_m is None:
+        board_offset_m = tilt_layout["board_offset_m"] if tilt_layout else (0.015, -0.025)
     if target is None:
         from rigcal.calib.targets import load_target
 
@@ -372,16 +469,19 @@ def turntable_stereo_world(
         cameras={"cam0": (m0, T_rig_cam0), "cam1": (m1, T_rig_cam1)},
         T_rig_stage=T_rig_stage,
         T_tool_board=np.eye(4),
-        stage=SimTurntable(step_error_deg=step_error_deg, time_scale=time_scale),
+        stage=SimTurntable(step_error_deg=step_error_deg, time_scale=time_scale,
+                           tilt_limits_deg=tilt_layout["limits_deg"] if tilt_layout else None),
         render_options=render_options or RenderOptions(),
         seed=seed,
-        sweep_range_deg=layout["sweep"],
+        sweep_range_deg=(tilt_layout or layout)["sweep"],
         target_spec=target_spec,
-        params={"model": model, "seed": seed, "image_size": tuple(image_size)},
+        params={"model": model, "seed": seed, "image_size": tuple(image_size)} | ({"tilt": True} if tilt else {}),
+        tilt=TiltCradle((1.0, 0.0, 0.0), tilt_layout["hinge_m"]) if tilt_layout else None,
+        tilt_poses_deg=tilt_layout["poses"] if tilt_layout else (),
     )
     world.T_tool_board = board_on_platter(
         world.board_extent_m(), tilt_deg=tilt_deg, roll_deg=roll_deg,
-        offset_m=board_offset_m, height_m=layout["height_m"],
+        offset_m=board_offset_m, height_m=(tilt_layout or layout)["height_m"],
     )
     return world
 
