@@ -10,6 +10,7 @@ from .common import markdown_table
 MODULES = [
     "bench.bench_bundle",
     "bench.bench_detect",
+    "bench.bench_detect_wide",
     "bench.bench_tsai",
     "bench.bench_validate",
     "bench.bench_stereo",

@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -66,11 +66,14 @@ class Detection:
 
     ``ids`` (N,) int64 board point ids (see ``Target.corners``), ``q`` (N, 2) float64 pixels
     (pixel (0, 0) = centre of the top-left pixel), ``p_board`` (N, 3) float64 metres.
+    ``rejected`` (K,) int64: ids of the corners the finder reported but the grid check dropped
+    (not where their neighbours put them, :func:`_grid_outliers`), sorted; not in ``ids``.
     """
 
     ids: np.ndarray
     q: np.ndarray
     p_board: np.ndarray
+    rejected: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     def __len__(self) -> int:
         return int(self.ids.shape[0])
@@ -105,7 +108,7 @@ def detect(target: Target, image: np.ndarray, *, method: str = "auto") -> Detect
             fill = found.copy()
             fill[bad] = _apply_h(_homography(target.corners()[1][~bad, :2], found[~bad]), target.corners()[1][bad, :2])
             d = _canonical(target, gray, fill)
-            return _sorted(Detection(d.ids[~bad], d.q[~bad], d.p_board[~bad]))
+            return _sorted(Detection(d.ids[~bad], d.q[~bad], d.p_board[~bad], np.sort(d.ids[bad])))
         return _sorted(_canonical(target, gray, found))
     if isinstance(target, CirclesTarget):
         found = _detect_circles(target, gray)
@@ -156,7 +159,7 @@ def as_gray(image: np.ndarray) -> np.ndarray:
 
 def _sorted(d: Detection) -> Detection:
     order = np.argsort(d.ids, kind="stable")
-    return Detection(d.ids[order], d.q[order], d.p_board[order])
+    return Detection(d.ids[order], d.q[order], d.p_board[order], d.rejected)
 
 
 def _make(target: Target, ids: np.ndarray, q: np.ndarray) -> Detection:
@@ -255,8 +258,12 @@ GRID_OUTLIER_STEP = 0.2
 def _grid_outliers(q: np.ndarray, pattern: tuple[int, int]) -> np.ndarray:
     """Mask (M,) of grid points that their neighbours do not predict.
 
-    Each point of the row-major (cols, rows) grid is predicted by the homography through the
-    other points of the 5 x 5 grid block around it; being local, lens distortion hardly enters.
+    Each point of the row-major (cols, rows) grid is predicted from the other points of the 5 x 5
+    grid block around it twice: by their homography (exact for a pinhole view, whatever the
+    perspective) and by their least-squares quadratic map of the grid indices (which follows the
+    curvature of a fisheye: on rendered views of a 200° Kannala–Brandt lens, boards 55-80° off axis
+    fit the homography to 0.30 of a step, the quadratic to 0.09). A point is an outlier when it is
+    further than GRID_OUTLIER_STEP local steps from both predictions.
     """
     import cv2
 
@@ -278,8 +285,22 @@ def _grid_outliers(q: np.ndarray, pattern: tuple[int, int]) -> np.ndarray:
                 continue
             pred = _apply_h(h, np.array([[c, r]], dtype=np.float64))[0]
             steps = np.linalg.norm(_apply_h(h, np.array([[c + 1.0, r], [c, r + 1.0]])) - pred, axis=1)
-            out[r, c] = np.linalg.norm(g[r, c] - pred) > GRID_OUTLIER_STEP * steps.min()
+            if np.linalg.norm(g[r, c] - pred) <= GRID_OUTLIER_STEP * steps.min():
+                continue
+            out[r, c] = _quadratic_miss(src - [c, r], dst, g[r, c])
     return out.ravel()
+
+
+def _quadratic_miss(x: np.ndarray, dst: np.ndarray, point: np.ndarray) -> bool:
+    """True when ``point`` (2,) is further than GRID_OUTLIER_STEP local steps from the quadratic
+    map u(x) = a + B x + quadratic terms fitted to grid offsets ``x`` (K, 2) -> pixels ``dst`` (K, 2)
+    and evaluated at offset 0; the local steps are the columns of B."""
+    a = np.column_stack([np.ones(len(x)), x[:, 0], x[:, 1], x[:, 0] ** 2, x[:, 0] * x[:, 1], x[:, 1] ** 2])
+    if len(x) < 9 or np.linalg.matrix_rank(a) < 6:
+        return True  # too few neighbours for a quadratic: the homography's verdict stands
+    coef, *_ = np.linalg.lstsq(a, dst, rcond=None)
+    step = float(np.linalg.norm(coef[1:3], axis=1).min())
+    return bool(np.linalg.norm(point - coef[0]) > GRID_OUTLIER_STEP * step)
 
 
 def _grid_step(q: np.ndarray, pattern: tuple[int, int]) -> float:
