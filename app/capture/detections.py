@@ -19,7 +19,9 @@ from __future__ import annotations
 import glob
 import io
 import json
+import logging
 import re
+import time
 import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -41,6 +43,7 @@ if TYPE_CHECKING:
 DETECTIONS_DIR = "detections"
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm")
 _INFO_KEY = "detector_info"
+log = logging.getLogger(__name__)
 
 
 # ---- what found the corners ------------------------------------------------------------------
@@ -232,6 +235,124 @@ def image_size(path: Path) -> tuple[int, int]:
     return (image.shape[1], image.shape[0])
 
 
+#: a batch goes to a process pool only when detecting the rest of it in this process would take
+#: longer than this (seconds, estimated from the first images): a pool's workers take about half
+#: a second to start (a fresh interpreter importing OpenCV), which a smaller batch does not repay
+POOL_MIN_SERIAL_S = 2.0
+#: images detected in this process before the estimate (and again whenever no pool is started)
+_SERIAL_PROBE = 2
+
+
+@dataclass(frozen=True)
+class ImageDetection:
+    """One image's detection and the image's size (width, height) in pixels."""
+
+    detection: Detection
+    size: tuple[int, int]
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the platform tells it)."""
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on every platform
+        return os.cpu_count() or 1
+
+
+def _detect_file(target: Target, path: Path, method: str) -> ImageDetection:
+    image = read_image(path)
+    return ImageDetection(run_detection(target, image, method), (image.shape[1], image.shape[0]))
+
+
+# the worker side of the pool: the target is sent once, as its spec, when a worker starts
+_WORKER_TARGET: Target | None = None
+
+
+def _worker_start(target_spec: dict[str, Any]) -> None:
+    import cv2
+
+    from rigcal.calib.targets import Target as TargetClass
+
+    global _WORKER_TARGET
+    _WORKER_TARGET = TargetClass.from_dict(target_spec)
+    cv2.setNumThreads(1)  # one worker per core: OpenCV's own threads would only contend
+
+
+def _worker_detect(path: str, method: str) -> ImageDetection:
+    assert _WORKER_TARGET is not None, "the pool's initializer sets the target"
+    from rigcal.calib.detect import detect
+
+    image = read_image(Path(path))
+    return ImageDetection(detect(_WORKER_TARGET, image, method=method), (image.shape[1], image.shape[0]))
+
+
+def _start_pool(target: Target, workers: int) -> Any:
+    """A pool of ``workers`` fresh interpreters (``spawn``: safe beside the threads of Qt, rerun and
+    OpenCV, which a fork would copy mid-state; a frozen build starts them through
+    ``multiprocessing.freeze_support``)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_worker_start, initargs=(target.to_dict(),))
+
+
+def detect_images(
+    target: Target,
+    paths: list[Path],
+    method: str = "auto",
+    *,
+    workers: int | None = None,
+    min_serial_s: float | None = None,
+    on_done: Callable[[int, ImageDetection], None] | None = None,
+) -> list[ImageDetection]:
+    """Detect ``target`` in every image of ``paths``; the results in the order of ``paths``.
+
+    The first images are detected in this process; when the rest would take longer than
+    ``min_serial_s`` (None: :data:`POOL_MIN_SERIAL_S`) at that rate and there are ``workers`` ≥ 2
+    (None: the usable cores), the rest go to a process pool of that many workers, which is shut
+    down (its processes joined)
+    before this returns, also on an error. A pool that cannot start or breaks leaves the
+    remaining images to this process. Each result is the one the serial path gives, and
+    ``on_done(i, result)`` is called for each in order of ``paths``.
+    """
+    from concurrent.futures.process import BrokenProcessPool
+
+    workers = usable_cores() if workers is None else workers
+    min_serial_s = POOL_MIN_SERIAL_S if min_serial_s is None else min_serial_s
+    out: list[ImageDetection] = []
+
+    def done(r: ImageDetection) -> None:
+        out.append(r)
+        if on_done is not None:
+            on_done(len(out) - 1, r)
+
+    t0 = time.perf_counter()
+    for path in paths[:_SERIAL_PROBE]:
+        done(_detect_file(target, path, method))
+    rest = paths[len(out):]
+    per_image = (time.perf_counter() - t0) / max(len(out), 1)
+    if rest and workers >= 2 and per_image * len(rest) > min_serial_s:
+        try:
+            pool = _start_pool(target, workers)
+        except OSError as e:  # no processes to be had: this process does the work
+            log.warning("detection pool not started (%s); detecting in this process", e)
+        else:
+            try:
+                for r in pool.map(_worker_detect, [str(p) for p in rest], [method] * len(rest)):
+                    DETECTION_COUNTER.count += 1
+                    done(r)
+            except BrokenProcessPool as e:
+                log.warning("detection pool broke (%s); detecting the rest in this process", e)
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
+    for path in paths[len(out):]:
+        done(_detect_file(target, path, method))
+    return out
+
+
 def detect_views(
     target: Target,
     views: ImageViews,
@@ -239,13 +360,16 @@ def detect_views(
     trace: Trace = NULL_TRACE,
     method: str = "auto",
     on_image: Callable[[str, str, np.ndarray, Detection], None] | None = None,
+    workers: int | None = None,
 ) -> tuple[dict[str, dict[str, Detection]], dict[str, tuple[int, int]]]:
     """Detect the target in every image; returns detections[camera][view] and image sizes
     (width, height) per camera.
 
     For a session, the poses whose stored detections fit ``target`` and ``method`` are read back
     (no image decoded beyond one per camera for its size, none detected again); the others are
-    detected and stored. ``on_image`` (for recordings) is called for detected images only.
+    detected (:func:`detect_images`: on every core when there are many, ``workers`` processes,
+    None: the usable cores) and stored. ``on_image`` (for recordings) is called for detected
+    images only, and keeps the detection in this process (it needs the images).
 
     Raises DetectionError naming the images when the target is found in none of them.
     """
@@ -256,32 +380,51 @@ def detect_views(
     view_names = sorted({v for files in views.files.values() for v in files}, key=_natural)
     total = sum(len(v) for v in views.files.values())
     done = 0
+    stored_of: dict[str, dict[str, Detection]] = {}
+    todo: list[tuple[str, str, Path]] = []  # (view, camera, file) to detect, in view order
     for view in view_names:
         stored = load_detections(session, int(view), info) if session is not None else None
-        fresh: dict[str, Detection] = {}
+        if stored is not None:
+            stored_of[view] = stored
         for cam, files in views.files.items():
             if view not in files:
                 continue
             path = files[view]
-            done += 1
             if stored is not None and cam in stored:
+                done += 1
                 detections[cam][view] = stored[cam]
                 if cam not in sizes:
                     sizes[cam] = image_size(path)
                 trace.progress(done, total, f"{target.short_form()} in {path.name}: stored")
-                continue
+            else:
+                todo.append((view, cam, path))
+
+    fresh: dict[str, dict[str, Detection]] = {}
+    remaining = {view: 0 for view, _, _ in todo}
+    for view, _, _ in todo:
+        remaining[view] += 1
+
+    def on_done(i: int, r: ImageDetection) -> None:
+        nonlocal done
+        view, cam, path = todo[i]
+        if sizes.setdefault(cam, r.size) != r.size:
+            raise FileFormatError(f"{path} is {r.size[0]}x{r.size[1]}, the other {cam} images are "
+                                  f"{sizes[cam][0]}x{sizes[cam][1]}")
+        detections[cam][view] = fresh.setdefault(view, {})[cam] = r.detection
+        done += 1
+        trace.progress(done, total, f"detecting {target.short_form()} in {path.name}")
+        remaining[view] -= 1
+        if session is not None and remaining[view] == 0:  # the pose's last camera: store it
+            store_detections(session, int(view), {**stored_of.get(view, {}), **fresh[view]}, info)
+
+    if on_image is None:
+        detect_images(target, [path for _, _, path in todo], method, workers=workers, on_done=on_done)
+    else:
+        for i, (view, cam, path) in enumerate(todo):
             image = read_image(path)
-            size = (image.shape[1], image.shape[0])
-            if sizes.setdefault(cam, size) != size:
-                raise FileFormatError(f"{path} is {size[0]}x{size[1]}, the other {cam} images are "
-                                      f"{sizes[cam][0]}x{sizes[cam][1]}")
             det = run_detection(target, image, method)
-            detections[cam][view] = fresh[cam] = det
-            if on_image is not None:
-                on_image(cam, view, image, det)
-            trace.progress(done, total, f"detecting {target.short_form()} in {path.name}")
-        if session is not None and fresh:
-            store_detections(session, int(view), {**(stored or {}), **fresh}, info)
+            on_done(i, ImageDetection(det, (image.shape[1], image.shape[0])))
+            on_image(cam, view, image, det)
     for cam, files in views.files.items():
         if not any(len(d) for d in detections[cam].values()):
             hint = ""
