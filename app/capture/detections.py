@@ -119,6 +119,7 @@ def store_detections(session: Session, index: int, detections: dict[str, Detecti
         arrays[f"{cam}/ids"] = np.asarray(det.ids, np.int64).reshape(-1)
         arrays[f"{cam}/q"] = np.asarray(det.q, np.float64).reshape(-1, 2)
         arrays[f"{cam}/p_board"] = np.asarray(det.p_board, np.float64).reshape(-1, 3)
+        arrays[f"{cam}/rejected"] = np.asarray(det.rejected, np.int64).reshape(-1)
     buf = io.BytesIO()
     np.savez(buf, allow_pickle=False, **arrays)
     path = detections_path(session, index)
@@ -147,7 +148,10 @@ def load_detections(session: Session, index: int, info: DetectorInfo | None = No
                 ids, q, p = z[f"{cam}/ids"], z[f"{cam}/q"], z[f"{cam}/p_board"]
                 if ids.ndim != 1 or q.shape != (len(ids), 2) or p.shape != (len(ids), 3):
                     return None
-                out[cam] = Detection(ids.astype(np.int64), q.astype(np.float64), p.astype(np.float64))
+                # stores written before the grid check named its rejected corners have none
+                rejected = z[f"{cam}/rejected"] if f"{cam}/rejected" in z.files else np.zeros(0, np.int64)
+                out[cam] = Detection(ids.astype(np.int64), q.astype(np.float64), p.astype(np.float64),
+                                     rejected.astype(np.int64).reshape(-1))
             return out
     except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile, json.JSONDecodeError):
         return None

@@ -194,6 +194,9 @@ def calibrate_session(options: CalibrateOptions, trace: Trace | None = None) -> 
         inp = MethodInput(method_options, target, detections, sizes, run_trace, session.path if session else None,
                           source, views, stage_si=stage_si, axis_kinds=kinds)
         cal = run_method(spec.name, inp)
+        rejected = rejected_corners(detections)
+        if rejected:
+            cal.extra["rejected_corners"] = rejected
         if bag_record is not None:
             cal.extra["bag"] = bag_record
         run_trace.progress(0, 1, "verdict: fit, uncertainty over the image, cross-validation")
@@ -238,12 +241,18 @@ KNOWN_BASELINE_TOLERANCE = 0.02
 
 
 def _known_baseline(options: CalibrateOptions, session: Session | None) -> tuple[float | None, str]:
-    """The rig's known baseline (m) and where it comes from: ``--known-baseline``, else a
-    simulated session's ``truth.yaml`` (``rig.baseline_m``), else (None, "")."""
+    """The rig's known baseline (m) and where it comes from: ``--known-baseline``, else the
+    ``nominal_baseline_m`` the session's plan states, else a simulated session's ``truth.yaml``
+    (``rig.baseline_m``), else (None, "")."""
     if options.known_baseline_m is not None:
         if not options.known_baseline_m > 0:
             raise InputError(f"--known-baseline must be a length in metres > 0, got {options.known_baseline_m}")
         return float(options.known_baseline_m), "--known-baseline"
+    from rigcal.app.capture.plan import nominal_baseline
+
+    nominal = None if session is None else nominal_baseline(session.meta.get("plan"))
+    if nominal is not None:
+        return nominal, "the plan's nominal_baseline_m"
     if session is None or not session.truth_path.is_file():
         return None, ""
     from rigcal.calib.io.yamlsafe import load_yaml, read_text
@@ -416,6 +425,18 @@ def _record(method: str, method_options: Any, options: CalibrateOptions, target:
                        input=str(session.path) if session is not None else options.input, views=tuple(names))
 
 
+def rejected_corners(detections: dict[str, Any]) -> dict[str, dict[str, list[int]]]:
+    """camera -> view -> ids of the corners the detector's grid check dropped (``Detection.rejected``),
+    for the views that had any."""
+    out: dict[str, dict[str, list[int]]] = {}
+    for cam, views in (detections or {}).items():
+        for view, det in views.items():
+            ids = [int(i) for i in getattr(det, "rejected", ())]
+            if ids:
+                out.setdefault(cam, {})[view] = ids
+    return out
+
+
 def summary(cal: Calibration) -> dict[str, Any]:
     """The figures a script wants from a calibration (the ``--json`` object)."""
     out: dict[str, Any] = {
@@ -437,6 +458,10 @@ def summary(cal: Calibration) -> dict[str, Any]:
         out["baseline_m"] = cal.baseline_m
     if cal.extra.get("skipped_views"):
         out["skipped_views"] = list(cal.extra["skipped_views"])
+    if cal.extra.get("rejected_corners"):
+        named = cal.extra["rejected_corners"]
+        out["rejected_corners"] = {"count": sum(len(ids) for views in named.values() for ids in views.values()),
+                                   "cameras": named}
     out.update(verdict_summary(cal))
     return out
 
@@ -476,6 +501,13 @@ def human_summary(cal: Calibration) -> str:
         lines.append("  rejected corners (view/camera/id: px): " + ", ".join(
             f"{o.view}/{o.camera}/{o.corner_id}: {o.residual_px:.2f}" for o in worst
         ) + (" …" if len(cal.outliers) > 8 else ""))
+    named = cal.extra.get("rejected_corners") or {}
+    if named:
+        listed = [f"{cam}/{view}: {' '.join(map(str, ids))}"
+                  for cam, views in named.items() for view, ids in views.items()]
+        count = sum(len(ids) for views in named.values() for ids in views.values())
+        lines.append(f"  {count} corners found but dropped by the grid check (not where their neighbours put them; "
+                     "camera/view: ids): " + ", ".join(listed[:8]) + (" …" if len(listed) > 8 else ""))
     for s in cal.extra.get("skipped_views") or []:  # views the start could not use, and why
         lines.append(f"  view {s['view']} of {s['camera']} left out: {s['reason']}")
     lines.append(verdict_text(cal))
