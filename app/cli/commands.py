@@ -16,4 +16,5 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "report": ("rigcal.app.cli.report", "write a self-contained report.html of a session's calibration"),
     "gui": ("rigcal.app.cli.gui", "open the desktop application"),
     "export": ("rigcal.app.cli.export", "write a calibration in other systems' formats, or convert between them"),
+    "rectify": ("rigcal.app.cli.rectify", "rectify a stereo session's image pairs and compute their disparity maps"),
 }
