@@ -578,28 +578,105 @@ def stage_constraint_check(
     at most at the rate ``false_alarm``; the detail gives the p-value of F under independent
     noise and both fits' RMS.
     """
-    from scipy.stats import f as f_dist
-
     n, k = int(residual_count), int(constraints)
     dof = n - int(constrained_parameters) - k
     if k <= 0 or dof <= 0 or not (rss_free_px2 > 0 and np.isfinite(rss_constrained_px2)):
-        return VerdictCheck(
-            "handeye_residual", float("nan"), float("nan"), "F", False,
-            f"the commanded motions could not be tested ({k} constraints, {dof} residual degrees of freedom)",
-            "capture more poses of the stage sweep (at least 3 commanded positions seen by the cameras)")
-    s2 = rss_free_px2 / dof
-    F = max(0.0, (rss_constrained_px2 - rss_free_px2) / k) / s2
+        return _untestable(k, dof)
+    F = max(0.0, (rss_constrained_px2 - rss_free_px2) / k) / (rss_free_px2 / dof)
+    rms_free = float(np.sqrt(2.0 * rss_free_px2 / n))
+    rms_con = float(np.sqrt(2.0 * rss_constrained_px2 / n))
+    return _f_check(F, k, dof, f"RMS {rms_con:.3f} px with the stage model against {rms_free:.3f} px camera-only",
+                    false_alarm, allowance)
+
+
+def _untestable(k: int, dof: int) -> VerdictCheck:
+    return VerdictCheck(
+        "handeye_residual", float("nan"), float("nan"), "F", False,
+        f"the commanded motions could not be tested ({k} constraints, {dof} residual degrees of freedom)",
+        "capture more poses of the stage sweep (at least 3 commanded positions seen by the cameras)")
+
+
+def _f_check(F: float, k: int, dof: int, figures: str, false_alarm: float, allowance: float) -> VerdictCheck:
+    """The ``handeye_residual`` check of a statistic F on (k, dof) degrees of freedom."""
+    from scipy.stats import f as f_dist
+
     limit = allowance * float(f_dist.isf(false_alarm, k, dof))
     p = float(f_dist.sf(F, k, dof))
     passed = F <= limit
-    rms_free = float(np.sqrt(2.0 * rss_free_px2 / n))
-    rms_con = float(np.sqrt(2.0 * rss_constrained_px2 / n))
     verb = "agree with" if passed else "disagree with"
-    detail = (f"the commanded motions {verb} the board poses the cameras saw: RMS {rms_con:.3f} px with the stage "
-              f"model against {rms_free:.3f} px camera-only, F = {F:.3g} on ({k}, {dof}) dof (p = {p:.2g} under "
-              f"independent corner noise; the limit is {allowance:g}x F's {1 - false_alarm:.3g} quantile)")
+    detail = (f"the commanded motions {verb} the board poses the cameras saw: {figures}, F = {F:.3g} on ({k}, {dof}) "
+              f"dof (p = {p:.2g} under independent corner noise; the limit is {allowance:g}x F's "
+              f"{1 - false_alarm:.3g} quantile)")
     return VerdictCheck("handeye_residual", float(F), limit, "F", bool(passed), detail,
                         "" if passed else STAGE_ACTION)
+
+
+def board_translation_covariances(
+    models: Mapping[str, CameraModel],
+    T_rig_cam: Mapping[str, np.ndarray],
+    T_rig_board: Mapping[int, np.ndarray],
+    observations: Sequence[BoardObservation],
+    variance_px2: float,
+) -> dict[int, np.ndarray]:
+    """Covariance (3, 3) m² of each board pose's translation in the rig frame, the cameras held:
+    ``variance_px2`` (per image coordinate) times the translation block of (JᵀJ)⁻¹, J the corners'
+    Jacobian in every camera that saw the view with respect to the board's (rvec, t)."""
+    JtJ: dict[int, np.ndarray] = {}
+    for o in observations:
+        rv, tv = rvec_tvec_from_T(np.asarray(T_rig_board[o.view], float))
+        p_rig, Jr, _ = transform_points_jacobians(rv, tv, o.p_board)
+        n = o.ids.shape[0]
+        Jpose = np.concatenate([Jr, np.broadcast_to(np.eye(3), (n, 3, 3))], axis=2)  # (n, 3, 6)
+        Tcr = invert_T(np.asarray(T_rig_cam[o.camera], float))
+        _, Jp, _ = models[o.camera].project_jacobians(p_rig @ Tcr[:3, :3].T + Tcr[:3, 3])
+        J = (Jp @ Tcr[:3, :3] @ Jpose).reshape(2 * n, 6)
+        JtJ[o.view] = JtJ.get(o.view, np.zeros((6, 6))) + J.T @ J
+    return {v: variance_px2 * np.linalg.inv(A)[3:, 3:] for v, A in JtJ.items()}
+
+
+def linear_stage_check(
+    models: Mapping[str, CameraModel],
+    T_rig_cam: Mapping[str, np.ndarray],
+    T_rig_board: Mapping[int, np.ndarray],
+    observations: Sequence[BoardObservation],
+    commanded_m: Mapping[int, np.ndarray],
+    free_parameters: int,
+    *,
+    false_alarm: float = STAGE_TEST_FALSE_ALARM,
+    allowance: float = SHARED_VIEW_ERROR_ALLOWANCE,
+) -> VerdictCheck:
+    """Check ``handeye_residual`` of linear stage axes: eq. (H3), t_k = t_0 + M s_k, weighted by each
+    board translation's covariance from the camera-only fit (``free_parameters`` unknowns over the
+    ``observations``; σ̂² = RSS / (n − p)):
+
+        χ² = Σ_k r_kᵀ Σ_k⁻¹ r_k,   r_k = t_k − t_0 − M s_k,   k = 3 K − 3 (1 + axes)
+
+    is σ²/σ̂² · χ²_k when the stage moved along straight axes in proportion to its commands, so
+    F = χ² / k ~ F(k, n − p). M's columns carry each axis' scale, so a steps-per-unit error alone
+    is absorbed (it shows in ``scales``); backlash, missed steps and a bent axis are not.
+    """
+    keys = sorted(k for k in commanded_m if k in T_rig_board)
+    rss, n = free_pose_rss(models, T_rig_cam, T_rig_board, observations)
+    dof = n - int(free_parameters)
+    S = np.array([np.atleast_1d(np.asarray(commanded_m[k], float)) for k in keys]) if keys else np.zeros((0, 1))
+    k = 3 * len(keys) - 3 * (1 + S.shape[1])
+    if k <= 0 or dof <= 0 or rss <= 0:
+        return _untestable(k, dof)
+    cov = board_translation_covariances(models, T_rig_cam, T_rig_board, observations, rss / dof)
+    rows, rhs = [], []
+    for i, key in enumerate(keys):
+        W = np.linalg.cholesky(np.linalg.inv(cov[key]))  # W Wᵀ = Σ⁻¹: whitening by Wᵀ
+        A = np.kron(np.r_[1.0, S[i]][None, :], np.eye(3))  # (3, 3 (1 + axes)): t_0 then M's columns
+        rows.append(W.T @ A)
+        rhs.append(W.T @ np.asarray(T_rig_board[key], float)[:3, 3])
+    A, b = np.concatenate(rows), np.concatenate(rhs)
+    beta, *_ = np.linalg.lstsq(A, b, rcond=None)
+    chi2 = float(np.sum((b - A @ beta) ** 2))
+    r_m = np.array([np.asarray(T_rig_board[key], float)[:3, 3] - np.kron(np.r_[1.0, S[i]][None, :], np.eye(3)) @ beta
+                    for i, key in enumerate(keys)])
+    rms_um = 1e6 * float(np.sqrt(np.mean(np.sum(r_m**2, axis=1))))
+    return _f_check(chi2 / k, k, dof, f"board translations {rms_um:.3g} µm RMS off straight axes, χ² = {chi2:.4g}",
+                    false_alarm, allowance)
 
 
 def _sparse(blocks: list[tuple[int, slice, np.ndarray]], rows: int, cols: int) -> sp.csr_matrix:

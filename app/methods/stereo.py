@@ -34,8 +34,14 @@ def stereo(inp: MethodInput) -> Calibration:
             f"--method stereo needs two cameras; {inp.source} has {len(inp.detections)} "
             "(give a stereo session, or --left and --right globs)"
         )
-    res = calibrate_stereo(inp.detections, inp.sizes, _options(inp), trace=inp.trace)
+    from rigcal.app.methods.board import chosen_options
+
+    pair = {c: inp.detections[c] for c in list(inp.detections)[:2]}
+    options, selection = chosen_options(pair, inp.sizes, _options(inp), trace=inp.trace)
+    res = calibrate_stereo(inp.detections, inp.sizes, options, trace=inp.trace)
     cal = res.calibration
+    if selection is not None:
+        cal.extra["model_selection"] = selection
     check = _rectified_views(inp, res)
     if check:
         cal.extra["stereo"]["quality"].update(check)
@@ -87,8 +93,14 @@ def _rectified_views(inp: MethodInput, res: Any) -> dict[str, float]:
 
 def handeye(inp: MethodInput) -> Calibration:
     """The stage in rig coordinates from a session's commanded positions and its board poses."""
-    from rigcal.calib.handeye import fit_linear_axes, fit_stage_axis, free_pose_rss, stage_constraint_check
-    from rigcal.calib.rig_from_boards import calibrate_rig
+    from rigcal.app.methods.board import solve_boards
+    from rigcal.calib.handeye import (
+        fit_linear_axes,
+        fit_stage_axis,
+        free_pose_rss,
+        linear_stage_check,
+        stage_constraint_check,
+    )
 
     if inp.session is None:
         raise InputError(
@@ -99,7 +111,7 @@ def handeye(inp: MethodInput) -> Calibration:
     if not axes:
         raise InputError(f"session {inp.session}: no pose has a commanded stage position; capture with a stage")
     kinds = {ax: inp.axis_kinds.get(ax, "linear") for ax in axes}
-    cal = calibrate_rig(inp.detections, inp.sizes, _options(inp), trace=inp.trace)
+    cal = solve_boards(inp.detections, inp.sizes, _options(inp), trace=inp.trace)
     cal.method = "handeye"
     views = {v.name: v.T_rig_board for v in cal.views if v.name in commanded}
     index = {name: i for i, name in enumerate(sorted(views, key=lambda n: (len(n), n)))}
@@ -130,6 +142,12 @@ def handeye(inp: MethodInput) -> Calibration:
         if not np.all(np.isfinite(S)):
             raise InputError("every pose must command every linear axis for the stage-axes fit")
         res = fit_linear_axes([views[n] for n in names], S, axes)
+        obs = _inlier_observations(inp, cal, index)
+        # the camera-only fit's unknowns: its free intrinsics, the rig transforms and a pose per view
+        free = sum(len(r.sigma) for r in cal.cameras.values()) + 6 * (len(cal.cameras) - 1) + 6 * len(cal.views)
+        cal.checks.append(linear_stage_check(
+            {c: r.model for c, r in cal.cameras.items()}, {c: r.T_rig_cam for c, r in cal.cameras.items()},
+            {index[n]: views[n] for n in names}, obs, {index[n]: S[i] for i, n in enumerate(names)}, free))
         cal.extra["stage"] = {
             "kind": "linear", "axes": axes, "directions_rig": res.directions.tolist(), "scales": res.scales.tolist(),
             "sigma_direction_rad": res.sigma_direction_rad.tolist(), "angles_deg": np.degrees(res.angles_rad).tolist(),
