@@ -50,3 +50,20 @@ def test_stored_detections_keep_the_rejected_ids(tmp_path):
     store.store_detections(session, 3, {"cam0": det}, info)
     back = store.load_detections(session, 3)["cam0"]
     assert back.rejected.tolist() == [2, 7] and back.ids.tolist() == [0, 1, 3]
+
+
+def test_a_200_degree_session_keeps_every_corner(tmp_path, capsys):
+    """Six frames rendered through a 200° Kannala–Brandt lens, boards lining the image circle: all
+    324 corners reach the calibration (the homography-only grid check dropped 6 of them), their RMS
+    is the renderer's noise (measured 0.034 px), and the verdict fails only because six views are
+    too few to cross-validate."""
+    from rigcal.testing.wide_sessions import WIDE_TARGET, write_wide_images
+
+    write_wide_images(tmp_path / "frames", "kannala-brandt", 6, rim="circle", shape={"k4": 0.0}, seed=4)
+    status = main(["calibrate", str(tmp_path / "frames"), "--target", WIDE_TARGET, "--model", "fisheye",
+                   "--fix", "k4", "--outliers", "keep", "--out", str(tmp_path / "cal.yaml"), "--json"])
+    s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert s["views"] == 6 and s["points"] == 6 * 54 and "rejected_corners" not in s
+    assert s["rms_px"] <= 0.05
+    failed = {c["name"] for c in s["verdict"]["checks"] if not c["pass"]}
+    assert status == 1 and "cross_validation" in failed and "rms" not in failed
