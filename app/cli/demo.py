@@ -50,8 +50,17 @@ def run(args: argparse.Namespace) -> int:
         human.append(f"turntable axis error {t['axis_error_deg']:.4f} deg, "
                      f"position {t['axis_position_error_m'] * 1000:.3f} mm, "
                      f"step error mean {t['step_error_deg']['mean']:+.4f} deg")
-    human.append(f"validation {'PASS' if result['ok'] else 'FAIL'}; wrote {result['calibration']}, "
-                 f"recording {result['recording']}, truth {result['truth']}")
+    if "truth_error" in result:  # the turntable demos: coverage, the whole image against the truth, the verdict
+        from rigcal.app.demos.turntable import demo_lines
+
+        human.extend(demo_lines(result))
+        verdict = result.get("verdict") or {}
+        human.append(verdict.get("line") or "NOT TRUSTWORTHY: no verdict was made of this calibration")
+        human.append(f"validation {'PASS' if v.get('pass') else 'FAIL'}; demo {'PASS' if result['ok'] else 'FAIL'}; "
+                     f"wrote {result['calibration']}, recording {result['recording']}, truth {result['truth']}")
+    else:
+        human.append(f"validation {'PASS' if result['ok'] else 'FAIL'}; wrote {result['calibration']}, "
+                     f"recording {result['recording']}, truth {result['truth']}")
     human.extend(_exports_text(result.get("exports", {})))
     emit(args, result, "\n".join(human))
     return 0 if result["ok"] else 1

@@ -34,6 +34,12 @@ def _turntable_stereo(req: DemoRequest) -> dict[str, Any]:
     return run_turntable_demo(req)
 
 
+def _turntable_only(req: DemoRequest) -> dict[str, Any]:
+    from rigcal.app.demos.turntable import run_turntable_demo
+
+    return run_turntable_demo(req, scenario="turntable-only", tilt=False)
+
+
 def _turntable_step_error(req: DemoRequest) -> dict[str, Any]:
     from rigcal.app.demos.turntable import run_turntable_demo
 
@@ -64,8 +70,12 @@ def _generic(kind: str) -> Callable[[DemoRequest], dict[str, Any]]:
 SCENARIOS: dict[str, Scenario] = {
     s.name: s
     for s in [
-        Scenario("turntable-stereo", "stereo head before a turntable with a ChArUco board: capture a sweep, "
-                 "calibrate the rig, validate the turntable axis against the truth", _turntable_stereo),
+        Scenario("turntable-stereo", "stereo head before a ChArUco board on a turntable that stands on a tilt "
+                 "cradle: capture a sweep and tilted poses to the image corners, calibrate the rig, validate the "
+                 "turntable axis and the whole image against the truth", _turntable_stereo),
+        Scenario("turntable-only", "as turntable-stereo, on the turntable alone: its sweep leaves the image's "
+                 "outer 20 % without corners, and the verdict says NOT TRUSTWORTHY and what to capture",
+                 _turntable_only),
         Scenario("turntable-step-error", "as turntable-stereo, with a stage that turns 0.1 deg too far at "
                  "every step: the validation measures the error", _turntable_step_error),
         Scenario("selfcal-general", "stereo head moved by 5 general motions before three orthogonal ChArUco "

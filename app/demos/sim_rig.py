@@ -38,10 +38,11 @@ class SimulatedRig:
         return self.world.truth_dict()
 
     def plan(self, poses: int | None = None) -> dict[str, Any]:
-        """A turntable sweep over the world's visible range (``poses`` evenly spaced if given)."""
-        from rigcal.app.demos.turntable import demo_plan
+        """The rig's plan: a turntable sweep over the world's visible range (``poses`` evenly
+        spaced if given), and on the two-axis rig its tilted poses (``rig_plan``)."""
+        from rigcal.app.demos.turntable import rig_plan
 
-        return demo_plan(self.world, poses)
+        return rig_plan(self.world, poses)
 
 
 def simulated_rig(params: dict[str, Any] | None = None) -> SimulatedRig:

@@ -1,12 +1,19 @@
-"""The ``turntable-stereo`` demo: capture → calibrate → validate → export on the simulated rig.
+"""The turntable demos: capture → calibrate → validate → export on the simulated rig.
 
-A simulated stereo head looks at a ChArUco board on a simulated turntable. The sweep is captured
-into a session (frames, poses.jsonl, truth.yaml, recording.rrd), the rig is calibrated from the
-frames alone, and the result is validated as ``rigcal validate`` validates it
-(``app/services/validate.py``), with its comparison against ``truth.yaml``: intrinsics and
-baseline against the truth, and the turntable axis recovered from the calibrated board poses
-against the true axis. The calibration is then exported beside ``results/calibration.yaml`` in
-the formats of OpenCV, ROS and Kalibr (:data:`DEMO_EXPORTS`), as ``rigcal export`` writes them.
+A simulated stereo head looks at a ChArUco board on a simulated turntable. ``turntable-stereo``
+uses the two-axis rig (the turntable on a tilt cradle, axis B): the platter's sweep at B = 0,
+then tilted poses that bring the board to the image edges and corners (:func:`tilt_plan`);
+``turntable-only`` keeps the turntable alone and its sweep (:func:`demo_plan`), which leaves the
+image's outer 20 % without corners. The poses are captured into a session (frames, poses.jsonl,
+truth.yaml, recording.rrd, results/coverage.yaml), the rig is calibrated from the frames alone
+(the calibrate service gives it its verdict), and the result is validated as ``rigcal validate``
+validates it (``app/services/validate.py``) on the sweep's poses, with its comparison against
+``truth.yaml``: intrinsics and baseline against the truth, and the turntable axis recovered from
+the calibrated board poses against the true axis. Each camera's estimate is also projected
+against its true model over the whole image (:func:`truth_errors`), beside the projection σ the
+calibration predicts for itself at the image corners. The demo passes when the verdict and the
+truth comparison both do. The calibration is then exported beside ``results/calibration.yaml``
+in the formats of OpenCV, ROS and Kalibr (:data:`DEMO_EXPORTS`), as ``rigcal export`` writes them.
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ from rigcal.calib.calibration import Calibration
 from rigcal.calib.errors import InputError, RigcalError
 from rigcal.calib.io.atomic import atomic_write_text
 from rigcal.calib.io.formats import default_output, write_any
+from rigcal.calib.models.base import CameraModel
 
 #: the formats the demo exports its calibration to, as ``rigcal export --format`` names them
 DEMO_EXPORTS: tuple[str, ...] = ("opencv", "ros", "kalibr")
@@ -54,23 +62,61 @@ def demo_plan(world: Any, poses: int | None) -> dict[str, Any]:
     }
 
 
+def tilt_plan(world: Any, poses: int | None = None) -> dict[str, Any]:
+    """The two-axis rig's plan: the platter's sweep at B = 0 (``poses`` evenly spaced if given),
+    each sweep pose followed by the world's tilted poses at its angle (``world.tilt_poses_deg``;
+    with ``poses`` given, at the sweep angle nearest theirs).
+
+    A sweep pose commands A and B = 0; a tilted pose moves B alone. So the poses that command A
+    are the sweep, a turntable's rotation about one axis, which is what ``rigcal validate``
+    fits (it takes the poses that command its axis), and the tilted ones add the image edges and
+    corners to the calibration without entering the axis fit."""
+    if world.tilt is None:
+        raise InputError("this simulated rig has no tilt cradle: use demo_plan for a turntable alone")
+    plan = demo_plan(world, poses)
+    angles = ([float(a) for a in world.sweep_angles_deg()] if poses is None
+              else [float(step["A"]) for step in plan["poses"]])
+    steps: list[dict[str, Any]] = []
+    for i, a in enumerate(angles):
+        steps.append({"A": round(a, 6), "B": 0.0})
+        for ta, tb in world.tilt_poses_deg:
+            if int(np.argmin([abs(ta - x) for x in angles])) == i:
+                steps.append({"B": round(float(tb), 6)})
+    axis = world.stage.axes["B"]
+    plan["stage"]["axes"]["B"] = {"unit": "deg", "min": axis.min, "max": axis.max}
+    plan["poses"] = steps
+    return plan
+
+
+def rig_plan(world: Any, poses: int | None = None) -> dict[str, Any]:
+    """The plan that belongs to the simulated rig: :func:`tilt_plan` on the two-axis rig, else
+    :func:`demo_plan`."""
+    return tilt_plan(world, poses) if world.tilt is not None else demo_plan(world, poses)
+
+
 def run_turntable_demo(
-    req: DemoRequest, *, step_error_deg: float = 0.0, scenario: str = "turntable-stereo"
+    req: DemoRequest, *, step_error_deg: float = 0.0, scenario: str = "turntable-stereo", tilt: bool = True
 ) -> dict[str, Any]:
-    """Capture the sweep into ``req.out``, calibrate it and validate it through the services the
-    command line and the desktop program use (``run_capture``, ``calibrate_session``,
-    ``validate_session``); every stage goes to the session's one ``recording.rrd``. Returns the
-    calibration summary with the session's files and ``validation``, the comparison with
-    ``truth.yaml`` (its ``pass`` is the summary's ``ok``)."""
+    """Capture the plan of the rig into ``req.out`` (``tilt``: the two-axis rig and
+    :func:`tilt_plan`, where the lenses have one — pinhole —, else the turntable alone and its
+    sweep), calibrate it and validate it through the services the command line and the desktop
+    program use (``run_capture``, ``calibrate_session``, ``validate_session``); every stage goes
+    to the session's one ``recording.rrd``. Returns the calibration summary (with its
+    ``verdict``) with the session's files, ``validation`` (the comparison with ``truth.yaml``),
+    ``coverage`` (per camera the fraction of image cells with corners and what is missing, the
+    suggested poses), ``truth_error`` (:func:`truth_errors`), ``predicted_corner_sigma_px`` and
+    ``actual_corner_error_px`` per camera, and the exports; ``ok`` when the verdict and the
+    truth comparison both pass."""
     from rigcal.drivers.sim.devices import set_world
     from rigcal.drivers.sim.world import turntable_stereo_world
 
     out = Path(req.out)
     if out.exists() and any(out.iterdir()):
         raise InputError(f"{out} exists and is not empty; choose another --out or remove it")
-    world = turntable_stereo_world(model=req.model, seed=req.seed, step_error_deg=step_error_deg)
+    two_axis = tilt and req.model == "pinhole"
+    world = turntable_stereo_world(model=req.model, seed=req.seed, step_error_deg=step_error_deg, tilt=two_axis)
     set_world(world)
-    capture_session(out, demo_plan(world, req.poses), world.truth_dict, progress=req.progress)
+    capture_session(out, rig_plan(world, req.poses), world.truth_dict, progress=req.progress)
     Session.open(out).update_meta(scenario=scenario)
     cal = calibrate_captured(out, BoardOptions(model=req.model))
     validation = validate_session(ValidateOptions(out)).truth
@@ -79,13 +125,113 @@ def run_turntable_demo(
     results = out / "results"
     atomic_write_text(results / "validation.yaml", yaml.safe_dump(validation, sort_keys=False))
     exports = export_calibration(cal, results / "calibration.yaml")
+    truth = yaml.safe_load((out / "truth.yaml").read_text())
+    errors = truth_errors(cal, truth)
     out_summary = summary(cal)
+    verdict_ok = cal.verdict is not None and cal.verdict.passed
     out_summary.update(
-        ok=validation["pass"], session=str(out), calibration=str(results / "calibration.yaml"),
+        ok=bool(verdict_ok and validation["pass"]), session=str(out), calibration=str(results / "calibration.yaml"),
         recording=str(out / "recording.rrd"), truth=str(out / "truth.yaml"), validation=validation,
-        exports=exports,
+        exports=exports, rig="turntable on a tilt cradle (A, B)" if two_axis else "turntable alone (A)",
+        coverage=coverage_summary(results / "coverage.yaml"), truth_error=errors,
+        predicted_corner_sigma_px={c: e["predicted_corner_sigma_px"] for c, e in errors.items()},
+        actual_corner_error_px={c: e["corner_error_px"] for c, e in errors.items()},
     )
+    if tilt and not two_axis:
+        out_summary["note"] = f"the two-axis rig has pinhole lenses; the {req.model} demo runs the turntable alone"
     return out_summary
+
+
+def coverage_summary(path: Path) -> dict[str, Any]:
+    """What the capture's ``coverage.yaml`` says, in short: per camera the fraction of the 10 x 10
+    image cells holding corners and what is missing; the suggested poses and what no stage
+    position gives."""
+    from rigcal.calib.io.yamlsafe import load_yaml, read_text
+
+    if not path.is_file():
+        raise InputError(f"{path} was not written; the capture's coverage is unknown")
+    d = load_yaml(read_text(path), str(path)) or {}
+    return {"under_covered": bool(d.get("under_covered")),
+            "cameras": {c: {"cell_fraction": float(v["cell_fraction"]), "missing": list(v.get("missing") or [])}
+                        for c, v in (d.get("cameras") or {}).items()},
+            "suggestions": list(d.get("suggestions") or []), "unreachable": list(d.get("unreachable") or [])}
+
+
+def truth_model(entry: dict[str, Any]) -> CameraModel:
+    """A camera's true model from its ``truth.yaml`` entry (the ``calibration.yaml`` shape)."""
+    from rigcal.calib.models.base import model_class
+
+    values = {**entry.get("intrinsics", {}), **entry.get("distortion", {})}
+    return model_class(entry["model"]).from_values(tuple(entry["image_size"]), values, **(entry.get("options") or {}))
+
+
+def truth_errors(cal: Calibration, truth: dict[str, Any], grid_step_px: float = 16.0) -> dict[str, dict[str, Any]]:
+    """Each camera's estimate against its true model: camera -> figures in pixels.
+
+    ``max_px``: the largest projection difference over the whole image (a grid of ``grid_step_px``
+    reaching every edge), after the rotation that best aligns the two cameras within mrcal's
+    focus circle (radius min(W, H)/6 about the centre; ``rigcal.calib.compare``), which any use of
+    a camera absorbs; ``focus_max_px`` the largest within that circle; ``corner_error_px`` the
+    largest at the four image corners; ``predicted_corner_sigma_px`` the projection σ the
+    calibration predicts for itself at the same corners (``calib/uncertainty.py``, mode camera:
+    its covariance with the same rotation removed), the largest of the four, None when the
+    calibration gives no σ at any of them (its model maps no ray to them); ``corners_without_sigma``
+    how many of the four have none."""
+    from rigcal.calib.compare import projection_difference
+    from rigcal.calib.uncertainty import calibration_uncertainty
+
+    out: dict[str, dict[str, Any]] = {}
+    for name, cam in cal.cameras.items():
+        if name not in truth.get("cameras", {}):
+            continue
+        diff = projection_difference(truth_model(truth["cameras"][name]), cam.model, distance_m=None,
+                                     grid_step_px=grid_step_px)
+        d = diff.diff_px
+        corners = np.array([d[0, 0], d[0, -1], d[-1, 0], d[-1, -1]])
+        sigma = calibration_uncertainty(cal, name, mode="camera", distance_m=None, grid_step_px=grid_step_px).sigma_px
+        s = np.array([sigma[0, 0], sigma[0, -1], sigma[-1, 0], sigma[-1, -1]])
+        finite = s[np.isfinite(s)]
+        out[name] = {"max_px": float(np.nanmax(d)), "focus_max_px": diff.max_px,
+                     "corner_error_px": float(np.nanmax(corners)),
+                     "predicted_corner_sigma_px": float(finite.max()) if finite.size else None,
+                     "corners_without_sigma": int(4 - finite.size)}
+    return out
+
+
+def demo_lines(result: dict[str, Any]) -> list[str]:
+    """The turntable demo's own lines of the printout: the coverage per camera and what is missing,
+    the largest error against the truth over the whole image, the predicted σ and the actual
+    error at the image corners."""
+    lines: list[str] = []
+    cov = result.get("coverage") or {}
+    cams = cov.get("cameras") or {}
+    if cams:
+        lines.append(f"rig: {result.get('rig', '')}; coverage: "
+                     + ", ".join(f"{c} {100 * v['cell_fraction']:.0f} % of the image cells" for c, v in cams.items()))
+        for c, v in cams.items():
+            regions = [m for m in v["missing"] if m.startswith("no corners")]
+            if regions:
+                lines.append(f"  uncovered in {c}: " + "; ".join(m.removeprefix("no corners in ") for m in regions))
+        for sg in cov.get("suggestions", [])[:4]:
+            pos = ", ".join(f"{k}={round(float(x), 1) + 0.0:g}" for k, x in sg["position"].items())
+            lines.append(f"  suggested pose {pos}: {sg.get('summary') or '; '.join(sg.get('covers', []))}")
+        if cov.get("unreachable"):
+            lines.append(f"  no stage position gives: {'; '.join(cov['unreachable'])}")
+    errs = result.get("truth_error") or {}
+    if errs:
+        lines.append("largest error against the truth over the whole image: "
+                     + ", ".join(f"{c} {e['max_px']:.2f} px" for c, e in errs.items()))
+        lines.append("image corners, predicted σ against the actual error: " + ", ".join(
+            f"{c} {_px(e['predicted_corner_sigma_px'])} against {e['corner_error_px']:.2f} px"
+            + (f" ({e['corners_without_sigma']} of 4 corners without a σ: the calibrated model maps no ray there)"
+               if e["corners_without_sigma"] else "") for c, e in errs.items()))
+    if result.get("note"):
+        lines.append(f"note: {result['note']}")
+    return lines
+
+
+def _px(v: float | None) -> str:
+    return "none" if v is None else f"{v:.2f} px"
 
 
 #: largest projection difference over the image (px) an approximate export may have: below the

@@ -15,15 +15,8 @@ from rigcal.calib.io.calibration_yaml import read_calibration
 
 
 @pytest.fixture(scope="module")
-def demo(tmp_path_factory) -> tuple[Path, dict]:
-    out = tmp_path_factory.mktemp("demo") / "session"
-    import contextlib
-    import io
-
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        status = main(["demo", "--out", str(out), "--poses", "5", "--json"])
-    summary = json.loads(buf.getvalue().strip().splitlines()[-1])
+def demo(stereo_demo_json) -> tuple[Path, dict]:
+    out, status, summary = stereo_demo_json
     assert status == 0, summary
     return out, summary
 
@@ -33,9 +26,9 @@ def test_demo_writes_the_session_layout(demo):
     for name in ("session.yaml", "poses.jsonl", "truth.yaml", "recording.rrd", "results/calibration.yaml"):
         assert (out / name).is_file(), name
     lines = (out / "poses.jsonl").read_text().strip().splitlines()
-    assert len(lines) == 5
+    assert len(lines) == s["views"] == 13  # the sweep's 5 poses and the 8 tilted ones
     for cam in ("cam0", "cam1"):
-        assert len(list((out / "frames" / cam).glob("*.png"))) == 5
+        assert len(list((out / "frames" / cam).glob("*.png"))) == 13
 
 
 def test_demo_calibration_agrees_with_the_truth(demo):

@@ -17,21 +17,13 @@ from rigcal.calib.io.formats import read_any
 
 
 @pytest.fixture(scope="module")
-def demo(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str, dict]:
-    """A small demo session, run twice over its output: once for the printed text, once (in a
-    second folder) for ``--json``."""
-    import contextlib
-    import io
-
-    root = tmp_path_factory.mktemp("demo-exports")
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        assert main(["demo", "--out", str(root / "text"), "--poses", "5", "--no-progress"]) == 0
-    text = buf.getvalue()
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        assert main(["demo", "--out", str(root / "json"), "--poses", "5", "--json"]) == 0
-    return root / "text", text, json.loads(buf.getvalue().strip().splitlines()[-1])
+def demo(stereo_demo_text, stereo_demo_json) -> tuple[Path, str, dict]:
+    """The demo's session and printout, and (from a second run in its own folder) its ``--json``."""
+    out, status, text = stereo_demo_text
+    assert status == 0, text
+    _, status, summary = stereo_demo_json
+    assert status == 0, summary
+    return out, text, summary
 
 
 def test_the_demo_writes_opencv_and_ros_into_results_and_no_kalibr_file_far_from_the_calibration(
@@ -102,7 +94,8 @@ def test_an_approximate_kalibr_export_passes_over_a_model_that_loses_rays(demo: 
     must not stop the export."""
     out, _, _ = demo
     capsys.readouterr()
-    assert main(["export", str(out / "results" / "calibration.yaml"), "--format", "kalibr", "--approximate",
+    # a tolerance above the refit's loss (0.17 px on the demo's lenses): the export is accepted
+    assert main(["export", str(out / "results" / "calibration.yaml"), "--format", "kalibr", "--approximate", "1",
                  "--out", str(tmp_path / "camchain.yaml"), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert {c["kind"] for c in summary["cameras"].values()} <= {"radtan", "equidistant"}
