@@ -9,16 +9,23 @@ SVD U D Vᵀ (Umeyama eqs. 38–42):
     S = diag(1, 1, det(U) det(V)),   R = U S Vᵀ,   s = tr(D S) / σ_a²,   t = b̄ − s R ā       (A1)
 
 S keeps R a proper rotation even for noisy, nearly planar points.
+
+Task 7 for a calibrated rig (:func:`world_from_points`, :func:`world_from_view`): the user's world
+frame given by known world coordinates of board corners at one marked board pose (the rig-frame
+coordinates of those corners follow from the view's ``T_rig_board``), or by the board of a marked
+view itself. The rig, already metric, is registered rigidly (``with_scale=False``); the
+similarity's scale is reported beside it, since a scale other than 1 says that the board's and
+the world's lengths disagree (a wrong square size or a wrong unit).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from .errors import DegenerateInputError, InputError
-from .geometry import make_T
+from .geometry import invert_T, make_T
 
 
 @dataclass
@@ -70,3 +77,49 @@ def absolute_orientation(a: np.ndarray, b: np.ndarray, *, with_scale: bool = Tru
     t = mb - s * R @ ma
     res = b - (s * a @ R.T + t)
     return Similarity(scale=s, R=R, t=t, rms=float(np.sqrt(np.mean(np.sum(res**2, axis=1)))), residuals=res)
+
+
+@dataclass
+class WorldFrame:
+    """A user's world frame for a rig: ``T_world_rig`` (4, 4) maps rig points into the world
+    (metres); ``source`` what gave it; ``points`` how many points were registered (0 for a view),
+    ``rms_m`` their residual RMS (metres) and ``scale`` the similarity's scale (world / rig);
+    ``residuals_m`` (N, 3)."""
+
+    T_world_rig: np.ndarray
+    source: str
+    points: int = 0
+    rms_m: float = 0.0
+    scale: float = 1.0
+    residuals_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+    def T_world_cam(self, T_rig_cam: np.ndarray) -> np.ndarray:
+        """A camera's pose in the world (4, 4) from its ``T_rig_cam``."""
+        return self.T_world_rig @ np.asarray(T_rig_cam, dtype=float)
+
+
+def world_from_view(T_rig_board: np.ndarray, view: str) -> WorldFrame:
+    """The board of a marked view as the world: ``T_world_rig = T_rig_board⁻¹`` (exact)."""
+    return WorldFrame(invert_T(np.asarray(T_rig_board, dtype=float)), f"the board of view {view}")
+
+
+def world_from_points(
+    T_rig_board: np.ndarray, board_ids: np.ndarray, p_board: np.ndarray, world: dict[int, np.ndarray], view: str
+) -> WorldFrame:
+    """The world frame from known world coordinates ``world`` {corner id: (3,) metres} of board
+    corners (``board_ids`` (M,), ``p_board`` (M, 3) the target's) at the marked view's pose
+    ``T_rig_board``: eq. (A1) without scale from the rig coordinates of those corners to the world
+    ones, with the scale of eq. (A1) reported. InputError for an id the target lacks."""
+    index = {int(i): k for k, i in enumerate(np.asarray(board_ids).reshape(-1))}
+    unknown = sorted(i for i in world if i not in index)
+    if unknown:
+        raise InputError(f"corner id {unknown[0]} is not on the target (ids 0..{len(index) - 1}); "
+                         "give the world points of the target's corners by their ids")
+    ids = sorted(world)
+    T = np.asarray(T_rig_board, dtype=float)
+    a = np.asarray(p_board, dtype=float)[[index[i] for i in ids]] @ T[:3, :3].T + T[:3, 3]
+    b = np.array([np.asarray(world[i], dtype=float).reshape(3) for i in ids])
+    rigid = absolute_orientation(a, b, with_scale=False)
+    similar = absolute_orientation(a, b, with_scale=True)
+    return WorldFrame(rigid.T(), f"{len(ids)} world points on the board of view {view}", len(ids), rigid.rms,
+                      similar.scale, rigid.residuals)

@@ -17,4 +17,5 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "gui": ("rigcal.app.cli.gui", "open the desktop application"),
     "export": ("rigcal.app.cli.export", "write a calibration in other systems' formats, or convert between them"),
     "rectify": ("rigcal.app.cli.rectify", "rectify a stereo session's image pairs and compute their disparity maps"),
+    "orient": ("rigcal.app.cli.orient", "report a calibrated rig in a world frame given by points or a marked view"),
 }
