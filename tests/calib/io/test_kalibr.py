@@ -180,7 +180,8 @@ def test_k3_is_refused_for_radtan_unless_zero_or_approximate(tmp_path, make, rng
             r"cam0\.distortion_coeffs\[0\]: expected a finite number, got nan",
         ),
         (lambda d: d["cam0"].update(camera_model="mei"), r"cam0\.camera_model: 'mei': rigcal reads pinhole, omni, ds"),
-        (lambda d: d["cam0"].update(camera_model="ds"), r"cam0\.distortion_model: ds cameras take none, not equidistant"),
+        (lambda d: d["cam0"].update(camera_model="ds"),
+         r"cam0\.distortion_model: ds cameras take none, not equidistant"),
         (lambda d: d["cam0"].update(resolution="752x480"), r"cam0\.resolution: expected a list of numbers"),
         (
             lambda d: d.update(cam3=copy.deepcopy(d["cam1"])),
