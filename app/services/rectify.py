@@ -70,13 +70,13 @@ class RectifyResult:
 
 def _gray8(image: np.ndarray) -> np.ndarray:
     """An image as 8-bit grey (H, W), as the matcher takes it."""
-    im = image
-    if im.ndim == 3:
-        im = im[..., :3].mean(axis=2)
-    if im.dtype != np.uint8:
-        top = float(np.max(im)) if im.size else 1.0
-        im = np.clip(im / max(top, 1.0) * (255.0 if top > 255 else 1.0) if top > 255 else im, 0, 255)
-    return np.asarray(im, dtype=np.uint8)
+    im = image[..., :3].mean(axis=2) if image.ndim == 3 else image
+    if image.dtype == np.uint8:
+        return np.asarray(np.rint(im), dtype=np.uint8)
+    top = float(np.max(im)) if im.size else 0.0
+    if top > 255.0:  # 16-bit or float frames: their full range onto 8 bits
+        im = im * (255.0 / top)
+    return np.asarray(np.clip(np.rint(im), 0, 255), dtype=np.uint8)
 
 
 def _png(image: np.ndarray) -> bytes:
