@@ -105,8 +105,8 @@ def run_turntable_demo(
     ``verdict``) with the session's files, ``validation`` (the comparison with ``truth.yaml``),
     ``coverage`` (per camera the fraction of image cells with corners and what is missing, the
     suggested poses), ``truth_error`` (:func:`truth_errors`), ``predicted_corner_sigma_px`` and
-    ``actual_corner_error_px`` per camera, and the exports; ``ok`` when the verdict and the
-    truth comparison both pass."""
+    ``actual_corner_error_px`` per camera, and the exports (none when the verdict fails); ``ok``
+    when the verdict and the truth comparison both pass."""
     from rigcal.drivers.sim.devices import set_world
     from rigcal.drivers.sim.world import turntable_stereo_world
 
@@ -124,11 +124,18 @@ def run_turntable_demo(
         raise InputError(f"{out / 'truth.yaml'} was not written; the demo cannot compare with the truth")
     results = out / "results"
     atomic_write_text(results / "validation.yaml", yaml.safe_dump(validation, sort_keys=False))
-    exports = export_calibration(cal, results / "calibration.yaml")
+    verdict_ok = cal.verdict is not None and cal.verdict.passed
+    if verdict_ok:
+        exports = export_calibration(cal, results / "calibration.yaml")
+    else:
+        # calibration.yaml carries the failed verdict; the other systems' files cannot say it, so a
+        # calibration the verdict does not vouch for is not left where they would pick it up
+        exports = {fmt: {"path": str(default_output(results / "calibration.yaml", fmt, len(cal.cameras))),
+                         "error": "not written: the calibration is NOT TRUSTWORTHY (see its verdict above); "
+                                  "capture what it asks for and calibrate again"} for fmt in DEMO_EXPORTS}
     truth = yaml.safe_load((out / "truth.yaml").read_text())
     errors = truth_errors(cal, truth)
     out_summary = summary(cal)
-    verdict_ok = cal.verdict is not None and cal.verdict.passed
     out_summary.update(
         ok=bool(verdict_ok and validation["pass"]), session=str(out), calibration=str(results / "calibration.yaml"),
         recording=str(out / "recording.rrd"), truth=str(out / "truth.yaml"), validation=validation,

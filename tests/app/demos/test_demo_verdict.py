@@ -78,3 +78,13 @@ def test_turntable_only_is_not_trustworthy_and_names_what_to_capture(turntable_o
         assert actual > 5.0, s["truth_error"]
         predicted = s["predicted_corner_sigma_px"][cam]
         assert predicted is not None and predicted > 0.5, s["truth_error"]
+
+
+def test_turntable_only_leaves_no_export_of_its_calibration(turntable_only_demo) -> None:
+    out, _, s = turntable_only_demo
+    results = out / "results"
+    assert (results / "calibration.yaml").is_file()  # with its failed verdict
+    assert read_calibration(results / "calibration.yaml").verdict.status == "fail"
+    assert not (results / "calibration.opencv.yml").exists() and not (results / "calibration.ros").exists()
+    for fmt in ("opencv", "ros", "kalibr"):
+        assert s["exports"][fmt]["error"].startswith("not written: the calibration is NOT TRUSTWORTHY")
