@@ -4,6 +4,7 @@ batch detection in a process pool against one process, on the simulator's frames
 from __future__ import annotations
 
 import glob
+import time
 from pathlib import Path
 
 import cv2
@@ -18,7 +19,7 @@ DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "opencv_
 
 
 def run() -> dict[str, list[dict]]:
-    return {"chessboard, OpenCV's stereo sample": chessboard_rows(), "batch": batch_rows()}
+    return {"chessboard, OpenCV's stereo sample": chessboard_rows(), "batch": batch_rows(), "live view": live_rows()}
 
 
 def chessboard_rows() -> list[dict]:
@@ -99,3 +100,60 @@ def batch_rows() -> list[dict]:
     return [{"bench": "batch detection 1280x800 ChArUco, pool vs one process", "frames": n, "cores": cores,
              "serial_fps": n / t["serial"], "pool_fps": n / t["pool"], "speedup": t["serial"] / t["pool"],
              "identical": same}]
+
+
+#: the live-view sequence: the turntable sweeping the board past the stereo head, degrees
+LIVE_ANGLES = tuple(float(a) for a in range(-30, 31, 5))
+
+
+def _full_frame_live(target, image):
+    """The live view's work per stream before tracking: full detection, measures on the whole frame."""
+    from rigcal.app.capture.gates import edge_sigma_px, exposure_measures, to_gray
+    from rigcal.calib.detect import detect
+
+    d = detect(target, image)
+    gray = to_gray(image)
+    exposure_measures(gray, d.q)
+    edge_sigma_px(gray, d.q)
+    return d
+
+
+def live_rows() -> list[dict]:
+    """The live view's detection and measures per stereo frame (both cameras) on the simulator's
+    1280×800 ChArUco sweep: tracked (search window, measures on the board's region) against the
+    full search on the whole frame, side by side; the median rate over the sequence (wall clock,
+    and per CPU second of this process, which other processes' load does not change)."""
+    from rigcal.app.gui_state.live import measure
+    from rigcal.calib.tracking import BoardTracker
+    from rigcal.drivers.sim.world import RenderOptions, turntable_stereo_world
+
+    world = turntable_stereo_world(seed=0, render_options=RenderOptions(supersample=1))
+    cams = world.camera_names()
+    seq = [{c: world.render(c, A_deg=a) for c in cams} for a in LIVE_ANGLES]
+    target = world.target
+    times: dict[str, list[float]] = {"tracked": [], "full": [], "tracked_cpu": []}
+    worst = 0.0
+    for _ in range(2):
+        trackers = {c: BoardTracker(target) for c in cams}
+        for frame in seq:
+            t0, c0 = time.perf_counter(), time.process_time()
+            tracked = {c: trackers[c].detect(im) for c, im in frame.items()}
+            for c, im in frame.items():
+                measure(c, im, tracked[c])
+            t1 = time.perf_counter()
+            times["tracked_cpu"].append(time.process_time() - c0)
+            full = {c: _full_frame_live(target, im) for c, im in frame.items()}
+            t2 = time.perf_counter()
+            times["tracked"].append(t1 - t0)
+            times["full"].append(t2 - t1)
+            for c in cams:
+                if np.array_equal(tracked[c].ids, full[c].ids) and len(full[c]):
+                    worst = max(worst, float(np.max(np.abs(tracked[c].q - full[c].q))))
+                else:
+                    worst = float("inf")
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    return [{"bench": "live view 1280x800 ChArUco stereo, tracked vs full search", "frames": len(seq),
+             "tracked_fps": 1.0 / med["tracked"], "full_fps": 1.0 / med["full"],
+             # CPU seconds of this process (all its threads) per frame: a rate a loaded machine does not halve
+             "tracked_fps_per_cpu_s": 1.0 / med["tracked_cpu"],
+             "time_ratio": med["tracked"] / med["full"], "max_corner_diff_px": worst}]

@@ -134,17 +134,23 @@ def edge_sigma_px(gray: np.ndarray, q: np.ndarray, radius: int = 6) -> float | N
     else:
         reach = np.full(1, radius)
     h, w = gray.shape
-    sig = []
-    for (u, v), r_ in zip(q, reach):
+    # the patches of one size go through np.percentile together (the values of one call each)
+    by_size: dict[int, list[tuple[int, int, int]]] = {}
+    for k, ((u, v), r_) in enumerate(zip(q, reach)):
         c, r = int(round(u)), int(round(v))
         if c - r_ < 1 or r - r_ < 1 or c + r_ >= w - 1 or r + r_ >= h - 1:
             continue
-        patch = gray[r - r_:r + r_ + 1, c - r_:c + r_ + 1]
-        lo, hi = np.percentile(patch, [5, 95])
-        m = float(mag[r - r_:r + r_ + 1, c - r_:c + r_ + 1].max())
-        if hi - lo < 10 or m <= 0:  # no edge to measure (corner off the pattern or in shadow)
-            continue
-        sig.append((hi - lo) / (_SQRT_2PI * m))
+        by_size.setdefault(int(r_), []).append((k, c, r))
+    sig_of: dict[int, float] = {}
+    for r_, at in by_size.items():
+        patches = np.stack([gray[r - r_:r + r_ + 1, c - r_:c + r_ + 1] for _, c, r in at])
+        lo, hi = np.percentile(patches.reshape(len(at), -1), [5, 95], axis=1)
+        for (k, c, r), lo_k, hi_k in zip(at, lo, hi):
+            m = float(mag[r - r_:r + r_ + 1, c - r_:c + r_ + 1].max())
+            if hi_k - lo_k < 10 or m <= 0:  # no edge to measure (corner off the pattern or in shadow)
+                continue
+            sig_of[k] = (hi_k - lo_k) / (_SQRT_2PI * m)
+    sig = [sig_of[k] for k in sorted(sig_of)]
     return float(np.median(sig)) if sig else None
 
 
