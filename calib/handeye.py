@@ -589,6 +589,27 @@ def stage_constraint_check(
                     false_alarm, allowance)
 
 
+#: the advisory axis comparison flags an axis this many of its σ from the board poses' own axis
+AXIS_SIGMA_LIMIT = 3.0
+
+
+def stage_axis_check(axis: StageAxis, T_rig_board: Sequence[np.ndarray], angles_rad: np.ndarray) -> VerdictCheck:
+    """Check ``handeye_axis`` (advisory): the axis eq. (H2) fits with the commanded angles against
+    the axis of the observed board poses alone (:func:`rigcal.calib.turntable.fit_turntable_axis`,
+    which the angles only orient), in units of the H2 axis' σ. A stage that does not turn by the
+    commanded angles bends the H2 axis while the poses' own axis stays where it is. Advisory: the
+    scale leaves out the poses' axis' own σ, which the minimal fit does not give; the F test of
+    ``handeye_residual`` decides."""
+    free = fit_turntable_axis(list(T_rig_board), np.asarray(angles_rad, float))
+    ang = float(np.arccos(np.clip(abs(float(axis.direction @ free.direction)), 0.0, 1.0)))
+    ratio = ang / axis.sigma_direction_rad if axis.sigma_direction_rad > 0 else float("nan")
+    passed = bool(np.isfinite(ratio) and ratio <= AXIS_SIGMA_LIMIT)
+    detail = (f"the axis fitted with the commanded angles is {np.degrees(ang):.3f}° ({ratio:.2g} σ of "
+              f"{np.degrees(axis.sigma_direction_rad):.3f}°) from the axis of the board poses alone")
+    return VerdictCheck("handeye_axis", ratio, AXIS_SIGMA_LIMIT, "sigma", passed, detail,
+                        "" if passed else STAGE_ACTION, advisory=True)
+
+
 def _untestable(k: int, dof: int) -> VerdictCheck:
     return VerdictCheck(
         "handeye_residual", float("nan"), float("nan"), "F", False,

@@ -99,6 +99,7 @@ def handeye(inp: MethodInput) -> Calibration:
         fit_stage_axis,
         free_pose_rss,
         linear_stage_check,
+        stage_axis_check,
         stage_constraint_check,
     )
 
@@ -129,6 +130,8 @@ def handeye(inp: MethodInput) -> Calibration:
         rss_free, n = free_pose_rss(models, T_rig_cam, T_rig_board, obs)
         cal.checks.append(stage_constraint_check(
             rss_free, res.rss_px2, n, res.parameter_count, 6 * res.constrained_views - 10))
+        posed = sorted(v for v in index if ax in commanded[v])
+        cal.checks.append(stage_axis_check(res, [views[v] for v in posed], np.array([commanded[v][ax] for v in posed])))
         cal.extra["stage"] = {
             "kind": "rotary", "axis": ax, "direction_rig": res.direction.tolist(), "point_rig_m": res.point.tolist(),
             "sigma_direction_rad": res.sigma_direction_rad, "sigma_point_m": res.sigma_point_m,
