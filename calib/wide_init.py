@@ -19,6 +19,7 @@ then a fit of the requested model to the rays it found:
    from R's orthonormal columns (two solutions, ±(r31, r32)).
 3. The other two rows are linear in (a0, a2, a3, a4) and each view's t3 (their eq. 11); each
    view takes the solution of step 2 that fits them best, and all views are solved together.
+   A view that the polynomial of all the other views does not fit (leave one out) is left out.
 4. The requested model (Kannala–Brandt, Mei's unified ``omnidir``, double sphere, EUCM) is
    fitted to the rays of f over the radii the corners cover (principal point at the centre,
    fy = fx, no tangential terms), and each view's pose is R, t of steps 2–3.
@@ -49,8 +50,8 @@ MIN_CORNERS = 6
 #: a view is left out when its corners' median distance from the started model exceeds this
 #: fraction of the image width (the start is a few pixels off on good views)
 MAX_START_ERROR_FRACTION = 0.04
-#: a view whose misfit to the shared polynomial of eq. (11) exceeds this many times the median
-#: view's is left out of the joint solve (and of the calibration)
+#: a view whose misfit to the polynomial of eq. (11) that the other views give exceeds this many
+#: times the median view's is left out of the joint solve (and of the calibration)
 OUTLIER_MISFIT = 8.0
 
 
@@ -302,19 +303,26 @@ def wide_start(
         ok = [k for k in (0, 1) if fits[k][1][0] > 0] or [0, 1]
         sol.choice = min(ok, key=lambda k: fits[k][2])
     views = list(sols)
-    for _ in range(3):
-        a, t3 = _joint_polynomial([sols[v] for v in views])
-        misfit = {}
-        for v in list(sols):
+    for _ in range(2):
+        a, _ = _joint_polynomial([sols[v] for v in views])
+        for v in views:
             fits = [_fit_view(sols[v], R, a) for R in sols[v].R]
             sols[v].choice = int(np.argmin([f[2] for f in fits]))
-            misfit[v] = fits[sols[v].choice][2]
-        # a view far off the lens of the others (a wrong detection, another camera's frame)
-        # would bend the shared polynomial: it is left out of the joint solve
+    # each view against the lens all the others give (leave one out): a view far off it (a wrong
+    # detection, another camera's frame) would otherwise bend the shared polynomial towards
+    # itself; such views are left out of the joint solve and of the calibration
+    misfit = {v: 0.0 for v in sols}
+    typical = 0.0
+    if len(sols) >= 4:
+        for v in sols:
+            a_others, _ = _joint_polynomial([sols[u] for u in sols if u != v])
+            misfit[v] = min(_fit_view(sols[v], R, a_others)[2] for R in sols[v].R)
         typical = float(np.median(list(misfit.values())))
-        views = [v for v in sols if misfit[v] <= max(OUTLIER_MISFIT * typical, 1e-9)]
-        if len(views) < 2:
-            views = list(sols)
+        views = [v for v in sols if misfit[v] <= max(OUTLIER_MISFIT * typical, 1e-12)]
+        a, _ = _joint_polynomial([sols[v] for v in views])
+        for v in views:
+            fits = [_fit_view(sols[v], R, a) for R in sols[v].R]
+            sols[v].choice = int(np.argmin([f[2] for f in fits]))
     a, t3 = _joint_polynomial([sols[v] for v in views])
     for v in sols:
         if v not in views:

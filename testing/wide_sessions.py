@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from rigcal.calib.detect import Detection
+from rigcal.calib.geometry import make_T, rotation_about_axis
 from rigcal.calib.models.base import CameraModel
 from rigcal.calib.targets import load_target
 from rigcal.drivers.sim.render import RayTable, render
@@ -82,19 +83,20 @@ def wide_corner_views(kind: str, n_views: int = 24, *, stereo: bool = False, see
 
 def write_wide_images(folder: Path, kind: str = "kannala-brandt", n_views: int = 20, *, stereo: bool = False,
                       seed: int = 0, foreign_view: bool = False, fov_deg: float = 200.0, rim: str = "circle",
-                      reach: float = 0.95, shape: dict[str, float] | None = None) -> WideTruth:
+                      reach: float = 0.95, shape: dict[str, float] | None = None,
+                      image_size: tuple[int, int] = (640, 640)) -> WideTruth:
     """Render ``n_views`` frames per camera into ``folder`` (``view07.png``; stereo ``left07.png``
     and ``right07.png``) and return the truth. Board centres reach ``reach`` of the rim, each board
     moved inwards until the first camera sees all of it (the chessboard detector needs the whole
     board), so that boards line the rim and their corners reach past 90°. ``foreign_view``: one
-    more frame, ``view99.png`` (``left99``/``right99``), of the board seen through a 90° pinhole
-    camera — another camera's frame in the folder, which no wide lens explains."""
+    more frame, ``view99.png`` (``left99``/``right99``), of the board filling the frame of a 35°
+    pinhole camera — another camera's frame in the folder, which no wide lens explains."""
     from rigcal.calib.models.pinhole import PinholeOpenCV
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     truth = wide_rig(kind, n_views, stereo=stereo, seed=seed, fov_deg=fov_deg, rim=rim, reach=reach, whole=True,
-                     shape=shape)
+                     shape=shape, image_size=image_size)
     target = load_target(WIDE_TARGET)
     texture = target.texture(px_per_m=3000.0)
     rng = np.random.default_rng(20_000 + seed)
@@ -107,12 +109,12 @@ def write_wide_images(folder: Path, kind: str = "kannala-brandt", n_views: int =
             cv2.imwrite(str(folder / f"{names[cam]}{k:02d}.png"), img)
     if foreign_view:
         w, h = truth.models["cam0"].image_size
-        pinhole = PinholeOpenCV.from_values((w, h), dict(fx=0.5 * w, fy=0.5 * w, cx=(w - 1) / 2, cy=(h - 1) / 2,
+        pinhole = PinholeOpenCV.from_values((w, h), dict(fx=1.6 * w, fy=1.6 * w, cx=(w - 1) / 2, cy=(h - 1) / 2,
                                                          k1=0.0, k2=0.0, p1=0.0, p2=0.0, k3=0.0))
         rays = RayTable.for_model(pinhole, supersample=2)
         bw, bh = target.size_m()
-        T = np.eye(4)
-        T[:3, 3] = [-0.5 * bw + 0.06, -0.5 * bh - 0.03, 0.32]
+        T = make_T(rotation_about_axis(np.array([0.0, 1.0, 0.0]), np.radians(20.0)), np.zeros(3))
+        T[:3, 3] = -T[:3, :3] @ np.array([0.5 * bw, 0.5 * bh, 0.0]) + np.array([0.01, -0.005, 0.62])
         img = render(rays, T, texture, blur_sigma_px=BLUR_PX, noise_sigma=READ_NOISE, rng=rng)
         for name in names.values():
             cv2.imwrite(str(folder / f"{name}99.png"), img)
