@@ -310,24 +310,29 @@ def wide_start(
             sols[v].choice = int(np.argmin([f[2] for f in fits]))
     # each view against the lens all the others give (leave one out): a view far off it (a wrong
     # detection, another camera's frame) would otherwise bend the shared polynomial towards
-    # itself; such views are left out of the joint solve and of the calibration
-    misfit = {v: 0.0 for v in sols}
-    typical = 0.0
-    if len(sols) >= 4:
-        for v in sols:
-            a_others, _ = _joint_polynomial([sols[u] for u in sols if u != v])
+    # itself; such views are left out of the joint solve and of the calibration, one at a time,
+    # the worst first, since a foreign view also bends the tests of the others
+    misfit: dict[Hashable, float] = {}
+    outliers: dict[Hashable, tuple[float, float]] = {}
+    while len(views) >= 4:
+        for v in views:
+            a_others, _ = _joint_polynomial([sols[u] for u in views if u != v])
             misfit[v] = min(_fit_view(sols[v], R, a_others)[2] for R in sols[v].R)
-        typical = float(np.median(list(misfit.values())))
-        views = [v for v in sols if misfit[v] <= max(OUTLIER_MISFIT * typical, 1e-12)]
+        typical = float(np.median([misfit[v] for v in views]))
+        worst = max(views, key=lambda v: misfit[v])
+        if misfit[worst] <= max(OUTLIER_MISFIT * typical, 1e-12):
+            break
+        outliers[worst] = (misfit[worst], typical)
+        views.remove(worst)
+    if outliers:
         a, _ = _joint_polynomial([sols[v] for v in views])
         for v in views:
             fits = [_fit_view(sols[v], R, a) for R in sols[v].R]
             sols[v].choice = int(np.argmin([f[2] for f in fits]))
     a, t3 = _joint_polynomial([sols[v] for v in views])
-    for v in sols:
-        if v not in views:
-            skipped[v] = ("its corners do not fit the lens the other views give (relative misfit "
-                          f"{misfit[v]:.2g}, typical {typical:.2g}): a wrong detection or another camera's frame")
+    for v, (m, typ) in outliers.items():
+        skipped[v] = ("its corners do not fit the lens the other views give (relative misfit "
+                      f"{m:.2g}, typical {typ:.2g}): a wrong detection or another camera's frame")
     if not a[0] > 0:
         raise DegenerateInputError(
             "the wide-angle start found no lens looking forward (f(0) <= 0): check the target "
