@@ -7,11 +7,13 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from PySide6.QtGui import QColor
 from PySide6.QtWidgets import (
     QCheckBox,
     QComboBox,
     QFormLayout,
     QHBoxLayout,
+    QHeaderView,
     QLabel,
     QLineEdit,
     QProgressBar,
@@ -31,6 +33,7 @@ from rigcal.app.gui_state.calibration import (
 )
 from rigcal.app.gui_state.paths import display_path
 from rigcal.app.methods.registry import METHODS
+from rigcal.app.output.report.verdicts import CheckLine, SessionVerdict
 
 from .plots import ResidualPlot
 
@@ -51,6 +54,41 @@ def option_help() -> dict[str, str]:
 
 def _fmt(x: float | None) -> str:
     return "–" if x is None or not math.isfinite(x) else f"{x:.6g}"
+
+
+#: the columns of a checks table (calibrate panel, validate panel)
+CHECK_COLUMNS = ("check", "value", "limit", "unit", "result", "what was measured", "what to do")
+PASS_COLOUR, FAIL_COLOUR = "#2e7d32", "#c62828"
+
+
+def verdict_style(passed: bool) -> str:
+    """A verdict's style: a green badge only for a pass."""
+    return (f"color: white; background: {PASS_COLOUR if passed else FAIL_COLOUR}; font-weight: bold; "
+            "padding: 3px 6px; border-radius: 3px")
+
+
+def fill_checks(table: QTableWidget, lines: list[CheckLine]) -> None:
+    """Fill ``table`` (CHECK_COLUMNS) with ``lines``: value, limit, unit, pass/FAIL on green or red,
+    what was measured and what fixes it."""
+    table.setRowCount(len(lines))
+    for i, c in enumerate(lines):
+        result = ("pass" if c.passed else "FAIL") + (" (advisory)" if c.advisory else "")
+        for j, text in enumerate((c.label, _fmt_check(c.value), _fmt_check(c.limit), c.unit, result, c.detail,
+                                  c.action)):
+            item = QTableWidgetItem(text)
+            if j == 4:
+                item.setBackground(QColor(PASS_COLOUR if c.passed else FAIL_COLOUR))
+                item.setForeground(QColor("white"))
+            if j >= 5:
+                item.setToolTip(text)
+            table.setItem(i, j, item)
+    header = table.horizontalHeader()
+    for j in range(5):  # whole names and figures; the sentences take the rest
+        header.setSectionResizeMode(j, QHeaderView.ResizeMode.ResizeToContents)
+
+
+def _fmt_check(x: float) -> str:
+    return "n/a" if not math.isfinite(x) else f"{x:.4g}"
 
 
 class CalibratePanel(QWidget):
@@ -105,6 +143,18 @@ class CalibratePanel(QWidget):
         self.status.setWordWrap(True)
         lay.addWidget(self.progress)
         lay.addWidget(self.status)
+        self.verdict = QLabel("")
+        self.verdict.setWordWrap(True)
+        self.verdict.setToolTip("the calibration's verdict: TRUSTWORTHY when every check below passes; "
+                                "else what failed and what to capture or change")
+        lay.addWidget(self.verdict)
+        self.verdict_checks = QTableWidget(0, len(CHECK_COLUMNS))
+        self.verdict_checks.setHorizontalHeaderLabels(list(CHECK_COLUMNS))
+        self.verdict_checks.verticalHeader().setVisible(False)
+        self.verdict_checks.horizontalHeader().setStretchLastSection(True)
+        self.verdict_checks.setMaximumHeight(170)
+        self.verdict_checks.setVisible(False)
+        lay.addWidget(self.verdict_checks)
         split = QSplitter()
         self.params = QTableWidget(0, 4)
         self.params.setHorizontalHeaderLabels(["camera", "parameter", "value", "σ"])
@@ -213,6 +263,7 @@ class CalibratePanel(QWidget):
         self.status.setText(f"{s['method']}: RMS {s['rms_px']:.4f} px over {s['points']} corners in {s['views']} "
                             f"views, {s['outliers']} outliers; wrote {display_path(o.path)}")
         self.progress.setValue(self.progress.maximum())
+        self.show_verdict(o.verdict)
         self.params.setRowCount(len(o.params))
         for i, r in enumerate(o.params):
             for c, text in enumerate((r.camera, r.name, _fmt(r.value), _fmt(r.sigma))):
@@ -238,6 +289,13 @@ class CalibratePanel(QWidget):
             self.show_view(o.view_rms[0][0])
         self.update_enabled()
         self.window_.calibration_ready(o)
+
+    def show_verdict(self, v: SessionVerdict) -> None:
+        """The verdict line (green only when it passes) and its checks, each row coloured by its result."""
+        self.verdict.setText(v.line)
+        self.verdict.setStyleSheet(verdict_style(v.passed))
+        fill_checks(self.verdict_checks, v.calibration or [])
+        self.verdict_checks.setVisible(v.calibration is not None)
 
     def show_view(self, view: str) -> None:
         o = self.cal.outcome

@@ -10,12 +10,10 @@ from PySide6.QtWidgets import (
     QCheckBox,
     QGroupBox,
     QHBoxLayout,
-    QHeaderView,
     QLabel,
     QListWidget,
     QPushButton,
     QTableWidget,
-    QTableWidgetItem,
     QTextBrowser,
     QVBoxLayout,
     QWidget,
@@ -23,6 +21,9 @@ from PySide6.QtWidgets import (
 
 from rigcal.app.gui_state.paths import display_path
 from rigcal.app.gui_state.validation import EXPORT_FORMATS, ValidationOutcome, write_session_report
+from rigcal.app.output.report.verdicts import SessionVerdict, session_verdict
+
+from .calibrate_panel import CHECK_COLUMNS, fill_checks, verdict_style
 
 
 class ValidatePanel(QWidget):
@@ -41,13 +42,14 @@ class ValidatePanel(QWidget):
                                       "(what `rigcal report SESSION` writes)")
         row.addWidget(self.report_button)
         self.verdict = QLabel("not validated")
+        self.verdict.setWordWrap(True)
         row.addWidget(self.verdict, 1)
         lay.addLayout(row)
         self.report_status = QLabel("")
         self.report_status.setWordWrap(True)
         lay.addWidget(self.report_status)
-        self.checks = QTableWidget(0, 5)
-        self.checks.setHorizontalHeaderLabels(["check", "value", "limit", "result", "what"])
+        self.checks = QTableWidget(0, len(CHECK_COLUMNS))
+        self.checks.setHorizontalHeaderLabels(list(CHECK_COLUMNS))
         self.checks.horizontalHeader().setStretchLastSection(True)
         self.checks.verticalHeader().setVisible(False)
         lay.addWidget(self.checks, 1)
@@ -110,19 +112,21 @@ class ValidatePanel(QWidget):
         self.update_enabled()
 
     def show_outcome(self, o: ValidationOutcome) -> None:
-        self.verdict.setText(f"{'PASS' if o.passed else 'FAIL'} — report {display_path(o.report)}")
-        self.verdict.setStyleSheet("color: #1b7f1b; font-weight: bold" if o.passed
-                                   else "color: #b00020; font-weight: bold")
-        self.checks.setRowCount(len(o.checks))
-        for i, c in enumerate(o.checks):
-            for j, text in enumerate((c.name, f"{c.value:.5g} {c.unit}", f"{c.limit:g} {c.unit}",
-                                      "pass" if c.passed else "FAIL", c.description)):
-                self.checks.setItem(i, j, QTableWidgetItem(text))
-        header = self.checks.horizontalHeader()
-        for j in range(4):  # whole check names and figures; the description takes the rest
-            header.setSectionResizeMode(j, QHeaderView.ResizeMode.ResizeToContents)
+        """The badge: PASS only when the calibration's verdict and the stage validation both pass
+        (as the report's); the line says which failed and what to do; the stage's checks below."""
+        v = self.session_verdict(o)
+        stage_ok = all(c.passed for c in o.checks)  # o.passed holds the calibration's verdict too
+        self.verdict.setText(f"{v.badge} — {v.line} — stage validation {'pass' if stage_ok else 'FAIL'}, "
+                             f"report {display_path(o.report)}")
+        self.verdict.setStyleSheet(verdict_style(v.passed))
+        fill_checks(self.checks, v.validation or [])
         self.report.setMarkdown(o.report_text)
         self.update_enabled()
+
+    def session_verdict(self, o: ValidationOutcome) -> SessionVerdict:
+        """The calibration shown in the calibrate panel, joined with the validation ``o``."""
+        cal = self.window_.state.calibration.outcome
+        return session_verdict(None if cal is None else cal.calibration.verdict, o.checks)
 
     def write_report(self) -> None:
         session, cal = self.window_.state.session, self.calibration_path()

@@ -5,13 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from PySide6.QtCore import Qt
+from PySide6.QtCore import QSize, Qt
 from PySide6.QtWidgets import (
     QFileDialog,
     QLabel,
     QMainWindow,
     QMessageBox,
     QPushButton,
+    QSizePolicy,
     QTabWidget,
     QToolBar,
 )
@@ -30,6 +31,36 @@ from .validate_panel import ValidatePanel
 
 STOP_STYLE = ("QPushButton { background: #c62828; color: white; font-weight: bold; font-size: 16px; "
               "padding: 6px 22px; border-radius: 4px; } QPushButton:pressed { background: #8e0000; }")
+
+
+class SessionLabel(QLabel):
+    """The toolbar's session: as much of its path as the toolbar has room for, elided in the
+    middle (the session folder's own name stays at the end), the whole path in its tooltip."""
+
+    def __init__(self) -> None:
+        super().__init__("no session")
+        self.full = "no session"
+        self.setMinimumWidth(self.fontMetrics().horizontalAdvance("session " + "x" * 40))
+        self.setSizePolicy(QSizePolicy.Policy.Expanding, QSizePolicy.Policy.Preferred)
+        self.setToolTip("no session open: Open session… or run a plan")
+
+    def show_path(self, path: Path) -> None:
+        self.full = f"session {display_path(path)}"
+        self.setToolTip(f"session {path.resolve()}")
+        self.updateGeometry()
+        self._elide()
+
+    def sizeHint(self) -> QSize:  # noqa: N802 (Qt's name)
+        """Room for the whole text: elided only when the toolbar has less to give."""
+        hint = super().sizeHint()
+        return QSize(max(self.minimumWidth(), self.fontMetrics().horizontalAdvance(self.full) + 8), hint.height())
+
+    def resizeEvent(self, event) -> None:  # noqa: N802 (Qt's name)
+        super().resizeEvent(event)
+        self._elide()
+
+    def _elide(self) -> None:
+        self.setText(self.fontMetrics().elidedText(self.full, Qt.TextElideMode.ElideMiddle, max(self.width() - 4, 40)))
 
 
 class MainWindow(QMainWindow):
@@ -52,7 +83,7 @@ class MainWindow(QMainWindow):
         bar.addWidget(self.stop_button)
         bar.addSeparator()
         bar.addAction("Open session…", self.choose_session)
-        self.session_label = QLabel("no session")
+        self.session_label = SessionLabel()
         bar.addWidget(self.session_label)
 
         self.tabs = QTabWidget()
@@ -130,7 +161,7 @@ class MainWindow(QMainWindow):
 
     def _on_app(self, event: str, data: dict[str, Any]) -> None:
         if event == "session":
-            self.session_label.setText(f"session {display_path(data['path'])}")
+            self.session_label.show_path(Path(data["path"]))
             self.plan_panel.update_enabled()
             self.calibrate_panel.update_enabled()
             self.validate_panel.update_enabled()

@@ -24,6 +24,7 @@ import numpy as np
 from rigcal.app.capture.session import Session
 from rigcal.app.methods.options import MODEL_ALIASES
 from rigcal.app.methods.registry import METHODS, method_spec
+from rigcal.app.output.report.verdicts import SessionVerdict, session_verdict
 from rigcal.app.services.calibrate import CalibrateOptions, calibrate_session
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.detect import METHODS as DETECTOR_METHODS
@@ -96,6 +97,12 @@ class CalibrationOutcome:
     residuals: dict[str, dict[str, ViewResiduals]] = field(default_factory=dict)
     stages: list[str] = field(default_factory=list)
 
+    @property
+    def verdict(self) -> SessionVerdict:
+        """The calibration's verdict as the panel shows it (``no verdict: calibrate again`` for a
+        calibration.yaml written without one: never a pass)."""
+        return session_verdict(self.calibration.verdict)
+
 
 #: the corner detectors of ``rigcal calibrate --detector`` (``calib.detect``)
 DETECTORS = DETECTOR_METHODS
@@ -157,12 +164,12 @@ class CalibrationState(Observable):
     """Events: ``progress`` (done, total, message), ``finished`` (CalibrationOutcome), ``cleared``."""
 
     methods = tuple(METHODS)
-    models = tuple(MODEL_ALIASES)
+    models = ("auto", *MODEL_ALIASES)  # auto first: the default, the model chosen from the data
 
     def __init__(self) -> None:
         super().__init__()
         self.method = "bundle"
-        self.model = "pinhole"
+        self.model = "auto"
         #: fields of the method's options dataclass chosen in the panel (fix, outliers…)
         self.options: dict[str, Any] = {}
         self.detector = "auto"

@@ -71,7 +71,13 @@ def test_a_reopened_session_shows_everything_it_holds(qtbot, window, finished_se
     assert cp.views.rowCount() == POSES
     assert [cp.views.item(i, 0).text() for i in range(POSES)] == [str(i) for i in range(POSES)]
     assert cp.view_choice.count() == POSES
-    assert vp.verdict.text().startswith("PASS")
+    from rigcal.app.output.report.verdicts import session_verdict
+    from rigcal.calib.io.calibration_yaml import read_calibration
+
+    stored = read_calibration(finished_session / "results" / "calibration.yaml").verdict
+    assert cp.verdict.text() == session_verdict(stored).line  # the file's verdict, as it is stored
+    assert vp.verdict.text().startswith("PASS" if stored is not None and stored.passed else "FAIL")
+    assert "stage validation pass" in vp.verdict.text()
     assert cp.method.currentText() == "stereo"  # the method the session was calibrated with
     assert vp.checks.rowCount() >= 4
     assert "step_deg" in [vp.checks.item(i, 0).text() for i in range(vp.checks.rowCount())]
@@ -169,13 +175,17 @@ def test_an_empty_views_table_has_a_named_header(window):
 
 
 def test_the_validation_box_reads_as_a_person_would_read_it(qtbot, window, finished_session):
+    import yaml
+
     window.resize(1200, 760)
     window.open_session(finished_session)
     vp = window.validate_panel
     window.tabs.setCurrentWidget(vp)
-    qtbot.waitUntil(lambda: vp.verdict.text().startswith("PASS"))
+    qtbot.waitUntil(lambda: "stage validation pass" in vp.verdict.text())
     shown = vp.report.toPlainText()
-    assert "Result: PASS" in shown and "**" not in shown and "|---" not in shown and "| check |" not in shown
+    stored = yaml.safe_load((finished_session / "results" / "validation.yaml").read_text(encoding="utf-8"))
+    assert f"Result: {'PASS' if stored['pass'] else 'FAIL'}" in shown
+    assert "**" not in shown and "|---" not in shown and "| check |" not in shown
     assert "step_deg" in shown  # the checks' table is a table
     assert "largest |measured − commanded| turn of one step" in shown  # one cell, not split at its "|"
     fm = vp.checks.fontMetrics()
@@ -285,7 +295,7 @@ def test_rigcal_gui_session_shows_the_session_s_plan_not_the_last_plan_file(qtbo
     w = make_window(settings_path(), session=str(finished_session), reopen=False)
     qtbot.addWidget(w)
     try:
-        qtbot.waitUntil(lambda: w.validate_panel.verdict.text().startswith("PASS"))
+        qtbot.waitUntil(lambda: "stage validation pass" in w.validate_panel.verdict.text())
         assert f"valid: {POSES} captures" in w.plan_panel.plan_status.text()
         assert "RMS" in w.calibrate_panel.status.text()
     finally:

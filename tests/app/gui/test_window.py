@@ -168,7 +168,14 @@ def test_whole_flow_on_the_simulated_rig(qtbot, window, tmp_path, sim_world, mon
     vp.validate_button.click()
     wait_jobs(qtbot, window)
     stored = yaml.safe_load((session.path / "results" / "validation.yaml").read_text())
-    assert vp.verdict.text().startswith("PASS" if stored["pass"] else "FAIL")
+    # PASS only when the calibration's verdict and the stage's checks both pass
+    stage_ok = all(c["pass"] for c in stored["checks"])
+    both = stage_ok and cal.verdict is not None and cal.verdict.passed
+    assert vp.verdict.text().startswith("PASS" if both else "FAIL")
+    assert f"stage validation {'pass' if stage_ok else 'FAIL'}" in vp.verdict.text()
+    assert cp.verdict.text() == (cal.verdict.line() if cal.verdict is not None else
+                                 "NOT TRUSTWORTHY: no verdict: calibrate again (this calibration was written "
+                                 "without its checks)")
     assert vp.checks.rowCount() == len(stored["checks"])
     assert vp.checks.item(0, 0).text() == stored["checks"][0]["name"]
     shown = vp.report.toPlainText()  # the Markdown report, rendered
