@@ -14,6 +14,8 @@ Format (DESIGN.md, extended)::
     exposures: [0.004, 0.008]           # exposure bracket (camera exposure control, seconds)
     retries: 2                          # re-grabs of a shot that fails its gates
     gates: {min_corners: 12, min_sharpness: 20, ...}   # see app/capture/gates.py GateConfig
+    nominal_baseline_m: 0.100           # the rig's specified baseline (metres): rigcal calibrate
+                                        # says when the result disagrees with it (nominal_baseline)
     poses:
       - sweep: {A: [0, 350, 10]}        # start, stop (inclusive), step; several axes = a grid
       - {A: 45}                         # one pose
@@ -39,7 +41,8 @@ from rigcal.drivers.protocols import Axis
 PLAN_SCHEMA_VERSION = 1
 _TOP_KEYS = {"schema_version", "target", "camera", "stage", "settle_s", "shots", "repeats",
              "exposures", "retries", "gates", "poses", "name", "description", "grab_s",
-             "validation"}  # tolerances for rigcal validate (read by calib/validate.py)
+             "validation",  # tolerances for rigcal validate (read by calib/validate.py)
+             "nominal_baseline_m"}  # the rig's specified baseline, checked by rigcal calibrate
 _POSE_OPTS = {"shots", "settle_s", "exposures"}
 #: fields of a stage axis: limits and speed, and the mapping onto a controller (GRBL ``letter`` and
 #: ``scale``; Zaber ``address``, ``axis``, ``per_microstep``)
@@ -371,6 +374,9 @@ def _validate(data: Any, source: str, lines: dict[tuple, int]) -> Plan:
     except InputError as e:
         raise c.fail(("gates",), str(e)) from e
 
+    if data.get("nominal_baseline_m") is not None:  # null: not stated
+        c.number(data, "nominal_baseline_m", (), minimum=1e-9)
+
     validation = data.get("validation")
     if validation is not None:
         if not isinstance(validation, dict):
@@ -449,6 +455,15 @@ def _validate(data: Any, source: str, lines: dict[tuple, int]) -> Plan:
                 speeds=speeds, settle_s=settle_s, shots=int(shots), repeats=int(repeats),
                 exposures=exposures, retries=int(retries), gates=dict(gates), entries=entries,
                 raw=_plain_dict(data), source=source, grab_s=grab_s, lines=lines, driver_axes=driver_axes)
+
+
+def nominal_baseline(plan: Any) -> float | None:
+    """The baseline (metres) a plan mapping (as session.yaml stores it) states under
+    ``nominal_baseline_m``; None when it states none or not a positive number."""
+    value = plan.get("nominal_baseline_m") if isinstance(plan, dict) else None
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
+        return None
+    return float(value)
 
 
 def _exposures(c: _Checker, d: dict, path: tuple) -> list[float] | None:

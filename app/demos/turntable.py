@@ -58,8 +58,19 @@ def demo_plan(world: Any, poses: int | None) -> dict[str, Any]:
         "shots": 1,
         # a simulated board on a stopped platter cannot blur: one grab per pose is enough
         "gates": {"motion_check": False},
+        # the rig's baseline as a specification states it (to the millimetre): rigcal calibrate
+        # says when the result disagrees with it
+        "nominal_baseline_m": nominal_baseline_m(world),
         "poses": steps,
     }
+
+
+def nominal_baseline_m(world: Any) -> float | None:
+    """The distance of the world's first two cameras rounded to the millimetre (None for one camera)."""
+    cams = [T for _model, T in world.cameras.values()]
+    if len(cams) < 2:
+        return None
+    return round(float(np.linalg.norm(np.asarray(cams[1])[:3, 3] - np.asarray(cams[0])[:3, 3])), 3)
 
 
 def tilt_plan(world: Any, poses: int | None = None) -> dict[str, Any]:
