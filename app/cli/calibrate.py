@@ -50,6 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the verdict's limit on the projection σ anywhere in the image, px (default 0.5): a "
                    "calibration whose uncertainty exceeds it somewhere is NOT TRUSTWORTHY (exit 1)")
     add_method_arguments(p)
+    from rigcal.app.output.progress import add_progress_argument
+
+    add_progress_argument(p)
 
 
 def verdict_options(args: argparse.Namespace) -> AssessOptions:
@@ -89,7 +92,9 @@ def run(args: argparse.Namespace) -> int:
         return run_points(args)
     if not args.input:
         raise InputError("give INPUT (a session, an image folder or a glob), or --method tsai --points FILE")
-    result = calibrate_session(calibrate_options(args))
+    from rigcal.app.output.progress import progress_trace
+
+    result = calibrate_session(calibrate_options(args), progress_trace(args))
     out = result.files["calibration"]
     rec = result.files.get("recording")
     summary = dict(result.summary)

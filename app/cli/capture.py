@@ -50,7 +50,9 @@ def run(args: argparse.Namespace) -> int:
         emit(args, d.to_dict(), "\n".join(lines))
         return 0 if d.ok else 1
 
-    observer = _terminal_observer(progress=not args.no_progress)
+    from rigcal.app.output.progress import wants_progress
+
+    observer = _terminal_observer(progress=wants_progress(args))  # none under --json either
     restore = _install_stop_signals(observer)
     try:
         result = run_capture(options, observer)

@@ -33,6 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="override a stage validation tolerance (see rigcal validate --help)")
     p.add_argument("--no-cross-validation", action="store_true", help="do not calibrate the two halves")
     p.add_argument("--no-recording", action="store_true", help="do not write the figures to a rerun recording")
+    from rigcal.app.output.progress import add_progress_argument
+
+    add_progress_argument(p)
 
 
 def options_from_args(args: argparse.Namespace) -> ReportOptions:
@@ -47,9 +50,10 @@ def options_from_args(args: argparse.Namespace) -> ReportOptions:
 
 def run(args: argparse.Namespace) -> int:
     from rigcal.app.cli import emit
+    from rigcal.app.output.progress import progress_trace
     from rigcal.app.services.report import write_report
 
-    r = write_report(options_from_args(args))
+    r = write_report(options_from_args(args), progress_trace(args))
     human = [r.verdict.line, f"wrote {r.path} ({r.bytes / 1e6:.2f} MB, {len(r.figures)} figures)"]
     if r.recording:
         human.append(f"figures logged to {r.recording}")

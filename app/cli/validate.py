@@ -33,6 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "circle_rms_mm, planarity_mm, axis_agreement_deg, reprojection_px, straightness_mm, step_mm")
     p.add_argument("--axis", help="the stage axis to validate (default: the plan's first axis)")
     p.add_argument("--out", help="also write the validation as YAML to this file")
+    from rigcal.app.output.progress import add_progress_argument
+
+    add_progress_argument(p)
 
 
 def options_from_args(args: argparse.Namespace) -> ValidateOptions:
@@ -85,7 +88,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.out:
         check_output_file(args.out)  # before the validation, not after it
-    v = validate_session(options_from_args(args))
+    from rigcal.app.output.progress import progress_trace
+
+    v = validate_session(options_from_args(args), progress_trace(args))
     summary = v.summary()
     if args.out:
         atomic_write_text(args.out, yaml.safe_dump(summary, sort_keys=False))

@@ -126,7 +126,9 @@ def run_generic_demo(req: DemoRequest, kind: str) -> dict[str, Any]:
     atomic_write_text(out / "truth.yaml", yaml.safe_dump(truth, sort_keys=False))
     recording = Recording(out / "recording.rrd")
     try:
-        auto = calibrate_auto(m, rng=req.seed, trace=recording)
+        from rigcal.app.output.progress import ProgressTrace
+
+        auto = calibrate_auto(m, rng=req.seed, trace=ProgressTrace(recording) if req.progress else recording)
     finally:
         recording.close()
     cal = auto.chosen

@@ -3,14 +3,20 @@
 ``ProgressBar.progress(done, total, message)`` has the shape of ``Trace.progress``, so the same
 object serves the capture engine and the solvers. On a terminal it redraws one line; elsewhere
 (pipes, CI logs) it prints one line per update so that logs stay readable.
+:class:`ProgressTrace` is a whole trace around it (each new stage named once, the bar for the
+progress, everything passed on to another trace), and :func:`progress_trace` the one a command
+gives its service: none under ``--json`` or ``--no-progress``.
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 from collections.abc import Callable
-from typing import TextIO
+from typing import Any, TextIO
+
+from rigcal.calib.trace import NULL_TRACE, Trace
 
 
 def format_duration(seconds: float) -> str:
@@ -66,6 +72,11 @@ class ProgressBar:
                 f"{100 * frac:3.0f} %  ETA {format_duration(eta)}")
         return f"{text}  {message}" if message else text
 
+    def note(self, text: str) -> None:
+        """One line of its own (a stage's name), above the bar on a terminal."""
+        self.stream.write(("\r\x1b[2K" if self.tty else "") + text + "\n")
+        self.stream.flush()
+
     def progress(self, done: int, total: int, message: str = "") -> None:
         self.last_line = self.line(done, total, message)
         if self.tty:
@@ -77,3 +88,49 @@ class ProgressBar:
         self.stream.flush()
 
     __call__ = progress
+
+
+class ProgressTrace:
+    """A :class:`~rigcal.calib.trace.Trace` that shows long work on ``stream`` (stderr): each stage
+    whose name (its first two parts, ``generic/rays``) differs from the last shown, once, and a
+    :class:`ProgressBar` for the progress; every call also goes to ``inner`` (a recording, or
+    nothing)."""
+
+    def __init__(self, inner: Trace = NULL_TRACE, stream: TextIO | None = None, *, tty: bool | None = None) -> None:
+        self.inner = inner
+        self.bar = ProgressBar(stream, tty=tty)
+        self._stage = ""
+
+    def stage(self, name: str, **data: Any) -> None:
+        self.inner.stage(name, **data)
+        top = "/".join(name.split("/")[:2])  # "bundle/residuals" of every view shows once
+        if top != self._stage:
+            self._stage = top
+            self.bar.note(f"stage: {top}")
+
+    def scalar(self, name: str, value: float, step: int) -> None:
+        self.inner.scalar(name, value, step)
+
+    def progress(self, done: int, total: int, message: str = "") -> None:
+        self.inner.progress(done, total, message)
+        self.bar.progress(done, total, message)
+
+    def cancelled(self) -> bool:
+        return self.inner.cancelled()
+
+
+def add_progress_argument(p: argparse.ArgumentParser) -> None:
+    """The ``--no-progress`` option of a long command."""
+    p.add_argument("--no-progress", action="store_true", help="no stages or progress bar on stderr "
+                   "(none under --json either)")
+
+
+def wants_progress(args: argparse.Namespace) -> bool:
+    """Whether a command shows its progress: not under ``--json`` nor with ``--no-progress``."""
+    return not (getattr(args, "json", False) or getattr(args, "no_progress", False))
+
+
+def progress_trace(args: argparse.Namespace, inner: Trace = NULL_TRACE) -> Trace:
+    """The trace a command gives its service: ``inner`` shown on stderr (:class:`ProgressTrace`)
+    when :func:`wants_progress`, else ``inner`` alone."""
+    return ProgressTrace(inner) if wants_progress(args) else inner

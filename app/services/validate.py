@@ -29,6 +29,7 @@ from rigcal.calib.calibration import Calibration
 from rigcal.calib.errors import FileFormatError, InputError
 from rigcal.calib.geometry import rotation_angle
 from rigcal.calib.targets import Target, load_target
+from rigcal.calib.trace import Trace
 from rigcal.calib.turntable import axis_angle_error_rad, axis_distance_m
 from rigcal.calib.units import axis_kind
 from rigcal.calib.validate import (
@@ -146,10 +147,14 @@ def _choose_axis(session: Session, views: SelectedViews, axis: str | None) -> st
     return chosen
 
 
-def validate_session(options: ValidateOptions) -> ValidationResult:
-    """Validate the calibration on the session's stage motion. InputError subclasses on bad
-    input (no calibration, no poses, an unknown axis or tolerance)."""
+def validate_session(options: ValidateOptions, trace: Trace | None = None) -> ValidationResult:
+    """Validate the calibration on the session's stage motion; ``trace`` gets the progress.
+    InputError subclasses on bad input (no calibration, no poses, an unknown axis or tolerance)."""
     from rigcal.calib.io.calibration_yaml import read_calibration
+    from rigcal.calib.trace import NULL_TRACE
+
+    tr = trace if trace is not None else NULL_TRACE
+    tr.progress(0, 3, "reading the session and its calibration")
 
     session = Session.open(Path(options.session))
     cal_path = Path(options.calibration) if options.calibration else session.results_dir / "calibration.yaml"
@@ -166,11 +171,14 @@ def validate_session(options: ValidateOptions) -> ValidationResult:
     target = validation_target(session, cal)
     commanded = views.commanded_si(axis)  # radians or metres, in capture order
     p_board = target.corners()[1]
+    tr.progress(1, 3, f"validating on the {axis} motion")
     if axis_kind(unit) == "rotary":
         report = validate_turntable_calibration(cal, commanded, p_board, tol)
     else:
         report = validate_linear_calibration(cal, commanded, p_board, tol)
+    tr.progress(2, 3, "comparing with the truth" if session.truth_path.is_file() else "validated")
     truth = compare_with_truth(cal, read_truth(session), report) if session.truth_path.is_file() else None
+    tr.progress(3, 3, "done")
     return ValidationResult(session, views, cal, cal_path, target, axis, unit, report, truth)
 
 

@@ -98,7 +98,7 @@ def test_capture_then_resume_a_finished_session(tmp_path, capsys):
     cap = capsys.readouterr()
     summary = json.loads(cap.out)
     assert summary["state"] == "done" and summary["captured"] == 6 and summary["ok"]
-    assert "6/6 100 %" in cap.err  # the progress bar on stderr
+    assert "ETA" not in cap.err  # no progress bar under --json (tests/app/cli/test_progress.py: without it)
     s = Session.open(out)
     assert [r.commanded for r in s.records()][-2:] == [{"A": 5.0}, {"A": 5.0}]
     assert s.meta["devices"] == {"camera": "fake:noise", "stage": "fake:fast"}
