@@ -24,8 +24,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from rigcal.app.methods.registry import METHODS, add_method_arguments
 
     p.add_argument("input", metavar="INPUT", nargs="?",
-                   help="a session folder, an image folder, an image glob, or a ROS bag (.bag, .db3, .mcap, a rosbag2 "
-                   "folder) (not with --points)")
+                   help="a session folder, an image folder, an image glob, a ROS bag (.bag, .db3, .mcap, a rosbag2 "
+                   "folder), or a folder of stereo corner files (OpenCV's left.xml/right.xml/object.xml, NiftyCal's "
+                   "Left/ Right/ chessboard_*.txt or Left/RightImagePoints.xml; with --image-size) (not with --points)")
     p.add_argument("--method", default="bundle", choices=list(METHODS),
                    help="; ".join(f"{n}: {s.help}" for n, s in METHODS.items()))
     p.add_argument("--target", "-t", help="target YAML file or short form, e.g. chessboard:10x7:0.030 "
@@ -76,7 +77,8 @@ def calibrate_options(args: argparse.Namespace) -> CalibrateOptions:
                             target=args.target, detector=args.detector, left=args.left, right=args.right,
                             bag=_bag_input(args), out=Path(args.out) if args.out else None,
                             recording=Path(args.recording) if args.recording else None,
-                            known_baseline_m=args.known_baseline, verdict=verdict_options(args))
+                            known_baseline_m=args.known_baseline, verdict=verdict_options(args),
+                            image_size=_size(args))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -111,6 +113,12 @@ def run(args: argparse.Namespace) -> int:
     emit(args, summary, text + f"\nwrote {out}" + ("" if passed else " (marked verdict: fail)"))
     # the result is written either way; the exit status is the verdict's
     return 0 if passed else 1
+
+
+def _size(args: argparse.Namespace) -> tuple[int, int] | None:
+    from rigcal.app.cli.points_args import parse_image_size
+
+    return parse_image_size(getattr(args, "image_size", None))
 
 
 def _bag_input(args: argparse.Namespace) -> BagInputOptions | None:

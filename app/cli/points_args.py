@@ -17,7 +17,7 @@ if TYPE_CHECKING:
     from rigcal.app.services.calibrate import PointsInput
 
 
-def _image_size(text: str | None) -> tuple[int, int] | None:
+def parse_image_size(text: str | None) -> tuple[int, int] | None:
     from rigcal.calib.errors import InputError
 
     if not text:
@@ -39,7 +39,7 @@ def points_input(args: argparse.Namespace) -> PointsInput:
                                                     ("nfx", "nfx")) if getattr(args, a, None) is not None}
     return PointsInput(path=args.points, format=getattr(args, "points_format", None),
                        unit=getattr(args, "points_unit", None), sensor=getattr(args, "sensor", None),
-                       sensor_overrides=overrides, image_size=_image_size(getattr(args, "image_size", None)))
+                       sensor_overrides=overrides, image_size=parse_image_size(getattr(args, "image_size", None)))
 
 
 def run_points(args: argparse.Namespace) -> int:

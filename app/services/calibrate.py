@@ -33,6 +33,8 @@ from rigcal.calib.calibration import Calibration
 from rigcal.calib.errors import Cancelled, InputError
 from rigcal.calib.io.atomic import check_output_file, output_error
 from rigcal.calib.io.calibration_yaml import SolveRecord, set_solve_record, write_calibration
+from rigcal.calib.io.stereo_points import stereo_points_format
+from rigcal.calib.model_selection import selection_lines, selection_summary
 from rigcal.calib.targets import Target, load_target
 from rigcal.calib.trace import NULL_TRACE, Trace
 from rigcal.calib.units import axis_kind
@@ -55,7 +57,8 @@ class CalibrateOptions:
     no recording otherwise; ``record=False``: none at all).
     ``known_baseline_m`` the rig's baseline as measured or specified (None: a simulated session's
     ``truth.yaml``, else no check); the result is checked against it (:func:`check_known_baseline`).
-    ``verdict`` the limits of the verdict's checks (``calib/assess.py``).
+    ``verdict`` the limits of the verdict's checks (``calib/assess.py``). ``image_size`` (w, h) of
+    a stereo point folder (``calib/io/stereo_points.py``) whose files do not state it.
     """
 
     input: str
@@ -72,6 +75,7 @@ class CalibrateOptions:
     points: PointsInput | None = None
     known_baseline_m: float | None = None
     verdict: AssessOptions = field(default_factory=AssessOptions)
+    image_size: tuple[int, int] | None = None
 
 
 @dataclass(frozen=True)
@@ -155,11 +159,15 @@ def calibrate_session(options: CalibrateOptions, trace: Trace | None = None) -> 
         if not selection.views:
             raise InputError(f"session {session.path}: no captured pose counts ({_excluded(selection)})")
         views = session_views(session, selection.names)
-    elif options.bag is None:
+    elif options.bag is None and stereo_points_format(options.input) is None:
         views = find_images(options.input, options.left, options.right)
+    points = None if session is not None or options.bag is not None else stereo_points_format(options.input)
+    if points is not None and (spec.self_matching or spec.point_files):
+        raise InputError(f"{options.input} holds {points} corner files: calibrate it with a board method "
+                         "(--method bundle or stereo)")
     target_spec = options.target if options.target is not None else (
         session.target_spec if session is not None else None)
-    if target_spec is None and not spec.self_matching:
+    if target_spec is None and not spec.self_matching and points is None:
         raise InputError("give the target: --target FILE.yaml or a short form such as chessboard:10x7:0.030")
     target = resolve_target(target_spec)
     out = Path(options.out) if options.out else (
@@ -184,13 +192,16 @@ def calibrate_session(options: CalibrateOptions, trace: Trace | None = None) -> 
         if spec.self_matching:  # the method matches the images itself: it needs only their sizes
             detections = {}
             sizes = {cam: image_size(next(iter(files.values()))) for cam, files in views.files.items() if files}
+        elif points is not None:  # the corners are given: the board points come with them
+            detections, sizes = _stereo_points(options)
         elif options.bag is not None:
             detections, sizes, bag_record = detect_bag_views(target, options.input, options.bag, trace=run_trace,
                                                              method=options.detector)
         else:
             detections, sizes = detect_views(target, views, trace=run_trace, method=options.detector)
         stage_si, kinds = _stage_positions(selection)
-        source = f"bag {options.input}" if views is None else views.source
+        source = (f"{points} corners {options.input}" if points is not None else f"bag {options.input}"
+                  if views is None else views.source)
         inp = MethodInput(method_options, target, detections, sizes, run_trace, session.path if session else None,
                           source, views, stage_si=stage_si, axis_kinds=kinds)
         cal = run_method(spec.name, inp)
@@ -219,6 +230,18 @@ def calibrate_session(options: CalibrateOptions, trace: Trace | None = None) -> 
         figures["known_baseline"] = check
         text += "\n  " + known_baseline_text(check)
     return CalibrateResult(cal, figures, text, files, inp, selection, bag_record)
+
+
+def _stereo_points(options: CalibrateOptions) -> tuple[dict[str, dict[str, Any]], dict[str, tuple[int, int]]]:
+    """The detections and image sizes of a stereo point folder (its sizes from ``image_size``
+    when the files do not state them)."""
+    from rigcal.calib.io.stereo_points import read_stereo_points
+
+    sp = read_stereo_points(options.input)
+    size = options.image_size or sp.image_size
+    if size is None:
+        raise InputError(f"{options.input}: the corner files do not state the image size; give --image-size WxH")
+    return sp.detections, {cam: tuple(size) for cam in sp.detections}
 
 
 def _board_refit(cal: Calibration, sizes: dict[str, tuple[int, int]]) -> Refit:
@@ -462,6 +485,9 @@ def summary(cal: Calibration) -> dict[str, Any]:
         named = cal.extra["rejected_corners"]
         out["rejected_corners"] = {"count": sum(len(ids) for views in named.values() for ids in views.values()),
                                    "cameras": named}
+    selection = selection_summary(cal)  # --model auto: the chosen model and every candidate's score
+    if selection is not None:
+        out["model_selection"] = selection
     out.update(verdict_summary(cal))
     return out
 
@@ -510,5 +536,6 @@ def human_summary(cal: Calibration) -> str:
                      "camera/view: ids): " + ", ".join(listed[:8]) + (" …" if len(listed) > 8 else ""))
     for s in cal.extra.get("skipped_views") or []:  # views the start could not use, and why
         lines.append(f"  view {s['view']} of {s['camera']} left out: {s['reason']}")
+    lines += ["  " + line for line in selection_lines(cal)]
     lines.append(verdict_text(cal))
     return "\n".join(lines)

@@ -191,3 +191,33 @@ def _grid_ids(P: np.ndarray) -> np.ndarray:
     ix = np.searchsorted(xs, np.round(P[:, 0], 9))
     iy = np.searchsorted(ys, np.round(P[:, 1], 9))
     return (iy * len(xs) + ix).astype(np.int64)
+
+
+#: the formats :func:`read_stereo_points` reads, by the files that make them out
+STEREO_POINT_FORMATS = ("opencv-fisheye", "niftycal-points", "niftycal-tracked")
+
+
+def stereo_points_format(folder: str | Path) -> str | None:
+    """The stereo point format of ``folder`` by its files (None: not a stereo point folder)."""
+    f = Path(folder)
+    if not f.is_dir():
+        return None
+    if all((f / n).is_file() for n in ("left.xml", "right.xml", "object.xml")):
+        return "opencv-fisheye"
+    if (f / "LeftImagePoints.xml").is_file() and (f / "RightImagePoints.xml").is_file():
+        return "niftycal-tracked"
+    if (f / "Left").is_dir() and (f / "Right").is_dir() and any(f.glob("chessboard_*.txt")):
+        return "niftycal-points"
+    return None
+
+
+def read_stereo_points(folder: str | Path) -> StereoPoints:
+    """The conjugate detections of a stereo point folder in any of :data:`STEREO_POINT_FORMATS`."""
+    fmt = stereo_points_format(folder)
+    if fmt is None:
+        raise FileFormatError(f"{folder}: not a stereo point folder (left.xml + right.xml + object.xml, "
+                              "Left/ + Right/ + chessboard_*.txt, or Left/RightImagePoints.xml)")
+    reader = {"opencv-fisheye": read_opencv_fisheye_stereo, "niftycal-points": read_niftycal_points,
+              "niftycal-tracked": read_niftycal_tracked}[fmt]
+    return reader(Path(folder))
+
