@@ -135,3 +135,35 @@ def test_a_fit_far_above_any_detector_noise_fails_its_check():
     assert check.value > 3 * CONVERGENCE_RMS_LIMIT_PX
     assert not check.passed
     assert "far above a detector's noise" in check.detail
+
+
+def test_cv2_omnidir_and_ours_reach_the_same_optimum_on_the_same_corners():
+    """Mei's model as ``cv2.omnidir.calibrate`` fits it (skew fixed at 0) and as the bundle does,
+    on the views OpenCV kept: the same sum of squared residuals to 1e-5 and every parameter within
+    0.1 of its σ (OpenCV stops along the ξ–f valley a little early; ours is never the worse).
+    The time ratio is ``bench/bench_wide.py``'s."""
+    import cv2
+
+    truth, dets, sizes = wide_corner_views("omnidir", 20, seed=0, noise_px=NOISE_PX)
+    d = {k: v for k, v in dets["cam0"].items() if len(v) >= 6}
+    keys = list(d)
+    obj = [d[k].p_board.reshape(1, -1, 3) for k in keys]
+    img = [d[k].q.reshape(1, -1, 2) for k in keys]
+    criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 300, 1e-12)
+    _, K, xi, D, rvecs, tvecs, idx = cv2.omnidir.calibrate(obj, img, sizes["cam0"], None, None, None,
+                                                           cv2.omnidir.CALIB_FIX_SKEW, criteria)
+    used = [keys[i] for i in idx.ravel()]
+    assert len(used) >= 18
+    cost_cv2 = 0.0
+    for i, r, t in zip(idx.ravel(), rvecs, tvecs):
+        q, _ = cv2.omnidir.projectPoints(obj[i], r, t, K, float(xi.ravel()[0]), D)
+        cost_cv2 += float(np.sum((q.reshape(-1, 2) - img[i].reshape(-1, 2)) ** 2))
+    cal = calibrate_rig({"cam0": {k: d[k] for k in used}}, sizes, CalibrationOptions(model="omnidir", outliers="keep"))
+    cost_ours = cal.residuals.rms_px**2 * cal.residuals.points
+    assert cost_ours <= cost_cv2 * (1 + 1e-9)
+    assert cost_cv2 == pytest.approx(cost_ours, rel=1e-5)
+    m, sigma = cal.cameras["cam0"].model, cal.cameras["cam0"].sigma
+    theirs = dict(xi=float(xi.ravel()[0]), fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2],
+                  **dict(zip(("k1", "k2", "p1", "p2"), D.ravel())))
+    for n, s in sigma.items():
+        assert abs(theirs[n] - m.param(n)) < 0.1 * s, n
