@@ -116,21 +116,24 @@ def handeye(inp: MethodInput) -> Calibration:
     cal.method = "handeye"
     views = {v.name: v.T_rig_board for v in cal.views if v.name in commanded}
     index = {name: i for i, name in enumerate(sorted(views, key=lambda n: (len(n), n)))}
-    if len(axes) == 1 and kinds[axes[0]] == "rotary":
-        ax = axes[0]
+    sweep = rotary_sweep(commanded, axes, kinds)
+    if sweep is not None:
+        ax, held = sweep
+        swept = [v for v in views if ax in commanded[v]]
+        # every view takes part: the swept ones tied to their angles, the others with a pose of their own
+        everything = {v.name: v.T_rig_board for v in cal.views}
+        index = {name: i for i, name in enumerate(sorted(everything, key=lambda n: (len(n), n)))}
         obs = _inlier_observations(inp, cal, index)
         models = {c: r.model for c, r in cal.cameras.items()}
         T_rig_cam = {c: r.T_rig_cam for c, r in cal.cameras.items()}
-        T_rig_board = {index[v]: T for v, T in views.items()}
-        res = fit_stage_axis(
-            models, T_rig_cam, obs, {index[v]: commanded[v][ax] for v in index if ax in commanded[v]},
-            T_rig_board, trace=inp.trace,
-        )
+        T_rig_board = {index[v]: T for v, T in everything.items()}
+        res = fit_stage_axis(models, T_rig_cam, obs, {index[v]: commanded[v][ax] for v in swept}, T_rig_board,
+                             trace=inp.trace)
         # the same corners at the camera-only fit's own board poses: the yardstick of the stage model
         rss_free, n = free_pose_rss(models, T_rig_cam, T_rig_board, obs)
         cal.checks.append(stage_constraint_check(
             rss_free, res.rss_px2, n, res.parameter_count, 6 * res.constrained_views - 10))
-        posed = sorted(v for v in index if ax in commanded[v])
+        posed = sorted(swept, key=lambda n: (len(n), n))
         cal.checks.append(stage_axis_check(res, [views[v] for v in posed], np.array([commanded[v][ax] for v in posed])))
         cal.extra["stage"] = {
             "kind": "rotary", "axis": ax, "direction_rig": res.direction.tolist(), "point_rig_m": res.point.tolist(),
@@ -138,6 +141,8 @@ def handeye(inp: MethodInput) -> Calibration:
             "rms_px": res.rms_px, "poses": res.poses,
             "angle_residual_rms_rad": float(np.sqrt(np.mean(res.angle_residuals_rad**2))),
         }
+        if held:
+            cal.extra["stage"]["held_si"] = held
         return _with_source(cal, inp)
     if all(kinds[a] == "linear" for a in axes):
         names = sorted(views, key=lambda n: (len(n), n))
@@ -159,8 +164,30 @@ def handeye(inp: MethodInput) -> Calibration:
         return _with_source(cal, inp)
     raise InputError(
         f"session {inp.session}: axes {', '.join(f'{a} ({kinds[a]})' for a in axes)}; --method handeye solves one "
-        "rotary axis (a turntable) or linear axes; for a robot or tracker, give its poses to calib.handeye.hand_eye"
+        "rotary axis swept with the other axes held (a turntable) or linear axes; for a robot or tracker, give its "
+        "poses to calib.handeye.hand_eye"
     )
+
+
+def rotary_sweep(commanded: dict[str, dict[str, float]], axes: list[str],
+                  kinds: dict[str, str]) -> tuple[str, dict[str, float]] | None:
+    """The rotary axis whose poses hold every other axis at one commanded position, and those
+    positions (SI): a turntable sweep, possibly beside poses that move other axes (a tilt for the
+    calibration views). None unless exactly one rotary axis is swept so."""
+    found = []
+    for ax in axes:
+        if kinds[ax] != "rotary":
+            continue
+        poses = [c for c in commanded.values() if ax in c]
+        held: dict[str, float] = {}
+        for other in (a for a in axes if a != ax):
+            values = {c.get(other) for c in poses}
+            if len(values) != 1 or None in values:
+                break
+            held[other] = float(values.pop())
+        else:
+            found.append((ax, held))
+    return found[0] if len(found) == 1 else None
 
 
 def _inlier_observations(inp: MethodInput, cal: Calibration, index: dict[str, int]) -> list[Any]:
