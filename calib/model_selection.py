@@ -29,9 +29,10 @@ candidate; the result is one last joint bundle of the chosen models over every c
 caller's outlier rule, started from the candidates' fits.
 
 The lens may be wide (:func:`wide_reason`) when the pinhole reference fails, puts a corner more
-than :data:`WIDE_ANGLE_DEG` off the axis, leaves an RMS above :data:`WIDE_RMS_PX`, or rejects
-more than :data:`WIDE_OUTLIER_FRACTION` of the corners; otherwise the wide classes are not tried
-(a pinhole lens is not made slower by fisheye fits it would not choose).
+than :data:`WIDE_ANGLE_DEG` off the axis, or leaves an RMS above :data:`WIDE_RMS_PX`; otherwise
+the wide classes are not tried (a pinhole lens is not made slower by fisheye fits it would not
+choose). The share of corners the pinhole fit rejects is no sign: rendered and real detections
+alike leave a tenth of them beyond 4 robust σ on a lens the pinhole holds.
 
 The record of the choice is stored in ``cal.extra["model_selection"]``
 (:func:`selection_summary` reads it, :func:`selection_lines` prints it).
@@ -50,7 +51,7 @@ from .bundle import BoardObservation, bundle_adjust
 from .calibration import Calibration
 from .errors import InputError, RigcalError
 from .identifiability import unsupported_terms
-from .models.base import CameraModel
+from .models.base import CameraModel, model_class
 from .models.pinhole import PinholeOpenCV
 from .rig_from_boards import (
     MIN_CORNERS,
@@ -58,9 +59,11 @@ from .rig_from_boards import (
     DetectionLike,
     _to_calibration,
     calibrate_rig,
+    convergence_checks,
 )
 from .trace import NULL_TRACE, Trace
 from .uncertainty import camera_covariance
+from .wide_init import WIDE_MODELS
 
 #: the value of ``--model`` that chooses the model from the data
 AUTO = "auto"
@@ -72,11 +75,13 @@ CANNOT_FIT_RATIO = 1.5
 WIDE_ANGLE_DEG = 60.0
 #: a pinhole fit with an RMS above this (px) is far above any detector's noise
 WIDE_RMS_PX = 1.0
-#: a pinhole fit that rejects more than this fraction of the corners does not hold the lens
-WIDE_OUTLIER_FRACTION = 0.1
 #: a candidate's refit for its score stops at this relative cost drop: the score needs the sum of
 #: squares to a few digits, not to rounding
 SCORE_FTOL = 1e-10
+#: a candidate of the reference's class whose score, predicted from the reference's covariance,
+#: lies this far above the best accepted candidate's is not refitted (BIC units: a prediction
+#: error of this size is far beyond that of the Wald statistic for terms near zero)
+PREDICTION_MARGIN = 10.0
 #: two reference fits whose corner counts differ by less than this fraction keep the same corners
 SAME_CORNERS_FRACTION = 0.01
 
@@ -138,13 +143,15 @@ class CandidateScore:
     bic: float | None = None
     rejected: str | None = None
     unsupported: tuple[str, ...] = ()
+    predicted: float | None = None
 
     def to_dict(self, best_bic: float | None) -> dict[str, Any]:
+        score = self.bic if self.bic is not None else self.predicted
         return {
             "label": self.label, "model": self.model, "terms": list(self.terms), "family": self.family,
             "rms_px": _num(self.rms_px), "params": self.params, "points": self.points,
-            "score": _num(self.bic),
-            "delta": None if self.bic is None or best_bic is None else float(self.bic - best_bic),
+            "score": _num(score), "predicted": self.bic is None and self.predicted is not None,
+            "delta": None if score is None or best_bic is None else float(score - best_bic),
             "rejected": self.rejected,
         }
 
@@ -179,10 +186,14 @@ class _Problem:
         keys = sorted({v for c in usable for v in usable[c]}, key=lambda k: (str(type(k)), k))
         return cls(usable, sizes, keys, list(usable))
 
-    def observations(self, drop: set[tuple[str, str, int]] | None = None) -> list[BoardObservation]:
-        """Every usable corner as the bundle's observations, less the ``(camera, view, id)`` in ``drop``."""
+    def observations(self, drop: set[tuple[str, str, int]] | None = None,
+                     views: set[str] | None = None) -> list[BoardObservation]:
+        """Every usable corner as the bundle's observations, less the ``(camera, view, id)`` in
+        ``drop``, of the views named in ``views`` (None: all)."""
         out = []
         for vi, v in enumerate(self.view_keys):
+            if views is not None and str(v) not in views:
+                continue
             for c in self.cams:
                 d = self.detections[c].get(v)
                 if d is None:
@@ -237,6 +248,72 @@ def _start(ref: CameraModel, cand: Candidate) -> CameraModel:
     return type(ref).from_values(ref.image_size, values, **ref.options())
 
 
+#: the start of a wide class from the Kannala–Brandt fit: ξ, α, β of a lens between the
+#: equidistant and the stereographic, and the focal length in the class's own scale
+_CONVERTED_START = {
+    "omnidir": {"xi": 1.0, "scale": 2.0},
+    "double-sphere": {"xi": 0.0, "alpha": 0.5, "scale": 1.0},
+    "eucm": {"alpha": 0.5, "beta": 1.0, "scale": 1.0},
+}
+
+
+def _converted(ref: CameraModel, cand: Candidate, angle_max_rad: float) -> CameraModel:
+    """A model of ``cand``'s class whose projection matches ``ref``'s (a Kannala–Brandt fit) on
+    the rays up to ``angle_max_rad`` off the axis: least squares in pixels over its intrinsics
+    (the terms ``cand`` holds at zero left there). ModelInputError when no valid model matches."""
+    from scipy.optimize import least_squares
+
+    from .errors import ModelInputError
+
+    th, ph = np.meshgrid(np.linspace(0.0, angle_max_rad, 13)[1:], np.linspace(0, 2 * np.pi, 12, endpoint=False))
+    rays = np.column_stack([(np.sin(th) * np.cos(ph)).ravel(), (np.sin(th) * np.sin(ph)).ravel(), np.cos(th).ravel()])
+    q = ref.project(rays)
+    keep = np.all(np.isfinite(q), axis=1)
+    rays, q = rays[keep], q[keep]
+    start = dict(_CONVERTED_START[cand.model])
+    scale = start.pop("scale")
+    cls = model_class(cand.model)
+    values = {n: 0.0 for n in cls.example().param_names if n != "s"}
+    values.update(start, fx=scale * ref.param("fx"), fy=scale * ref.param("fy"), cx=ref.param("cx"),
+                  cy=ref.param("cy"))
+    names = [n for n in values if n not in cand.zero]
+
+    def build(x: np.ndarray) -> CameraModel:
+        return cls.from_values(ref.image_size, values | dict(zip(names, x)))
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        try:
+            r = (build(x).project(rays) - q).ravel()
+        except ModelInputError:
+            return np.full(2 * len(q), 1e3)
+        return np.where(np.isfinite(r), r, 1e3)
+
+    fit = least_squares(residual, np.array([values[n] for n in names]), x_scale="jac", max_nfev=200)
+    model = build(fit.x)
+    if not np.sqrt(np.mean(residual(fit.x) ** 2)) < WIDE_RMS_PX:
+        raise ModelInputError(f"{cand.model} cannot match the kannala-brandt fit within {WIDE_RMS_PX} px")
+    return model
+
+
+def _converted_reference(problem: _Problem, cand: Candidate, kb: _Fit, options: CalibrationOptions,
+                         board: np.ndarray, trace: Trace) -> _Fit:
+    """``cand``'s class started from the Kannala–Brandt reference ``kb`` (its poses, and a model
+    matched to its projection) and solved over every corner with the caller's outlier rule; from
+    scratch (:func:`_reference`) when that start fails."""
+    try:
+        angle = math.radians(min(_largest_off_axis_deg(kb.cal, board) + 5.0, 120.0))
+        models = {c: _converted(kb.cal.cameras[c].model, cand, angle) for c in problem.cams}
+        obs = problem.observations(views={v.name for v in kb.cal.views})
+        cal = _refit(problem, cand, kb.cal, kb.cal, obs, options, options.outliers, models=models)
+    except (RigcalError, ValueError, np.linalg.LinAlgError, FloatingPointError):
+        return _reference(problem, cand, options, trace)
+    if not all(ch.passed for ch in cal.checks):  # not converged to the lens from this start
+        return _reference(problem, cand, options, trace)
+    if kb.cal.extra.get("skipped_views"):
+        cal.extra["skipped_views"] = kb.cal.extra["skipped_views"]
+    return _Fit(cand, cal)
+
+
 def _reference(problem: _Problem, cand: Candidate, options: CalibrationOptions, trace: Trace) -> _Fit:
     """The class's largest candidate solved from scratch with the caller's outlier rule."""
     opts = replace(options, model=cand.model, model_options=dict(cand.model_options),
@@ -266,10 +343,13 @@ def _refit(problem: _Problem, cand: Candidate, start: Calibration, poses_from: C
         outliers=outliers, outlier_k=options.outlier_k, max_iterations=options.max_iterations,
         **({} if ftol is None else {"ftol": ftol}),
     )
-    return _to_calibration(result, problem.cams, problem.view_keys, _solved_options(options, cand))
+    cal = _to_calibration(result, problem.cams, problem.view_keys, _solved_options(options, cand))
+    if cand.model in WIDE_MODELS:  # as calibrate_rig checks a wide model's bundle
+        cal.checks.extend(convergence_checks(result, problem.cams))
+    return cal
 
 
-def wide_reason(ref: _Fit, total_corners: int, board: np.ndarray) -> str | None:
+def wide_reason(ref: _Fit, board: np.ndarray) -> str | None:
     """Why the wide models are tried after the pinhole reference ``ref`` (None: they are not);
     ``board`` (M, 3) the board's outer points (metres) whose angles off the axis are measured."""
     if ref.cal is None:
@@ -277,9 +357,6 @@ def wide_reason(ref: _Fit, total_corners: int, board: np.ndarray) -> str | None:
     cal = ref.cal
     if cal.residuals.rms_px > WIDE_RMS_PX:
         return f"the pinhole fit leaves {cal.residuals.rms_px:.2f} px RMS (> {WIDE_RMS_PX} px)"
-    if total_corners and cal.residuals.outliers > WIDE_OUTLIER_FRACTION * total_corners:
-        return (f"the pinhole fit rejects {cal.residuals.outliers} of {total_corners} corners "
-                f"(> {WIDE_OUTLIER_FRACTION:.0%})")
     angle = _largest_off_axis_deg(cal, board)
     if angle > WIDE_ANGLE_DEG:
         return f"corners lie {angle:.0f}° off the axis (> {WIDE_ANGLE_DEG:.0f}°)"
@@ -391,6 +468,38 @@ def _without(cand: Candidate, score: CandidateScore, known: list[Candidate]) -> 
     return Candidate(label, cand.model, options, terms, zero, cand.family)
 
 
+def _predicted_delta(ref: _Fit, cand: Candidate, cams: list[str]) -> float | None:
+    """BIC(cand) − BIC(ref) predicted from the reference fit alone (None when it cannot be): for a
+    candidate of the reference's class whose terms are among the reference's, the sum of squares
+    rises by the Wald statistic vᵀ Σ⁻¹ v of the terms it leaves out (or holds at zero), in units of
+    the noise variance the covariance is scaled by, and the penalty falls by their count × ln n."""
+    if ref.cal is None or cand.model != ref.candidate.model or not set(cand.terms) <= set(ref.candidate.terms):
+        return None
+    dropped = [t for t in ref.candidate.terms if t not in cand.terms]
+    total = 0.0
+    try:
+        for c in cams:
+            cov = camera_covariance(ref.cal, c)
+            idx = [cov.names.index(t) for t in dropped if t in cov.names]
+            v = np.array([ref.cal.cameras[c].model.param(cov.names[i]) for i in idx])
+            wald = float(v @ np.linalg.solve(cov.matrix[np.ix_(idx, idx)], v)) if idx else 0.0
+            total += wald - len(idx) * math.log(2 * _points(ref.cal, c))
+    except (InputError, np.linalg.LinAlgError):
+        return None
+    return total if math.isfinite(total) else None
+
+
+def _predicted_score(cand: Candidate, predicted: float, best: float, ref: _Fit, cams: list[str],
+                     options: CalibrationOptions) -> CandidateScore:
+    """The record of a candidate left unfitted: its predicted score and why it was not refitted."""
+    s = CandidateScore(cand.label, cand.model, cand.terms, cand.family, bic=None, predicted=float(predicted))
+    s.points = sum(_points(ref.cal, c) for c in cams)
+    s.params = sum(_free_count(_start(ref.cal.cameras[c].model, cand), cand, options) for c in cams)
+    s.rejected = (f"not refitted: its score predicted from the {ref.candidate.label} fit is "
+                  f"{predicted - best:+.1f} above the best candidate's (margin {PREDICTION_MARGIN:g})")
+    return s
+
+
 def _solved_options(options: CalibrationOptions, cand: Candidate) -> CalibrationOptions:
     """The fixed-model options the chosen candidate is solved with (what solving again repeats)."""
     return replace(options, model=cand.model, model_options=dict(cand.model_options),
@@ -419,17 +528,21 @@ def select_model(
         raise InputError(f"wide must be auto, always or never, got {wide!r}")
     options = options or CalibrationOptions()
     problem = _Problem.of(detections, image_sizes)
-    total = sum(len(d.ids) for c in problem.cams for d in problem.detections[c].values())
 
     pinhole = candidates(False)[0]
     trace.progress(0, 3, "model choice: the pinhole reference fit")
     refs = {pinhole.model: _reference(problem, pinhole, options, trace)}
     why_wide = None if wide == "never" else ("asked for" if wide == "always"
-                                            else wide_reason(refs[pinhole.model], total, _extent(problem)))
+                                            else wide_reason(refs[pinhole.model], _extent(problem)))
     cands = candidates(why_wide is not None)
     for cand in cands:
-        if cand.model not in refs:
-            trace.progress(1, 3, f"model choice: the {cand.model} reference fit")
+        if cand.model in refs:
+            continue
+        trace.progress(1, 3, f"model choice: the {cand.model} reference fit")
+        kb = refs.get("kannala-brandt")
+        if cand.model in _CONVERTED_START and kb is not None and kb.cal is not None:
+            refs[cand.model] = _converted_reference(problem, cand, kb, options, _extent(problem), trace)
+        else:
             refs[cand.model] = _reference(problem, cand, options, trace)
     solved = [f for f in refs.values() if f.cal is not None]
     if not solved:
@@ -437,27 +550,63 @@ def select_model(
     most = max(f.cal.residuals.points for f in solved)
     ref = min((f for f in solved if f.cal.residuals.points >= (1.0 - SAME_CORNERS_FRACTION) * most),
               key=lambda f: f.cal.residuals.rms_px)
-    dropped = _outlier_set(ref.cal)
-    common = problem.observations(dropped)
+    # the same corners for every candidate: the reference's inliers, in the views every class
+    # could start (a wide start leaves out views it cannot pose)
+    started = set.intersection(*({v.name for v in f.cal.views} for f in solved))
+    common = problem.observations(_outlier_set(ref.cal), started)
 
     trace.progress(2, 3, f"model choice: {len(cands)} candidates on the common corners")
-    fits = [ref if cand == ref.candidate  # its own fit ended on exactly these corners
-            else _scored_fit(problem, cand, refs[cand.model], common, options) for cand in cands]
+    own = {v.name for v in ref.cal.views} <= started  # the reference's fit ended on exactly these corners
 
+    def fit_of(cand: Candidate, base: _Fit) -> _Fit:
+        return ref if own and cand == ref.candidate else _scored_fit(problem, cand, base, common, options)
+
+    noise_fit = fit_of(ref.candidate, refs[ref.candidate.model])
+    noise_cal = noise_fit.cal if noise_fit.cal is not None else ref.cal
     sigma2 = {}
     for cam in problem.cams:
-        r = ref.cal.cameras[cam]
-        n_pts = _points(ref.cal, cam)
-        dof = 2 * n_pts - _free_count(r.model, ref.candidate, options) - 6 * _views(ref.cal, cam)
+        r = noise_cal.cameras[cam]
+        n_pts = _points(noise_cal, cam)
+        dof = 2 * n_pts - _free_count(r.model, ref.candidate, options) - 6 * _views(noise_cal, cam)
         sigma2[cam] = float(r.rms_px**2 * n_pts / max(dof, 1))
-    scores = [_score(f, problem.cams, options, sigma2) for f in fits]
-    # a candidate refused only for terms the data do not support, with those held at zero
-    for f, sc in list(zip(fits, scores)):
-        cand = _without(f.candidate, sc, cands)
-        if cand is not None and f.cal is not None:
-            cands.append(cand)
-            fits.append(_scored_fit(problem, cand, f, common, options))
-            scores.append(_score(fits[-1], problem.cams, options, sigma2))
+
+    fits: list[_Fit] = []
+    scores: list[CandidateScore] = []
+    known = list(cands)
+    queue: list[tuple[float, Candidate, _Fit]] = []  # (predicted score, candidate, its start)
+
+    def record(fit: _Fit) -> None:
+        fits.append(fit)
+        scores.append(_score(fit, problem.cams, options, sigma2))
+        derived = _without(fit.candidate, scores[-1], known)  # refused only for unsupported terms
+        if derived is not None and fit.cal is not None:
+            known.append(derived)
+            schedule(derived, fit)
+
+    def schedule(cand: Candidate, base: _Fit) -> None:
+        """Queue ``cand`` with the score the reference's covariance predicts, or refit it now."""
+        pred = _predicted_delta(noise_fit, cand, problem.cams) if own and scores[0].bic is not None else None
+        if pred is None:
+            record(fit_of(cand, base))
+        else:
+            queue.append((scores[0].bic + pred, cand, base))
+
+    record(noise_fit)
+    for cand in cands:
+        if cand != ref.candidate:
+            schedule(cand, noise_fit if cand.model == ref.candidate.model else refs[cand.model])
+    # the reference's own class in the order of the predicted score, until the prediction lies
+    # PREDICTION_MARGIN above the best candidate accepted so far
+    while queue:
+        queue.sort(key=lambda e: e[0])
+        pred, cand, base = queue.pop(0)
+        accepted = [x.bic for x in scores if x.rejected is None and x.bic is not None]
+        if accepted and pred > min(accepted) + PREDICTION_MARGIN:
+            fits.append(_Fit(cand, error="not refitted"))
+            scores.append(_predicted_score(cand, pred, min(accepted), noise_fit, problem.cams, options))
+        else:
+            record(fit_of(cand, base))
+    cands = known
     finite = [s.rms_px for s in scores if s.bic is not None]
     best_rms = min(finite)
     for s in scores:
@@ -477,8 +626,11 @@ def select_model(
         cal = ref.cal
     else:
         fit = next(f for f in fits if f.candidate == chosen)
-        cal = _refit(problem, chosen, fit.cal, fit.cal, problem.observations(), options, options.outliers,
-                     models={c: fit.cal.cameras[c].model for c in problem.cams})
+        cal = _refit(problem, chosen, fit.cal, refs[chosen.model].cal, problem.observations(), options,
+                     options.outliers, models={c: fit.cal.cameras[c].model for c in problem.cams})
+        skipped = refs[chosen.model].cal.extra.get("skipped_views")
+        if skipped:
+            cal.extra["skipped_views"] = skipped
     cal.solve.update(solved_with.to_dict())
     cal.extra["model_selection"] = {
         "rule": RULE, "chosen": chosen.label, "model": chosen.model, "terms": list(chosen.terms),
@@ -524,6 +676,7 @@ def selection_lines(cal: Calibration, *, listed: int = 3) -> list[str]:
     others.sort(key=lambda s: (s["delta"] is None, s["delta"] if s["delta"] is not None else 0.0))
     for s in others[:listed]:
         score = "no score" if s["delta"] is None else f"{rec['rule']} {s['delta']:+.1f}"
+        score += " predicted" if s.get("predicted") else ""
         rms = "" if s["rms_px"] is None else f", {s['rms_px']:.3f} px"
         lines.append(f"  rejected {s['label']} ({score}{rms}): {s['rejected'] or 'higher score'}")
     if len(others) > listed:

@@ -78,9 +78,13 @@ def test_truth_without_k3_and_tangential_terms_keeps_neither():
     assert_supported(cal)
     by_label = {c["label"]: c for c in rec["candidates"]}
     # the larger models fit no better than the noise allows: each added zero term lowers the sum
-    # of squares by σ²·χ²₁ (below 9σ² with 99.7 %), less than its BIC penalty ln n ≈ 7.7
+    # of squares by σ²·χ²₁ (below 9σ² with 99.7 %), less than its BIC penalty ln n ≈ 7.7 (refitted,
+    # or predicted by the Wald statistic of the five-term fit)
     assert 0.0 < by_label["pinhole-opencv k1 k2 k3"]["delta"] < math.log(2 * by_label["pinhole-opencv k1 k2"]["points"])
-    assert by_label["pinhole-opencv (no distortion)"]["rejected"].startswith("cannot fit the lens")
+    # the lens' barrel (k1 −0.12: 16 px at the image corners) rules out no distortion by far,
+    # whether refitted or predicted from the reference's covariance
+    nodist = by_label["pinhole-opencv (no distortion)"]
+    assert nodist["rejected"] and nodist["delta"] > 1000
     assert rec["wide"] is None  # 20 views within 60° of the axis: no fisheye fits tried
 
 
