@@ -16,6 +16,8 @@ MODULES = [
     "bench.bench_stereo",
     "bench.bench_selfcal",
     "bench.bench_generic",
+    "bench.bench_wide",
+    "bench.bench_model_selection",
 ]
 
 
