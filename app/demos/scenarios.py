@@ -58,6 +58,12 @@ def _selfcal_planar(req: DemoRequest) -> dict[str, Any]:
     return run_selfcal_demo(req, "planar")
 
 
+def _wide_fisheye(req: DemoRequest) -> dict[str, Any]:
+    from rigcal.app.demos.wide import run_wide_demo
+
+    return run_wide_demo(req)
+
+
 def _generic(kind: str) -> Callable[[DemoRequest], dict[str, Any]]:
     def run(req: DemoRequest) -> dict[str, Any]:
         from rigcal.app.demos.generic import run_generic_demo
@@ -81,6 +87,9 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario("selfcal-general", "stereo head moved by 5 general motions before three orthogonal ChArUco "
                  "faces: self-calibrate from the corner tracks alone, compare with the truth", _selfcal_general),
         Scenario("selfcal-planar", "as selfcal-general, with 6 planar motions in distinct planes", _selfcal_planar),
+        Scenario("wide-fisheye", "a 220 degree full-frame fisheye before a chessboard, its corners past 90 degrees, "
+                 "one frame of another camera among the frames: started without homographies, that frame named "
+                 "and left out, the lens against the truth", _wide_fisheye),
         Scenario("generic-pinhole", "generic calibration of a pinhole camera from 3 grids (Ramalingam, Sturm & "
                  "Lodha 2005): the model chosen (central) and the RMS in % of scene size", _generic("pinhole")),
         Scenario("generic-fisheye", "generic calibration of a 200 degree fisheye from 23 overlapping grids: "

@@ -155,3 +155,14 @@ def test_a_wide_stereo_head_calibrates_from_rendered_frames(stereo_folder, tmp_p
         assert c["rms_px"] <= 0.15
         assert_recovers(c["params"], c["sigma"], truth.models[cam])
     assert s["baseline_m"] == pytest.approx(np.linalg.norm(truth.T_rig_cam["cam1"][:3, 3]), abs=1e-3)
+
+
+@pytest.mark.slow
+def test_the_wide_fisheye_demo_names_the_foreign_frame_and_recovers_the_lens(tmp_path):
+    rc, s = run_json(["demo", "--scenario", "wide-fisheye", "--out", str(tmp_path / "demo"), "--no-progress"])
+    assert rc == 0, s
+    assert s["ok"] is True
+    assert [v["view"] for v in s["skipped_views"]] == ["99"]
+    assert s["rms_px"] <= 0.15
+    assert s["validation"]["max_abs_z"] < 4.0
+    assert s["verdict"]["status"] == "pass"
