@@ -523,11 +523,13 @@ def fit_stage_axis(
 STAGE_TEST_FALSE_ALARM = 1e-3
 #: the factor on F's quantile for errors shared by the corners of one view. Independent corner
 #: noise gives F = 0.77–1.21 on clean simulated sweeps (21 views, four seeds), as F(k, n − p)
-#: should; corners detected on rendered frames give 1.24–1.67 (8 views, five seeds): part of a
-#: view's detection error moves all its corners together, which the camera-only fit's free pose
-#: absorbs and the stage model cannot. With that inflation below 2, a clean session exceeds
-#: twice the quantile less often than the false-alarm rate.
-SHARED_VIEW_ERROR_ALLOWANCE = 2.0
+#: should; corners detected on rendered frames give 1.24–1.67 (640x400, 8 views, five seeds) and
+#: 1.96 and 2.19 (the turntable-stereo demo, 1280x800, 5 sweep views, two seeds): part of a view's
+#: detection error moves all its corners together, which the camera-only fit's free pose absorbs
+#: and the stage model cannot, inflating F about twofold. Three times the quantile keeps a clean
+#: session's false alarms below the rate for an inflation up to 3; a stage 0.1° off per step
+#: still gives F = 718 against a limit of 6.8.
+SHARED_VIEW_ERROR_ALLOWANCE = 3.0
 #: what fixes a stage whose motions disagree with what the cameras saw
 STAGE_ACTION = ("the stage did not move as commanded: check the step size, the axis's steps per unit and its "
                 "backlash, or re-home it, then capture the sweep again")

@@ -56,7 +56,7 @@ def test_a_stage_that_moved_as_commanded_passes_with_f_near_one(clean):
 
 def test_a_stage_that_turns_two_hundredths_too_far_per_step_fails(clean):
     c, k, _ = _check(0.02, seed=0)
-    # 0.02° per step accumulates to 0.2° over the sweep; the stage model cannot follow it: F = 66.5, limit 3.40
+    # 0.02° per step accumulates to 0.2° over the sweep; the stage model cannot follow it: F = 66.5, limit 5.09
     assert not c.passed and c.value > 10 * c.limit and c.value > 20 * clean[0].value
     assert "disagree with" in c.detail and "steps per unit" in c.action and "backlash" in c.action
 
@@ -64,7 +64,7 @@ def test_a_stage_that_turns_two_hundredths_too_far_per_step_fails(clean):
 def test_the_statistic_is_the_extra_sum_of_squares_ratio():
     c = stage_constraint_check(100.0, 130.0, 1010, 10, 30)  # σ̂² = 100 / 970, ΔRSS / k = 1
     assert c.value == pytest.approx(9.7) and not c.passed
-    assert math.isfinite(c.limit) and c.limit == pytest.approx(2.0 * f_dist.isf(1e-3, 30, 970))
+    assert math.isfinite(c.limit) and c.limit == pytest.approx(3.0 * f_dist.isf(1e-3, 30, 970))
 
 
 def test_too_few_poses_to_test_is_a_failure_that_says_so():
@@ -122,5 +122,5 @@ def test_a_linear_stage_that_moved_as_commanded_passes():
 
 def test_a_linear_stage_with_backlash_fails():
     c, _ = _linear_stage(50e-6)  # 50 µm lost at every reversal of X
-    # F = 24.5 against a limit of 4.13: the clean stage's translations scatter 22 µm (mostly in depth)
-    assert not c.passed and c.value > 4 * c.limit and "backlash" in c.action
+    # F = 24.5 against a limit of 6.19: the clean stage's translations scatter 22 µm (mostly in depth)
+    assert not c.passed and c.value > 3 * c.limit and "backlash" in c.action

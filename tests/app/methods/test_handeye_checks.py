@@ -47,8 +47,9 @@ def test_the_step_error_session_fails_the_handeye_check(capsys, tmp_path):
     status, s, c, axis, stage = _handeye(capsys, tmp_path, 0.1, held_tilt=True)
     assert stage["axis"] == "A" and stage["held_si"] == {"B": 0.0} and stage["poses"] == 8
     assert status == 1 and s["method"] == "handeye" and s["ok"] is False
-    # 0.1° short at every step: RMS 0.152 px with the stage model against 0.084 px camera-only, F = 111
-    assert not c.passed and c.value > 20 * c.limit
+    # 0.1° too far at every step: RMS 0.152 px with the stage model against 0.084 px camera-only,
+    # F = 111 against a limit of 5.64
+    assert not c.passed and c.value > 10 * c.limit
     assert "disagree with" in c.detail and "step size" in c.action
     # the axis the commanded angles bend: 0.39° (4.3 σ) from the board poses' own axis (shown, not deciding)
     assert axis.advisory and not axis.passed and axis.value > 3.0 and "from the axis of the board poses" in axis.detail
@@ -56,7 +57,7 @@ def test_the_step_error_session_fails_the_handeye_check(capsys, tmp_path):
 
 def test_the_clean_session_passes_the_handeye_check(capsys, tmp_path):
     status, s, c, axis, _ = _handeye(capsys, tmp_path, 0.0)
-    # F = 1.37 (rendered corners: 1.24–1.67 over five seeds), limit 3.76
+    # F = 1.37 (rendered corners: 1.24–1.67 over five seeds), limit 5.64
     assert c.passed and 0.5 < c.value < c.limit / 2 and "agree with" in c.detail and c.action == ""
     assert axis.advisory and axis.passed and axis.value < 1.0  # 0.016°, 0.31 σ
 
