@@ -4,8 +4,11 @@ and ``calib/handeye.py`` for the method registry (``app/methods/registry.py``).
 ``stereo`` calibrates the first two cameras (a session, or ``--left``/``--right`` image folders),
 writes the §10.5 figures into ``extra.stereo`` and logs the rectified pair and its disparity
 image of the first shared view. ``handeye`` needs a session: the commanded stage positions of its
-counted poses come in SI (``MethodInput.stage_si``, from the calibrate service); a single rotary
-axis gives the turntable axis in rig coordinates, linear axes give their directions.
+counted poses come in SI (``MethodInput.stage_si``, from the calibrate service); a rotary axis
+swept with the other axes held (a turntable, on a tilt cradle or not) gives the turntable axis in
+rig coordinates, linear axes give their directions. Its checks (``calib/handeye.py``):
+``handeye_residual``, the F test of the commanded motions against the camera-only fit, and for a
+turntable ``handeye_axis`` (advisory), its axis against the board poses' own.
 """
 
 from __future__ import annotations
