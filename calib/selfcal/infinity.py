@@ -70,16 +70,17 @@ def _refusal(motions: Sequence[ProjectiveMotion], C: np.ndarray | None) -> str:
 
 
 def plane_at_infinity(
-    motions: Sequence[ProjectiveMotion], C: np.ndarray | None = None
+    motions: Sequence[ProjectiveMotion], C: np.ndarray | None = None, *, reweight: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
     """The plane at infinity A (4,) scaled so that A[3] = 1, and the singular values (4,) of eq. 20.
 
     Eq. 20 is solved in the conditioned frame of ``C`` (``motions.frame_conditioner``) when given:
     there the motions are C H C⁻¹, the plane A_c, and A = Cᵀ A_c. Pure translations are left out
-    of the stack (their eigenspace has dimension 3, seed 001 §III). The plain solution weighs
-    every motion's four equations alike; it is then solved again ``REWEIGHT_PASSES`` times with
-    each motion's block divided by the norm of its residual (Hᵀ − I) A at the previous solution,
-    a weighted least squares on eq. 20. The returned singular values are those of the plain
+    of the stack (their eigenspace has dimension 3, seed 001 §III). The plain solution, eq. 20 as
+    the paper writes it, weighs every motion's four equations alike; with ``reweight`` (an
+    addition to the paper, "reweighting") it is solved again ``REWEIGHT_PASSES`` times with each
+    motion's block divided by the norm of its residual (Hᵀ − I) A at the previous solution, a
+    weighted least squares on eq. 20. The returned singular values are those of the plain
     stack. Raises DegenerateInputError when the motions leave the plane undetermined.
     """
     rotating = [m for m in motions if m.type != MotionType.TRANSLATION]
@@ -96,7 +97,7 @@ def plane_at_infinity(
         raise DegenerateInputError(_refusal(motions, C))
     blocks = [conjugate(m.H, C).T - np.eye(4) for m in rotating]
     Ac = vt[-1]
-    for _ in range(REWEIGHT_PASSES):
+    for _ in range(REWEIGHT_PASSES if reweight else 0):
         # the residual of a motion's block at the true plane is its noise δHᵀ A, whose size
         # differs between motions (their rotation, the tracks they share); dividing by the
         # residual's norm makes every motion count by its accuracy, not by its magnitude

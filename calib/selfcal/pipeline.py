@@ -15,6 +15,14 @@
 6. optionally the bundle adjustment over every position (``bundle.py``), and the scale from a
    known baseline or a known distance between two tracks.
 
+Seed 001's chain exactly is ``SelfCalOptions.for_chain("paper")``: the n consecutive motions,
+eq. 20 as written, the linear K of eq. 22, no bundle of any kind. Every addition to it (the
+reweighting of eq. 20, the affine bundle, the projective bundle, the motions between all pairs of
+positions, the rig's bundle) is an option of its own (:data:`ADDITIONS`); the default runs them
+all (the ``full`` chain), and the result records which ran (``stats["chain"]``,
+``stats["stages"]``). Planar motions in distinct planes (Corollary 1.2) are used as planar by the
+consecutive motions alone: with all pairs, the compositions of planar moves are general motions.
+
 The chain runs on image coordinates normalised per camera by a fixed similarity of the image
 size (centre → 0, half the mean side → 1), and solves the frame-dependent algebraic steps (the
 singular values of H − I, the pencils of planar motions, eq. 20) in the whitened frame of the
@@ -88,16 +96,47 @@ class StereoView:
             raise ModelInputError("a stereo view repeats a track id; each track is seen once per position")
 
 
+#: The additions to the paper's chain, each an option of :class:`SelfCalOptions` under its own
+#: name (the field, then the name the calibration's record and printout use).
+ADDITIONS: tuple[tuple[str, str], ...] = (
+    ("reweight", "reweighting"),
+    ("affine_bundle", "affine bundle"),
+    ("projective_bundle", "projective bundle"),
+    ("all_pairs", "all pairs"),
+    ("bundle", "bundle"),
+)
+#: The named chains: ``paper`` is seed 001's method exactly (the n consecutive motions, eq. 20
+#: as written, the linear K of eq. 22, no bundle of any kind); ``full`` adds every addition.
+CHAINS: dict[str, dict[str, bool]] = {
+    "paper": {field_name: False for field_name, _ in ADDITIONS},
+    "full": {field_name: True for field_name, _ in ADDITIONS},
+}
+
+
 @dataclass
 class SelfCalOptions:
-    """``camera_model`` p3 | p4 | p5; ``bundle``: refine by bundle adjustment; ``baseline_m`` or
-    ``known_length`` = (track a, track b, metres) to fix the scale (else |t′| = 1);
-    ``projective_bundle``: refine the projective motions and points jointly before eq. 20;
-    ``affine_bundle``: refine the plane at infinity of eq. 20 with the affine motions and points
-    (maximum likelihood, ``affine_bundle.py``) before eq. 22;
-    ``threshold_px`` the RANSAC inlier bound of F and of the motions; ``robust``: RANSAC and Huber
-    losses (off for exact tracks); ``pairs``: ``all`` (every pair of positions) or ``consecutive``
-    (the n motions of the paper) for the motions of eqs. 20 and 22; ``seed`` for RANSAC."""
+    """The options of :func:`self_calibrate`.
+
+    The stages (defaults: every one on, the ``full`` chain; ``SelfCalOptions.for_chain("paper")``
+    turns them all off, which is seed 001's chain exactly: consecutive motions, eq. 20 as
+    written, linear K of eq. 22):
+
+    - ``reweight`` ("reweighting"): eq. 20 solved again with each motion's block weighted by its
+      residual (``infinity.py``); off: eq. 20 as written;
+    - ``affine_bundle`` ("affine bundle"): the maximum-likelihood plane at infinity, affine
+      motions and points (``affine_bundle.py``) after eq. 20, and G∞ from its affine motions;
+    - ``projective_bundle`` ("projective bundle"): every motion H_0j and every point refined
+      jointly before eq. 20 (``projective_bundle.py``);
+    - ``all_pairs`` ("all pairs"): the motions between every pair of positions in eqs. 20 and 22
+      (compositions of the captured motions: planar motions compose into general ones); off:
+      the n consecutive motions H_k,k+1 of eq. 20;
+    - ``bundle`` ("bundle"): the bundle adjustment over every position (``bundle.py``).
+
+    Not stages: ``camera_model`` p3 | p4 | p5; ``baseline_m`` or ``known_length`` = (track a,
+    track b, metres) to fix the scale (else |t′| = 1); ``threshold_px`` the RANSAC inlier bound of
+    F and of the motions; ``robust``: RANSAC and Huber losses (off for exact tracks); ``seed``
+    for RANSAC.
+    """
 
     camera_model: str = "p4"
     bundle: bool = True
@@ -105,10 +144,37 @@ class SelfCalOptions:
     known_length: tuple[int, int, float] | None = None
     threshold_px: float = 2.0
     robust: bool = True
-    pairs: str = "all"
+    all_pairs: bool = True
     projective_bundle: bool = True
     affine_bundle: bool = True
+    reweight: bool = True
     seed: int = 0
+
+    @classmethod
+    def for_chain(cls, chain: str, **options: Any) -> SelfCalOptions:
+        """The options of a named chain (:data:`CHAINS`), with ``options`` on top (a stage named
+        there overrides the chain's)."""
+        if chain not in CHAINS:
+            raise InputError(f"chain {chain!r}: use one of {', '.join(CHAINS)}")
+        return cls(**{**CHAINS[chain], **options})
+
+    @property
+    def stages(self) -> list[str]:
+        """The names of the additions to the paper's chain that these options run."""
+        return [name for field_name, name in ADDITIONS if getattr(self, field_name)]
+
+    @property
+    def chain(self) -> str:
+        """``paper``, ``full``, or ``paper + <addition> + …`` naming the additions that run."""
+        for name, flags in CHAINS.items():
+            if all(getattr(self, k) == v for k, v in flags.items()):
+                return name
+        return " + ".join(["paper", *self.stages])
+
+    @property
+    def pairs(self) -> str:
+        """``all`` or ``consecutive``: the pairs of positions whose motions eqs. 20 and 22 use."""
+        return "all" if self.all_pairs else "consecutive"
 
 
 @dataclass
@@ -118,8 +184,9 @@ class SelfCalibration:
     ``K_left``, ``K_right`` (3, 3); ``T_right_left`` (4, 4) maps left-camera points into the right
     camera (R′, t′ of eq. 6); ``T_left_world`` (P, 4, 4) the left camera at every position, world =
     left camera at position 0; ``points`` (T, 3) world points of ``track_ids`` (T,);
-    ``linear`` the same rig before the bundle adjustment; ``F`` (3, 3); ``motions`` the normalised
-    projective motions between consecutive positions (pixel frame); ``plane_at_infinity`` (4,) and
+    ``linear`` the same rig before the rig's bundle adjustment (after the projective and affine
+    bundles when they ran: the paper's linear chain only with ``for_chain("paper")``); ``F``
+    (3, 3); ``motions`` the normalised projective motions of ``stats["pairs"]`` (pixel frame); ``plane_at_infinity`` (4,) and
     ``H_PE`` (4, 4) of eq. 15 in the pixel frame; ``scaled``: whether lengths are metric.
     """
 
@@ -235,8 +302,6 @@ def self_calibrate(
     when a stage gives no usable answer, InputError for bad options.
     """
     opt = options or SelfCalOptions()
-    if opt.pairs not in ("all", "consecutive"):
-        raise InputError(f"pairs must be 'all' or 'consecutive', got {opt.pairs!r}")
     model = check_camera_model(opt.camera_model)
     if opt.baseline_m is not None and opt.known_length is not None:
         raise InputError("give either a known baseline or a known length, not both")
@@ -338,7 +403,7 @@ def self_calibrate(
     # 4. plane at infinity (eq. 20), solved in the whitened frame of the reconstructed points
     # (eq. 20 is algebraic, so its answer depends on the frame; the raw one is scaled by α)
     rotating = [m for m in motions_n if m.type != MotionType.TRANSLATION]
-    A_n, sv_inf = plane_at_infinity(motions_n, C)
+    A_n, sv_inf = plane_at_infinity(motions_n, C, reweight=opt.reweight)
     A_eq20 = A_n
     if opt.affine_bundle:
         aff = affine_bundle(P2, o_track_a, o_pos_a, nl_obs, nr_obs, A_n, H0j, Xp,
@@ -457,9 +522,12 @@ def self_calibrate(
         stats={"pairs": used_pairs, "rejected_observations": rejected, "flatness": flatness,
                "linear_rms_px": linear_rms, "F_inliers": int(keep_all.sum()),
                "F_rms_px": fres.rms_px, "matches": int(keep_all.size),
+               "chain": opt.chain, "stages": opt.stages,
                "sv_plane_at_infinity": sv_inf, "sv_conic": sv_conic, "A_eq20_normalised": A_eq20,
                # the normalised-frame quantities :func:`linear_intrinsics` starts from
-               "G_normalised": G, "A_normalised": A_n, "P2_normalised": P2, "T_left": Tl, "T_right": Tr},
+               "G_normalised": G, "A_normalised": A_n, "P2_normalised": P2, "T_left": Tl, "T_right": Tr,
+               # eq. 20's input: the motions in the normalised frame and the whitening of its solve
+               "H_normalised": [m.H for m in motions_n], "conditioner": C},
     )
 
 

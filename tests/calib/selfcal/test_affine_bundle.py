@@ -68,7 +68,8 @@ def test_a_plane_that_a_motion_does_not_keep_is_refused_at_the_start():
 
 
 def test_at_half_a_pixel_the_affine_bundle_lowers_the_linear_intrinsics_errors(sim):
-    """The linear K (eq. 22 on) of the refined plane against that of eq. 20 alone, 5 general and
+    """The linear K (eq. 22 on) of the refined plane against that of eq. 20 alone (the paper's chain
+    with reweighting, consecutive motions, no other bundle), 5 general and
     6 planar motions of the three-face object, 12 seeded trials each: smaller median error."""
     err = {True: [], False: []}
     for kind, n in (("general", 5), ("planar", 6)):
@@ -76,8 +77,8 @@ def test_at_half_a_pixel_the_affine_bundle_lowers_the_linear_intrinsics_errors(s
             views, rig, _ = sim.views_of(kind, n, 0.5, seed=700 + seed)
             K_true = rig.cameras["cam0"][0].K()
             for refine in (True, False):
-                r = self_calibrate(views, SIZE, SIZE, SelfCalOptions(bundle=False, robust=False,
-                                                                     affine_bundle=refine))
+                r = self_calibrate(views, SIZE, SIZE, SelfCalOptions.for_chain(
+                    "paper", robust=False, reweight=True, affine_bundle=refine))
                 d = np.array([r.K_left[0, 0] - K_true[0, 0], r.K_left[1, 1] - K_true[1, 1],
                               r.K_left[0, 2] - K_true[0, 2], r.K_left[1, 2] - K_true[1, 2]])
                 err[refine].append(np.mean(np.abs(d)) / K_true[0, 0] * 100)

@@ -126,18 +126,20 @@ def test_against_target_based_calibration_of_the_same_frames(sim):
     assert intrinsics_vector(r.K_left, "p4").shape == (4,)
 
 
-def test_the_paper_s_plain_chain_consecutive_motions_without_projective_bundle(sim):
+def test_the_paper_s_plain_chain_consecutive_motions_without_any_bundle(sim, monkeypatch):
+    from rigcal.calib.selfcal import pipeline as pl
+
     views, rig, _ = sim.views_of("general", 5, 0.1, seed=18)
     K_true = rig.cameras["cam0"][0].K()
-    plain = self_calibrate(views, SIZE, SIZE, SelfCalOptions(pairs="consecutive", projective_bundle=False,
-                                                             bundle=False, robust=False))
-    assert plain.stats["pairs"] == [(k, k + 1) for k in range(5)]
+    monkeypatch.setattr(pl, "affine_bundle", None)  # the paper's chain must not reach it
+    plain = self_calibrate(views, SIZE, SIZE, SelfCalOptions.for_chain("paper", robust=False))
+    monkeypatch.undo()
+    assert plain.stats["pairs"] == [(k, k + 1) for k in range(5)] and plain.stats["chain"] == "paper"
     assert np.max(_rel(plain.K_left, K_true)) < 2.0
     full = self_calibrate(views, SIZE, SIZE, SelfCalOptions(bundle=False, robust=False))
     assert len(full.stats["pairs"]) == 15
+    assert full.stats["chain"] == "paper + reweighting + affine bundle + projective bundle + all pairs"
     assert np.max(_rel(full.K_left, K_true)) < 1.0
-    with pytest.raises(InputError, match="pairs must be"):
-        self_calibrate(views, SIZE, SIZE, SelfCalOptions(pairs="some"))
 
 
 def test_a_track_that_jumped_while_out_of_stereo_view_is_dropped_after_the_bundle(sim):
