@@ -170,8 +170,11 @@ def load_outcome(session_dir: str | Path) -> ValidationOutcome | None:
     figures = load_yaml(path.read_text(encoding="utf-8"), str(path))
     if not isinstance(figures, dict):
         raise InputError(f"{path}: expected a mapping of validation figures; validate the session again")
+    # the panel's file holds its checks at the top; rigcal demo's (the truth comparison) under stage_validation
+    stage = figures.get("stage_validation") if isinstance(figures.get("stage_validation"), dict) else {}
     checks = [CheckRow(str(c["name"]), float(c["value"]), float(c["limit"]), str(c.get("unit", "")),
-                      bool(c["pass"]), str(c.get("description", ""))) for c in figures.get("checks", [])]
+                      bool(c["pass"]), str(c.get("description", "")))
+              for c in figures.get("checks") or stage.get("checks") or []]
     text = report.read_text(encoding="utf-8") if report.is_file() else ""
     return ValidationOutcome(bool(figures.get("pass")), checks, figures, figures.get("truth"), path, report, text)
 
