@@ -27,9 +27,15 @@ SETUPS: dict[str, tuple[int, dict[str, Any], float, str]] = {
     "fisheye": (23, {"size_rad": (1.5, 1.9)}, 12.0, "central"),
     "hyperbolic": (24, {"size_rad": (1.2, 1.6)}, 12.0, "central"),
     "spherical": (24, {"size_rad": (1.5, 2.2), "distance_m": (0.3, 0.6)}, 12.0, "non-central"),
-    "multicam": (3, {}, 10.0, "non-central"),
+    "multicam": (3, {}, 32.0, "non-central"),
 }
 NOISE_PX = 0.1
+#: the three-camera rig's image size: its session's ChArUco markers need some 5 px per cell
+RIG_IMAGE_SIZE = (640, 480)
+#: the rig's target, as large as the grids of ``rig_scene`` (1.2 m x 0.9 m)
+RIG_TARGET = "charuco:12x9:0.100:0.075:DICT_5X5_100"
+#: what the renderer adds to a rig frame: optical blur (px) and read noise (grey levels)
+RIG_BLUR_PX, RIG_READ_NOISE = 0.6, 2.0
 
 
 def simulated_camera(kind: str) -> Any:
@@ -43,7 +49,7 @@ def simulated_camera(kind: str) -> Any:
         "fisheye": equidistant_fisheye,
         "hyperbolic": HyperbolicCatadioptric,
         "spherical": lambda: SphericalMirrorCamera(radius_m=0.05, distance_m=0.1, f=380.0),
-        "multicam": three_camera_rig,
+        "multicam": lambda: three_camera_rig(RIG_IMAGE_SIZE),
     }[kind]()
 
 
@@ -65,6 +71,47 @@ def simulate(kind: str, seed: int, grids: int | None = None, noise_px: float = N
     m = exact_matches(cam, Lattice.covering(cam.image_size, step), scene, noise_px=noise_px,
                       rng=np.random.default_rng(10_000 + seed), min_pixels=10)
     return cam, scene, m
+
+
+def rig_board_poses(scene: Any) -> list[np.ndarray]:
+    """T_rig_board (4, 4) of the printed board on each grid of ``rig_scene``: the grids face the
+    rig with their +z, a board shows its print towards its -z, so the board is the grid turned
+    half a turn about its x axis (board (x, y) = grid (x, H - y))."""
+    out = []
+    for T, (_, H) in zip(scene.T_cam_grid, scene.sizes):
+        F = np.diag([1.0, -1.0, -1.0, 1.0])
+        F[1, 3] = H
+        out.append(T @ F)
+    return out
+
+
+def write_rig_session(out: Path, rig: Any, scene: Any, seed: int) -> Path:
+    """Render the three-camera rig's session into the empty folder ``out``: ``session.yaml``
+    (target :data:`RIG_TARGET`), one pose per grid of ``scene`` with a frame of every camera
+    (``frames/cam0..cam2``), so that ``rigcal calibrate OUT --method generic-noncentral``
+    calibrates the rig as one camera from images, through detection and dense matching."""
+    import time
+
+    from rigcal.app.capture.session import PoseRecord, Session
+    from rigcal.calib.targets import load_target
+    from rigcal.drivers.sim.render import RayTable, render
+
+    target = load_target(RIG_TARGET)
+    session = Session.create(out, meta={"scenario": "generic-multicam", "camera": "sim:generic-multicam",
+                                        "target": target.to_dict()})
+    texture = target.texture(px_per_m=1000.0)
+    rng = np.random.default_rng(30_000 + seed)
+    names = [f"cam{k}" for k in range(len(rig.cameras))]
+    rays = [RayTable.for_model(c, supersample=2) for c in rig.cameras]
+    for i, T_rig_board in enumerate(rig_board_poses(scene)):
+        frames = {}
+        for name, r, T_rig_cam in zip(names, rays, rig.T_rig_cam):
+            img = render(r, np.linalg.inv(T_rig_cam) @ T_rig_board, texture, blur_sigma_px=RIG_BLUR_PX,
+                         noise_sigma=RIG_READ_NOISE, rng=rng)
+            frames[name] = session.write_frame(name, i, img)
+        session.append_record(PoseRecord(index=i, commanded={}, reported={}, frames=frames, skew_s=0.0, gates={},
+                                         time=time.time(), extra={"grid": f"grid{i:02d}"}))
+    return Path(out)
 
 
 def ray_errors(cam: Any, cal: Any) -> dict[str, float]:
@@ -116,6 +163,8 @@ def run_generic_demo(req: DemoRequest, kind: str) -> dict[str, Any]:
         raise InputError(f"{out} exists and is not empty; choose another --out or remove it")
     out.mkdir(parents=True, exist_ok=True)
     cam, scene, m = simulate(kind, req.seed, req.poses)
+    if kind == "multicam":  # the rig's frames too: rigcal calibrate OUT --method generic-noncentral
+        write_rig_session(out, cam, scene, req.seed)
     truth = {
         "camera": getattr(cam, "name", kind), "kind": kind, "noise_px": NOISE_PX, "seed": req.seed,
         "T_cam_grid": {g.name: scene.T_cam_grid[int(g.name[4:])].tolist() for g in m.grids},
@@ -123,6 +172,8 @@ def run_generic_demo(req: DemoRequest, kind: str) -> dict[str, Any]:
     }
     if kind == "multicam":
         truth["optical_centres_rig"] = cam.centres().tolist()
+        truth["T_rig_cam"] = {f"cam{k}": T.tolist() for k, T in enumerate(cam.T_rig_cam)}
+        truth["T_rig_board"] = [T.tolist() for T in rig_board_poses(scene)]
     atomic_write_text(out / "truth.yaml", yaml.safe_dump(truth, sort_keys=False))
     recording = Recording(out / "recording.rrd")
     try:

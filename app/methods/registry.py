@@ -97,9 +97,9 @@ METHODS: dict[str, MethodSpec] = {s.name: s for s in (
     _points("affine", f"the affine method ({_JKS}, §10.3) (one view, no distortion)"),
     _points("nonlinear", f"the nonlinear method ({_JKS}, §10.4) (first camera)"),
     _generic("generic-central", "generic_central",
-             f"generic central calibration, a ray per pixel ({_RSL}, §2) (first camera)"),
+             f"generic central calibration, a ray per pixel ({_RSL}, §2) (several cameras: one virtual image)"),
     _generic("generic-noncentral", "generic_noncentral",
-             f"generic non-central calibration, a line per pixel ({_RSL}, §3.1) (first camera)"),
+             f"generic non-central calibration, a line per pixel ({_RSL}, §3.1) (a rig: one camera, §5)"),
     _generic("generic-auto", "generic_auto",
              f"generic calibration, central or non-central by model selection ({_RSL}, §3.3)"),
     MethodSpec("selfcal", "stereo self-calibration from rigid motions (Horaud, Csurka & Demirdjian 2000) "
