@@ -1,6 +1,7 @@
 """The board methods' solvers: Zhang's start and the bundle adjustment (``bundle``), and the point
 methods (``tsai``, ``affine``, ``nonlinear``) on detected board points; and the command line's
-model names turned into the solver's options."""
+model names turned into the solver's options. ``--model auto`` (the default) chooses the model
+from the data (``calib/model_selection.py``) for every board method."""
 
 from __future__ import annotations
 
@@ -10,13 +11,19 @@ from rigcal.app.methods.options import MODEL_ALIASES, BoardOptions
 from rigcal.app.methods.registry import MethodInput
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.detect import Detection
+from rigcal.calib.model_selection import AUTO, select_model
 from rigcal.calib.rig_from_boards import CalibrationOptions, calibrate_rig
 from rigcal.calib.targets import Target
 from rigcal.calib.trace import NULL_TRACE, Trace
 
 
 def model_options(model: str, distortion: list[str] | tuple[str, ...] | None = None) -> tuple[str, dict[str, Any]]:
-    """A ``--model`` (short alias or registered name) -> (model name, options)."""
+    """A ``--model`` (short alias, registered name or ``auto``) -> (model name, options).
+
+    ``auto`` with ``distortion`` given is pinhole-opencv with those terms: terms named by hand
+    are a choice made, as an explicit model is."""
+    if model == AUTO:
+        return (AUTO, {}) if distortion is None else ("pinhole-opencv", {"distortion": list(distortion)})
     if model in MODEL_ALIASES:
         name, opts = MODEL_ALIASES[model]
         opts = dict(opts)
@@ -34,6 +41,42 @@ def calibration_options(options: BoardOptions) -> CalibrationOptions:
                               fix_aspect_ratio=options.fix_aspect_ratio, outliers=options.outliers)
 
 
+def solve_boards(
+    detections: dict[str, dict[str, Detection]],
+    sizes: dict[str, tuple[int, int]],
+    options: CalibrationOptions,
+    *,
+    trace: Trace = NULL_TRACE,
+) -> Calibration:
+    """The bundle adjustment of :func:`~rigcal.calib.rig_from_boards.calibrate_rig` with
+    ``options``' model, or, for ``auto``, with the model the data support
+    (:func:`~rigcal.calib.model_selection.select_model`; the record of the choice in
+    ``extra["model_selection"]``)."""
+    if options.model == AUTO:
+        return select_model(detections, sizes, options, trace=trace)
+    return calibrate_rig(detections, sizes, options, trace=trace)
+
+
+def chosen_options(
+    detections: dict[str, dict[str, Detection]],
+    sizes: dict[str, tuple[int, int]],
+    options: CalibrationOptions,
+    *,
+    trace: Trace = NULL_TRACE,
+) -> tuple[CalibrationOptions, dict[str, Any] | None]:
+    """For a solver that runs the bundle itself (``calib/stereo.py``): ``options`` with ``auto``
+    replaced by the model the data support, and the record of that choice (None for a given model)."""
+    if options.model != AUTO:
+        return options, None
+    cal = select_model(detections, sizes, options, trace=trace)
+    s = cal.solve
+    chosen = CalibrationOptions(model=s["model"], model_options=dict(s["model_options"]), fix=list(s["fix"]),
+                                fix_aspect_ratio=options.fix_aspect_ratio, aspect_ratio=options.aspect_ratio,
+                                outliers=options.outliers, outlier_k=options.outlier_k,
+                                max_iterations=options.max_iterations)
+    return chosen, cal.extra["model_selection"]
+
+
 def calibrate_detections(
     detections: dict[str, dict[str, Detection]],
     sizes: dict[str, tuple[int, int]],
@@ -43,9 +86,9 @@ def calibrate_detections(
     trace: Trace = NULL_TRACE,
     source: str = "",
 ) -> Calibration:
-    """Solve, and record in the result what is needed to solve again."""
-    cal = calibrate_rig(detections, sizes, options, trace=trace)
-    cal.solve.update(target=target.to_dict(), input=source)
+    """Solve (:func:`solve_boards`), and record in the result what is needed to solve again."""
+    cal = solve_boards(detections, sizes, options, trace=trace)
+    cal.solve.update(target=None if target is None else target.to_dict(), input=source)
     return cal
 
 

@@ -141,27 +141,51 @@ FEATURES = ("corners", "orb", "sift", "klt")
 CAMERA_MODELS = ("p3", "p4", "p5")
 
 
+#: The chains of ``--chain`` (``calib/selfcal/pipeline.py`` CHAINS): ``paper`` is seed 001's
+#: method exactly, ``full`` adds every named stage.
+SELFCAL_CHAINS = ("paper", "full")
+#: The named stages added to the paper's chain, as the fields of :class:`SelfcalMethodOptions`.
+SELFCAL_STAGES = ("reweight", "affine_bundle", "projective_bundle", "all_pairs", "bundle")
+
+
 @dataclass(frozen=True)
 class SelfcalMethodOptions:
     """``--method selfcal``: intrinsics ``camera_model`` (p3, p4, p5), the matches (``features``:
     corner ids of a several-face scene, or orb, sift, klt), the scale (``known_length`` (id_a, id_b,
-    metres) or ``known_baseline_m``), and ``bundle`` (False: the linear chain alone)."""
+    metres) or ``known_baseline_m``), and the chain: ``chain`` ``paper`` (Horaud, Csurka &
+    Demirdjian 2000 exactly: consecutive motions, eq. 20 as written, the linear K of eq. 22, no
+    bundle) or ``full`` (the default: every stage below), and each stage on (True) or off (False)
+    over the chain's choice (None): ``reweight``, ``affine_bundle``, ``projective_bundle``,
+    ``all_pairs``, ``bundle`` (the rig's bundle adjustment)."""
 
     camera_model: str = "p4"
     features: str = "corners"
     known_length: tuple[int, int, float] | None = None
     known_baseline_m: float | None = None
-    bundle: bool = True
+    chain: str = "full"
+    reweight: bool | None = None
+    affine_bundle: bool | None = None
+    projective_bundle: bool | None = None
+    all_pairs: bool | None = None
+    bundle: bool | None = None
 
     def __post_init__(self) -> None:
         if self.camera_model not in CAMERA_MODELS:
             raise InputError(f"camera model {self.camera_model!r}: use one of {', '.join(CAMERA_MODELS)}")
         if self.features not in FEATURES:
             raise InputError(f"features {self.features!r}: use one of {', '.join(FEATURES)}")
+        if self.chain not in SELFCAL_CHAINS:
+            raise InputError(f"--chain {self.chain!r}: use one of {', '.join(SELFCAL_CHAINS)}")
+
+    def stage_overrides(self) -> dict[str, bool]:
+        """The stages set on or off over the chain's choice."""
+        return {k: bool(getattr(self, k)) for k in SELFCAL_STAGES if getattr(self, k) is not None}
 
 
 def add_selfcal_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``--method selfcal`` (an argument group of ``rigcal calibrate``)."""
+    import argparse
+
     g = p.add_argument_group("self-calibration (--method selfcal)")
     g.add_argument("--camera-model", choices=list(CAMERA_MODELS), default="p4",
                    help="intrinsics of both cameras: p3 (α, u0, v0), p4 (α, kα, u0, v0; the default), "
@@ -175,7 +199,23 @@ def add_selfcal_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--features", choices=list(FEATURES), default="corners",
                    help="matches from the target's corner ids (default) or from natural features "
                    "(klt: corners tracked by Lucas-Kanade; needs positions close enough to track between)")
-    g.add_argument("--no-bundle", action="store_true", help="the linear chain only (no bundle adjustment)")
+    g.add_argument("--chain", choices=list(SELFCAL_CHAINS), default="full",
+                   help="paper: Horaud, Csurka & Demirdjian 2000 exactly (the consecutive motions, eq. 20 as "
+                   "written, the linear K of eq. 22, no bundle); full (the default): the paper's chain with "
+                   "every stage below. The stages that ran are recorded and printed")
+    g.add_argument("--reweight", action=argparse.BooleanOptionalAction, default=None,
+                   help="eq. 20 solved again with each motion weighted by its residual (full: on)")
+    g.add_argument("--affine-bundle", action=argparse.BooleanOptionalAction, default=None,
+                   help="the maximum-likelihood plane at infinity, affine motions and points after eq. 20 "
+                   "(full: on)")
+    g.add_argument("--projective-bundle", action=argparse.BooleanOptionalAction, default=None,
+                   help="every projective motion and point refined jointly before eq. 20 (full: on)")
+    g.add_argument("--all-pairs", action=argparse.BooleanOptionalAction, default=None,
+                   help="the motions between every pair of positions in eqs. 20 and 22, not only the consecutive "
+                   "ones (compositions of planar motions are general motions; full: on)")
+    g.add_argument("--bundle", action=argparse.BooleanOptionalAction, default=None,
+                   help="the rig's bundle adjustment over every position (full: on); --no-bundle: no bundle at "
+                   "all (neither this nor the affine or projective bundle)")
 
 
 def parse_known_length(text: str | None) -> tuple[int, int, float] | None:
@@ -199,9 +239,18 @@ def parse_known_length(text: str | None) -> tuple[int, int, float] | None:
 
 
 def selfcal_options_from_args(a: argparse.Namespace) -> SelfcalMethodOptions:
+    """The options of ``--method selfcal``; ``--no-bundle`` turns off every bundle (InputError when
+    another option turns one on)."""
+    stages = {k: getattr(a, k) for k in SELFCAL_STAGES}
+    if stages["bundle"] is False:
+        on = [f"--{k.replace('_', '-')}" for k in ("affine_bundle", "projective_bundle") if stages[k]]
+        if on:
+            raise InputError(f"--no-bundle means no bundle at all, and {' and '.join(on)} asks for one: "
+                             "give --no-bundle alone, or drop it")
+        stages.update(affine_bundle=False, projective_bundle=False)
     return SelfcalMethodOptions(camera_model=a.camera_model, features=a.features,
                                 known_length=parse_known_length(a.known_length), known_baseline_m=a.known_baseline,
-                                bundle=not a.no_bundle)
+                                chain=a.chain, **stages)
 
 
 def options_dict(options: Any) -> dict[str, Any]:

@@ -12,8 +12,12 @@ geometry. Matches come from
   left→right and from position to position, ``klt_tracks.py``).
 
 Options (:class:`~rigcal.app.methods.options.SelfcalMethodOptions`): ``--camera-model p3|p4|p5``,
-``--known-length ID_A,ID_B,METRES`` or
-``--known-baseline METRES`` for the scale, ``--no-bundle`` for the linear chain alone.
+``--known-length ID_A,ID_B,METRES`` or ``--known-baseline METRES`` for the scale; the chain:
+``--chain paper`` (the paper's method exactly: consecutive motions, eq. 20 as written, the linear K
+of eq. 22, no bundle) or ``--chain full`` (the default), and each named stage on or off over it:
+``--[no-]reweight``, ``--[no-]affine-bundle``, ``--[no-]projective-bundle``, ``--[no-]all-pairs``,
+``--[no-]bundle`` (``--no-bundle``: no bundle of any kind). ``extra["chain"]`` records the chain and
+the stages that ran; ``extra["linear"]`` is K before the rig's bundle (after the other stages).
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ from rigcal.calib.selfcal import SelfCalibration, SelfCalOptions, StereoView, se
 from rigcal.calib.selfcal.bundle import INTRINSIC_NAMES
 from rigcal.calib.selfcal.infinity import SAME_PENCIL_COS
 from rigcal.calib.selfcal.motions import MIN_ROTATION_RAD
+from rigcal.calib.selfcal.pipeline import ADDITIONS
 from rigcal.calib.verdict import VerdictCheck
 
 #: Fewest KLT tracks carried from one position to the next below which the motions are too large.
@@ -230,6 +235,7 @@ def to_calibration(r: SelfCalibration, names: list[str], sizes: tuple[tuple[int,
         "camera_model": model,
         "intrinsic_names": list(INTRINSIC_NAMES[model]),
         "skew_px": {cams[0]: float(r.K_left[0, 1]), cams[1]: float(r.K_right[0, 1])},
+        "chain": chain_record(r),
         "linear": {cams[0]: r.linear.K_left, cams[1]: r.linear.K_right},
         "F": r.F,
         "plane_at_infinity": r.plane_at_infinity,
@@ -244,6 +250,28 @@ def to_calibration(r: SelfCalibration, names: list[str], sizes: tuple[tuple[int,
                        extra=extra, checks=[motion_axes_check(r.T_left_world, list(r.stats["pairs"]))])
 
 
+def chain_record(r: SelfCalibration) -> dict[str, Any]:
+    """Which chain ran: ``name`` (paper, full or paper + its additions), ``stages`` (the additions
+    that ran), ``skipped`` (those that did not) and ``text``, the line the printout shows."""
+    stages = list(r.stats["stages"])
+    skipped = [name for _, name in ADDITIONS if name not in stages]
+    name = r.stats["chain"]
+    if name == "paper":
+        text = ("chain paper (Horaud, Csurka & Demirdjian 2000 exactly: consecutive motions, eq. 20 as written, "
+                "linear K of eq. 22, no bundle)")
+    else:
+        text = (f"chain {name}: the paper's chain with {', '.join(stages)}"
+                + (f"; without {', '.join(skipped)}" if skipped else ""))
+    return {"name": name, "stages": stages, "skipped": skipped, "text": text}
+
+
+def selfcal_options(o: Any) -> SelfCalOptions:
+    """The core's options for ``inp.options`` (:class:`SelfcalMethodOptions`): the named chain,
+    the stages set over it, the camera model and the scale."""
+    return SelfCalOptions.for_chain(o.chain, **o.stage_overrides(), camera_model=o.camera_model,
+                                    baseline_m=o.known_baseline_m, known_length=o.known_length, robust=True)
+
+
 def selfcal(inp: MethodInput) -> Calibration:
     """The ``selfcal`` method of ``rigcal calibrate``: matches from ``inp.options.features``, image
     sizes from ``inp.sizes`` (every camera of the session, as the calibrate service reads them)."""
@@ -254,11 +282,11 @@ def selfcal(inp: MethodInput) -> Calibration:
     if missing:
         raise InputError(f"self-calibration needs the image size of {', '.join(missing)}")
     sizes = (inp.sizes[cams[0]], inp.sizes[cams[1]])
-    opt = SelfCalOptions(camera_model=o.camera_model, bundle=o.bundle, baseline_m=o.known_baseline_m,
-                         known_length=o.known_length, robust=True)
+    opt = selfcal_options(o)
     r = self_calibrate(views, sizes[0], sizes[1], opt, trace=inp.trace)
     cal = to_calibration(r, names, sizes, (cams[0], cams[1]))
-    cal.solve.update(method="selfcal", camera_model=opt.camera_model, features=o.features,
+    cal.solve.update(method="selfcal", camera_model=opt.camera_model, features=o.features, chain=opt.chain,
+                     stages=opt.stages,
                      known_length=list(opt.known_length) if opt.known_length else None,
                      known_baseline=opt.baseline_m, input=inp.source)
     if inp.target is not None:

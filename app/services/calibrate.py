@@ -479,6 +479,8 @@ def summary(cal: Calibration) -> dict[str, Any]:
         out["cameras"][name] = entry
     if cal.baseline_m is not None:
         out["baseline_m"] = cal.baseline_m
+    if isinstance(cal.extra.get("chain"), dict):
+        out["chain"] = cal.extra["chain"]
     if cal.extra.get("skipped_views"):
         out["skipped_views"] = list(cal.extra["skipped_views"])
     if cal.extra.get("rejected_corners"):
@@ -522,6 +524,8 @@ def human_summary(cal: Calibration) -> str:
         lines.append(f"  {name} ({cam.model.name}, rms {cam.rms_px:.4f} px): {ps}")
     if cal.baseline_m is not None:
         lines.append(f"  baseline {cal.baseline_m * 1000:.3f} mm")
+    if isinstance(cal.extra.get("chain"), dict):  # selfcal: the named chain and the stages that ran
+        lines.append("  " + cal.extra["chain"]["text"])
     if cal.outliers:
         worst = sorted(cal.outliers, key=lambda o: -o.residual_px)[:8]
         lines.append("  rejected corners (view/camera/id: px): " + ", ".join(

@@ -186,8 +186,8 @@ class SelfCalibration:
     left camera at position 0; ``points`` (T, 3) world points of ``track_ids`` (T,);
     ``linear`` the same rig before the rig's bundle adjustment (after the projective and affine
     bundles when they ran: the paper's linear chain only with ``for_chain("paper")``); ``F``
-    (3, 3); ``motions`` the normalised projective motions of ``stats["pairs"]`` (pixel frame); ``plane_at_infinity`` (4,) and
-    ``H_PE`` (4, 4) of eq. 15 in the pixel frame; ``scaled``: whether lengths are metric.
+    (3, 3); ``motions`` the normalised projective motions of ``stats["pairs"]`` (pixel frame);
+    ``plane_at_infinity`` (4,) and ``H_PE`` (4, 4) of eq. 15 in the pixel frame; ``scaled``: whether lengths are metric.
     """
 
     camera_model: str
