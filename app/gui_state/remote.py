@@ -339,7 +339,7 @@ class RemoteCalibration(_Mirror):
         self.methods = CalibrationState.methods
         self.models = CalibrationState.models
         self.method = "bundle"
-        self.model = "pinhole"
+        self.model = "auto"
         self.options: dict[str, Any] = {}
         self.detector = "auto"
         self.outcome: Any = None

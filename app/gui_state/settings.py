@@ -71,7 +71,7 @@ class Settings:
     stage_spec: str = "sim:turntable"
     plan_path: str = ""
     method: str = "bundle"
-    model: str = "pinhole"
+    model: str = "auto"
     export_formats: list[str] = field(default_factory=lambda: ["rigcal", "opencv", "ros", "kalibr", "json"])
     reopen_last_session: bool = True
     jog_step: dict[str, float] = field(default_factory=dict)

@@ -34,12 +34,14 @@ def _csv(text: str | None) -> tuple[str, ...]:
 class BoardOptions:
     """The camera model and solver flags of the board methods (bundle, stereo, handeye).
 
-    ``model``: a short name of :data:`MODEL_ALIASES` or a registered model name; ``distortion``
-    the pinhole-opencv terms (None: the model's); ``fix`` parameters held at their start value;
+    ``model``: ``auto`` (the default: the smallest model the data support, chosen by
+    ``calib/model_selection.py``), a short name of :data:`MODEL_ALIASES` or a registered model
+    name; ``distortion`` the pinhole-opencv terms (None: the model's; with ``auto``, pinhole-opencv
+    with these terms); ``fix`` parameters held at their start value;
     ``fix_aspect_ratio`` holds fx/fy = 1; ``outliers`` ``reject`` or ``keep``.
     """
 
-    model: str = "pinhole"
+    model: str = "auto"
     distortion: tuple[str, ...] | None = None
     fix: tuple[str, ...] = ()
     fix_aspect_ratio: bool = False
@@ -48,9 +50,16 @@ class BoardOptions:
 
 def add_board_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("camera model and solver (--method bundle, stereo, handeye)")
-    g.add_argument("--model", default="pinhole",
-                   help="pinhole (k1 k2 p1 p2 k3), pinhole4, rational, fisheye, or a model name "
-                   "(pinhole-opencv, kannala-brandt)")
+    g.add_argument("--model", default="auto",
+                   help="auto (the default): the smallest model the corners support — pinhole-opencv with no "
+                   "distortion, k1, k1 k2, k1 k2 k3, k1 k2 p1 p2 or k1 k2 p1 p2 k3, and, when the pinhole fit "
+                   "says the lens is wide (corners past 60° off the axis, or an RMS above 1 px), kannala-brandt "
+                   "k1..k4 subsets, omnidir, double-sphere and eucm — each "
+                   "fitted and scored by BIC on the same corners, a candidate rejected when a term is not "
+                   "supported (σ above its value, or correlated beyond 0.99); the choice and the rejected "
+                   "candidates with their scores are printed and stored. Or a model: pinhole "
+                   "(k1 k2 p1 p2 k3), pinhole4, rational, fisheye, or a model name (pinhole-opencv, "
+                   "kannala-brandt, omnidir, double-sphere, eucm)")
     g.add_argument("--distortion", help="comma-separated distortion terms of pinhole-opencv, e.g. k1,k2,p1,p2")
     g.add_argument("--fix", default="", help="comma-separated parameters held at their start value")
     g.add_argument("--fix-aspect-ratio", action="store_true", help="hold fx/fy = 1 (OpenCV's CALIB_FIX_ASPECT_RATIO)")
