@@ -46,7 +46,7 @@ def three_ways(tmp_path_factory) -> dict[str, dict]:
                               results=False) for way in ("cli", "gui", "demo")}
     out: dict[str, dict] = {}
 
-    rc, _ = _main_json(["calibrate", str(s["cli"]), "--json"])
+    rc, _ = _main_json(["calibrate", str(s["cli"]), "--model", "pinhole", "--json"])
     assert rc == 0
     rc, figures = _main_json(["validate", str(s["cli"]), "--json"])
     out["cli"] = {"status": rc, "figures": figures}
