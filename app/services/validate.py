@@ -204,8 +204,13 @@ def compare_with_truth(cal: Calibration, truth: Mapping[str, Any], report: Valid
     within 0.02° of the injected one. Figures in the units people read (degrees, metres).
     """
     out: dict[str, Any] = {"cameras": {}}
+    # a generic calibration (seed 002) has rays, not intrinsics, in a camera frame of its rays' own
+    # (calib/generic/calibrate.py): only what no frame changes is compared — over-travel, circles
+    generic = any(c.model.name.startswith("generic") for c in cal.cameras.values())
+    if generic:
+        out["frame"] = "the generic rays' own: intrinsics, baseline and axis are not compared"
     for name, true in truth["cameras"].items():
-        if name not in cal.cameras:
+        if name not in cal.cameras or generic:
             continue
         cam = cal.cameras[name]
         errs = {}
@@ -220,7 +225,7 @@ def compare_with_truth(cal: Calibration, truth: Mapping[str, Any], report: Valid
     est = cal.baseline_m if cal.baseline_m is not None else float("nan")
     out["baseline"] = {"estimate_m": cal.baseline_m, "truth_m": true_baseline,
                        "relative_error": (est - true_baseline) / true_baseline}
-    checks_ok = abs(out["baseline"]["relative_error"]) <= TRUTH_BASELINE_TOLERANCE
+    checks_ok = generic or abs(out["baseline"]["relative_error"]) <= TRUTH_BASELINE_TOLERANCE
     tv, stage = report.turntable, truth.get("stage") or {}
     if tv is not None and "axis_rig" in stage:
         true_dir = np.asarray(stage["axis_rig"], dtype=float)
@@ -243,8 +248,8 @@ def compare_with_truth(cal: Calibration, truth: Mapping[str, Any], report: Valid
         }
         checks_ok = bool(
             checks_ok
-            and axis_angle_error_rad(tv.axis.direction, true_dir) <= TRUTH_AXIS_TOLERANCE_RAD
-            and out["turntable"]["axis_position_error_m"] <= TRUTH_AXIS_POSITION_TOLERANCE_M
+            and (generic or axis_angle_error_rad(tv.axis.direction, true_dir) <= TRUTH_AXIS_TOLERANCE_RAD)
+            and (generic or out["turntable"]["axis_position_error_m"] <= TRUTH_AXIS_POSITION_TOLERANCE_M)
             and abs(tv.overtravel_rad - true_over) <= TRUTH_OVERTRAVEL_TOLERANCE_RAD
         )
     # the stage validation a technician sees (it fails when the stage over-travels: that is the
