@@ -156,7 +156,39 @@ def scaling(seed: int = 0) -> list[dict[str, Any]]:
     return rows
 
 
-PARTS = {"table3": table3, "table4": table4, "selection": selection, "scaling": scaling}
+def solvers(seed: int = 0) -> list[dict[str, Any]]:
+    """The generic bundle with the rays eliminated by a Schur complement against the whole sparse
+    system factored (the previous solver), side by side on the fisheye and spherical demos'
+    central calibrations (23-24 grids): time ratio and how far apart the optima are."""
+    import rigcal.calib.generic.bundle as gb
+    import rigcal.calib.generic.calibrate as gc
+
+    rows = []
+    real = gb.bundle_adjust_generic
+    for kind in ("fisheye", "spherical"):
+        m = simulate(kind, seed, noise_px=0.1)[2]
+        out: dict[str, Any] = {}
+        best = {"schur": float("inf"), "sparse": float("inf")}
+        for _ in range(2):
+            for solver in best:
+                gc.bundle_adjust_generic = lambda *a, _s=solver, **k: real(*a, solver=_s, **k)
+                try:
+                    t0 = time.perf_counter()
+                    out[solver] = calibrate_central(m)
+                    best[solver] = min(best[solver], time.perf_counter() - t0)
+                finally:
+                    gc.bundle_adjust_generic = real
+        a, b = out["schur"], out["sparse"]
+        ok = np.all(np.isfinite(a.directions) & np.isfinite(b.directions), axis=1)
+        rows.append({"table": "solvers", "camera": kind, "grids": a.n_images, "rays": a.n_rays,
+                     "schur_s": best["schur"], "sparse_s": best["sparse"],
+                     "time_ratio": best["schur"] / best["sparse"],
+                     "rms_rel_diff": abs(a.rms_m - b.rms_m) / b.rms_m,
+                     "max_ray_diff": float(np.max(np.abs(a.directions[ok] - b.directions[ok])))})
+    return rows
+
+
+PARTS = {"table3": table3, "table4": table4, "selection": selection, "scaling": scaling, "solvers": solvers}
 
 
 def run() -> list[dict[str, Any]]:

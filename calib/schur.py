@@ -173,6 +173,20 @@ def _dense_solve(S: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
             return None
 
 
+#: Σ_v Y_v W_vᵀ as V stacked (G, G) products up to this many elements (a board bundle's
+#: few intrinsics), as one (G, V B) × (V B, G) product beyond (a generic bundle's poses and
+#: thousands of ray blocks, whose stack would take hundreds of megabytes)
+STACKED_PRODUCTS_MAX = 2_000_000
+
+
+def _sum_of_products(Y: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """Σ_v Y_v W_vᵀ (G, G) of Y, W (V, G, B)."""
+    V, G, B = W.shape
+    if V * G * G <= STACKED_PRODUCTS_MAX:
+        return np.matmul(Y, W.transpose(0, 2, 1)).sum(axis=0)
+    return Y.transpose(1, 0, 2).reshape(G, V * B) @ W.transpose(1, 0, 2).reshape(G, V * B).T
+
+
 def _damped_step(s: _Normal, lam: float) -> tuple[np.ndarray, np.ndarray] | None:
     """Solve (Hs + λ I) y = −gs by the Schur complement of the blocks: (y_a (G,), y_b (V, B)) or None."""
     G = s.U.shape[0]
@@ -186,7 +200,7 @@ def _damped_step(s: _Normal, lam: float) -> tuple[np.ndarray, np.ndarray] | None
         return None
     if G:
         Y = np.matmul(s.W, Cinv)  # (V, G, B): W̃_v Ṽ_v⁻¹
-        S = s.U + lam * np.eye(G) - np.matmul(Y, s.W.transpose(0, 2, 1)).sum(axis=0)
+        S = s.U + lam * np.eye(G) - _sum_of_products(Y, s.W)
         rhs = -s.ga + np.einsum("vgi,vi->g", Y, s.gb)
         ya = _dense_solve(S, rhs)
         if ya is None:

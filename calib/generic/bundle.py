@@ -12,8 +12,12 @@ frame W = U R_x R_y, C_i = s W (cos θ3, sin θ3, 0), so the residual is
 ``(Wᵀ X)[0:2] - s (cos θ3, sin θ3)``.
 
 Poses are T_ref_grid (rotation vector and translation) of every grid but the reference,
-which fixes the frame; the grids' metric size fixes the scale. Solved by the shared sparse
-Levenberg–Marquardt of ``calib/lsq.py``.
+which fixes the frame; the grids' metric size fixes the scale. Every observation depends on one
+grid's pose (and the centre) and on one ray's 2 or 4 parameters, so the normal equations have
+the bundle's arrow shape with the rays as the small blocks: ``solver="schur"`` (default)
+eliminates them by the batched Schur complement of :func:`rigcal.calib.schur.solve_least_squares_schur`
+(the poses and centre dense, thousands of 2×2 or 4×4 ray blocks), ``solver="sparse"`` factors
+the whole sparse system (``calib/lsq.py``); both take the same Levenberg–Marquardt steps.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import scipy.sparse as sp
 
 from ..geometry import rotation_from_rvec, rvec_from_rotation, transform_points_jacobians
 from ..lsq import solve_least_squares
+from ..schur import Linearization, ResidualFamily, SchurLayout, solve_least_squares_schur
 from ..trace import NULL_TRACE, Trace
 from .matches import GenericInputError, Observations
 from .rays import ray_basis
@@ -76,6 +81,7 @@ def bundle_adjust_generic(
     min_points: int | None = None,
     loss: str = "linear",
     f_scale: float = 1.0,
+    solver: str = "schur",
     trace: Trace = NULL_TRACE,
     trace_name: str = "generic/bundle",
 ) -> GenericBundleResult:
@@ -86,8 +92,10 @@ def bundle_adjust_generic(
     observations of posed grids and pixels with a start ray take part, at pixels with at least
     ``min_points`` of them (default 1 central, 2 non-central; a non-central line through two
     points fits them exactly and says nothing about the poses, so 3 leaves the problem
-    smaller and as well determined).
+    smaller and as well determined). ``solver``: ``schur`` or ``sparse`` (see the module text).
     """
+    if solver not in ("schur", "sparse"):
+        raise GenericInputError(f"solver must be 'schur' or 'sparse', got {solver!r}")
     central = centre is not None
     if not central and origins is None:
         raise GenericInputError("the non-central bundle needs start lines: origins and directions")
@@ -155,6 +163,60 @@ def bundle_adjust_generic(
             J[m] = Jk
         return X, J
 
+    def parts(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Residuals r (M, 2) and their derivatives: by the grid point dr_dX (M, 2, 3), by the
+        pose's rotation vector dr_drot (M, 2, 3) (zero for the reference grid), by the ray's
+        parameters dr_ray (M, 2, n_r); the centre's are −dr_dX."""
+        X, JX = points_and_jac(x)
+        xr = x[n_pose + n_c:].reshape(-1, n_r)[r_idx]
+        Rx, dRx = _rx(xr[:, 0])
+        Ry, dRy = _ry(xr[:, 1])
+        U = U0[r_idx]
+        Wt = np.einsum("mba,mcb,mdc->mad", Ry, Rx, U)  # Ryᵀ Rxᵀ Uᵀ
+        dWt_a = np.einsum("mba,mcb,mdc->mad", Ry, dRx, U)
+        dWt_b = np.einsum("mba,mcb,mdc->mad", dRy, Rx, U)
+        w = X - x[n_pose:n_pose + 3] if central else X
+        r = np.einsum("mij,mj->mi", Wt, w)[:, :2]
+        dr_ray = np.empty((M, 2, n_r))
+        dr_ray[:, :, 0] = np.einsum("mij,mj->mi", dWt_a, w)[:, :2]
+        dr_ray[:, :, 1] = np.einsum("mij,mj->mi", dWt_b, w)[:, :2]
+        dr_dX = Wt[:, :2, :]
+        if not central:
+            th, s = xr[:, 2], xr[:, 3]
+            cs = np.stack([np.cos(th), np.sin(th)], axis=1)
+            r = r - s[:, None] * cs
+            dr_ray[:, :, 2] = s[:, None] * np.stack([np.sin(th), -np.cos(th)], axis=1)
+            dr_ray[:, :, 3] = -cs
+        dr_drot = np.einsum("mij,mjk->mik", dr_dX, JX)  # JX is zero for the reference grid
+        return r, dr_dX, dr_drot, dr_ray
+
+    # the Schur solver's families: one per grid, its observations one group each (one ray)
+    fam_idx: list[np.ndarray] = []
+    families: list[ResidualFamily] = []
+    for k in np.unique(o.grid):
+        idx = np.flatnonzero(o.grid == k)
+        cols = np.arange(6 * slot[int(k)], 6 * slot[int(k)] + 6) if int(k) != reference else np.zeros(0, int)
+        if central:
+            cols = np.r_[cols, np.arange(n_pose, n_pose + 3)]
+        fam_idx.append(idx)
+        families.append(ResidualFamily(cols=cols.astype(int), blocks=r_idx[idx], active=np.ones((idx.size, 1), bool)))
+
+    def schur_residuals(x: np.ndarray) -> list[np.ndarray]:
+        r = parts(x)[0]
+        return [r[idx].reshape(-1, 1, 2) for idx in fam_idx]
+
+    def schur_linearize(x: np.ndarray) -> list[Linearization]:
+        r, dr_dX, dr_drot, dr_ray = parts(x)
+        out = []
+        for idx, fam in zip(fam_idx, families):
+            blocks = [dr_drot[idx], dr_dX[idx]] if fam.cols.size > n_c else []
+            if central:
+                blocks.append(-dr_dX[idx])
+            blocks.append(dr_ray[idx])
+            J = np.concatenate(blocks, axis=2)
+            out.append(Linearization(r=r[idx].reshape(-1, 1, 2), J=J.reshape(idx.size, 1, 2, J.shape[2])))
+        return out
+
     def fun(x: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
         X, JX = points_and_jac(x)
         xr = x[n_pose + n_c:].reshape(-1, n_r)[r_idx]
@@ -204,8 +266,16 @@ def bundle_adjust_generic(
         J = sp.csr_matrix((np.concatenate(vi), (np.concatenate(ri), np.concatenate(ci))), shape=(2 * M, x.size))
         return r.ravel(), J
 
-    res = solve_least_squares(fun, x0, loss=loss, f_scale=f_scale, max_iterations=max_iterations,
-                              covariance=False, trace=trace, trace_name=trace_name)
+    if solver == "schur":
+        res = solve_least_squares_schur(
+            schur_residuals, schur_linearize, x0, SchurLayout(n_pose + n_c, rays.size, n_r, families),
+            loss=loss, f_scale=f_scale, max_iterations=max_iterations, covariance=False, trace=trace,
+            trace_name=trace_name)
+        r_final = parts(res.x)[0].ravel()  # in observation order (the solver's is grid by grid)
+    else:
+        res = solve_least_squares(fun, x0, loss=loss, f_scale=f_scale, max_iterations=max_iterations,
+                                  covariance=False, trace=trace, trace_name=trace_name)
+        r_final = res.residuals
     x = res.x
     new_poses = {reference: poses[reference].copy()}
     for k in free:
@@ -229,6 +299,6 @@ def bundle_adjust_generic(
         C = None
         th, s = xr[:, 2], xr[:, 3]
         org[rays] = s[:, None] * (np.cos(th)[:, None] * W[:, :, 0] + np.sin(th)[:, None] * W[:, :, 1])
-    dist = np.linalg.norm(res.residuals.reshape(M, 2), axis=1)
+    dist = np.linalg.norm(r_final.reshape(M, 2), axis=1)
     return GenericBundleResult(new_poses, C, org, dirs, dist, float(np.sqrt(np.mean(dist**2))),
                                res.iterations, res.converged, keep)
