@@ -21,7 +21,7 @@ def shared_demo(poses: int = 5) -> tuple[Path, int, dict[str, Any]]:
     """(session folder, exit status, ``--json`` summary) of ``rigcal demo --poses POSES``."""
     from rigcal.app.cli import main
 
-    out = Path(tempfile.mkdtemp(prefix="rigcal-demo-test-")) / "session"
+    out = Path(tempfile.mkdtemp(prefix="rigcal-demo-test-")) / "demo-session"  # as make demo names it
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         status = main(["demo", "--out", str(out), "--poses", str(poses), "--json", "--no-progress"])

@@ -83,8 +83,13 @@ def fill_checks(table: QTableWidget, lines: list[CheckLine]) -> None:
                 item.setToolTip(text)
             table.setItem(i, j, item)
     header = table.horizontalHeader()
-    for j in range(5):  # whole names and figures; the sentences take the rest
+    header.setStretchLastSection(False)
+    for j in range(5):  # whole names and figures; the two sentences share the rest, one line each
         header.setSectionResizeMode(j, QHeaderView.ResizeMode.ResizeToContents)
+    for j in (5, 6):
+        header.setSectionResizeMode(j, QHeaderView.ResizeMode.Stretch)
+    table.setWordWrap(False)
+    table.resizeRowsToContents()
 
 
 def _fmt_check(x: float) -> str:
@@ -151,8 +156,7 @@ class CalibratePanel(QWidget):
         self.verdict_checks = QTableWidget(0, len(CHECK_COLUMNS))
         self.verdict_checks.setHorizontalHeaderLabels(list(CHECK_COLUMNS))
         self.verdict_checks.verticalHeader().setVisible(False)
-        self.verdict_checks.horizontalHeader().setStretchLastSection(True)
-        self.verdict_checks.setMaximumHeight(170)
+        self.verdict_checks.setMaximumHeight(190)
         self.verdict_checks.setVisible(False)
         lay.addWidget(self.verdict_checks)
         split = QSplitter()

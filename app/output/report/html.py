@@ -332,7 +332,7 @@ def _stage_fit(inp: ReportInputs) -> str:
 
 def _check_table(lines: Sequence[CheckLine]) -> str:
     """Checks as a table: value, limit, unit, pass/fail, what was measured, what fixes it."""
-    rows = [[_e(c.label), _num(c.value), _num(c.limit, "g"), _e(c.unit),
+    rows = [[_e(c.label), _num(c.value), _num(c.limit, ".4g"), _e(c.unit),
              _badge(c.passed) + (" advisory" if c.advisory else ""), _e(c.detail), _e(c.action)] for c in lines]
     return _table(["check", "value", "limit", "unit", "", "what was measured", "what to do"], rows, text_last=2)
 
