@@ -45,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
     if "baseline_m" in result:
         human.append(f"baseline {result['baseline_m'] * 1000:.3f} mm "
                      f"(truth {v['baseline']['truth_m'] * 1000:.3f} mm)")
+    human.extend(result.get("demo_lines", []))  # a scenario's own figures (selfcal: its named chains)
     if "turntable" in v:
         t = v["turntable"]
         human.append(f"turntable axis error {t['axis_error_deg']:.4f} deg, "

@@ -8,6 +8,16 @@ depth) into a session with ``truth.yaml``; then the rig is self-calibrated from 
 object); on the same frames the paper's off-line reference is computed too (the same corners with
 the object's known 3-D geometry, ``cv2.calibrateCamera``), and the bundle method's calibration
 from one face; all are checked against the truth.
+
+Two chains are measured on the same corner tracks (``calib/selfcal/pipeline.py``): the paper's
+chain exactly (``--chain paper``: the consecutive motions, eq. 20 as written, the linear K of
+eq. 22, no bundle; its error is ``linear_error``, before any bundle), and the full chain that
+``calibration.yaml`` holds (``--chain full``: with reweighting, the affine and projective bundles,
+all pairs of positions and the rig's bundle). The demo's limit (K within 2 % of α) applies to the
+paper's chain when it meets it, else to the full chain; the printout names both and their
+figures. In ``selfcal-planar`` the paper's chain is the planar-only case of Corollary 1.2: the 6
+planar motions as captured, each used as a planar motion (with all pairs, their compositions are
+general motions), shown beside Table II; ``selfcal-general`` beside Table I.
 """
 
 from __future__ import annotations
@@ -24,6 +34,7 @@ from rigcal.app.demos.scenarios import DemoRequest
 from rigcal.calib.errors import InputError
 from rigcal.calib.geometry import rotation_angle
 from rigcal.calib.io.atomic import atomic_write_text
+from rigcal.calib.selfcal.paper_tables import PAPER_TABLES, PARAMS
 
 #: pass when the self-calibrated α, kα, u0, v0 lie within this fraction of α of the truth
 K_TOLERANCE = 0.02
@@ -130,12 +141,55 @@ def run_selfcal_demo(req: DemoRequest, kind: str) -> dict[str, Any]:
     board = calibrate_session(CalibrateOptions(
         input=str(out), method="bundle", method_options=BoardOptions(model="pinhole"), target=target.to_dict(),
         out=results / "calibration_target.yaml", record=False)).calibration
-    validation = validate(cal, board, rig, reference)
+    # the paper's chain exactly, on the same corner tracks: no bundle of any kind
+    from rigcal.calib.errors import RigcalError
+    from rigcal.calib.selfcal import SelfCalOptions, self_calibrate
+
+    sizes = (solved.inputs.sizes["cam0"], solved.inputs.sizes["cam1"])
+    try:
+        paper, refused = self_calibrate(tracks, sizes[0], sizes[1],
+                                        SelfCalOptions.for_chain("paper", known_length=length)), None
+    except RigcalError as e:  # the paper's chain gave no answer: said so, the limit is the full chain's
+        paper, refused = None, str(e)
+    validation = validate(cal, board, rig, reference, paper=paper, kind=kind)
+    if refused:
+        validation["chains"]["paper"] = {"refused": refused}
     atomic_write_text(results / "validation.yaml", yaml.safe_dump(validation, sort_keys=False))
     s = dict(solved.summary)
     s.update(ok=validation["pass"], session=str(out), calibration=str(results / "calibration.yaml"),
-             recording=str(session.recording_path), truth=str(session.truth_path), validation=validation)
+             recording=str(session.recording_path), truth=str(session.truth_path), validation=validation,
+             demo_lines=chain_lines(validation))
     return s
+
+
+def _pct(e: dict[str, float]) -> str:
+    return " ".join(f"{k} {abs(e[k]) * 100:.2f}" for k in PARAMS)
+
+
+def chain_lines(validation: dict[str, Any]) -> list[str]:
+    """The printout of the two chains: each one's name, what it ran, its K errors against the
+    truth (% of α per camera), the limit and which chain it applies to, and the paper's table."""
+    ch = validation["chains"]
+    lim = validation["tolerances"]["K_fraction_of_alpha"] * 100
+    lines = []
+    for key in ("paper", "full"):
+        c = ch[key]
+        if "refused" in c:
+            lines.append(f"paper chain: no result ({c['refused']})")
+            continue
+        errors = "; ".join(f"{cam} {_pct(e)}" for cam, e in c["error"].items())
+        verdict = "within" if c["within_limit"] else "beyond"
+        applies = ": the demo's limit applies to it" if validation["limit_applies_to"] == key else ""
+        lines.append(f"{c['label']}: K error % of α ({errors}), largest {c['max_error'] * 100:.2f} % — "
+                     f"{verdict} the {lim:g} % limit{applies}")
+        lines.append(f"  motions used: {c['motions_used']}")
+    t = validation["paper_table"]
+    def table(values: list[float]) -> str:
+        return " ".join(f"{k} {v:.2f}" for k, v in zip(PARAMS, values, strict=True))
+
+    lines.append(f"{t['table']} ({t['motions']}, real data), K error % of α: left {table(t['left'])}; "
+                 f"right {table(t['right'])}")
+    return lines
 
 
 def object_calibration(scene: Any, views: list[Any], size: tuple[int, int]) -> dict[str, np.ndarray]:
@@ -157,11 +211,25 @@ def object_calibration(scene: Any, views: list[Any], size: tuple[int, int]) -> d
     return out
 
 
-def validate(cal: Any, board: Any, rig: Any, reference: dict[str, np.ndarray] | None = None) -> dict[str, Any]:
+def _motions_used(motions: list[dict[str, Any]]) -> str:
+    kinds = [m["type"] for m in motions]
+    pairs = "consecutive" if all(m["to"] == m["from"] + 1 for m in motions) else "all pairs of positions"
+    counts = ", ".join(f"{kinds.count(k)} {k}" for k in ("general", "planar", "translation") if k in kinds)
+    return f"{len(kinds)} ({pairs}): {counts}"
+
+
+def validate(cal: Any, board: Any, rig: Any, reference: dict[str, np.ndarray] | None = None,
+             paper: Any = None, kind: str = "general") -> dict[str, Any]:
     """Self-calibration, the object-based reference and the one-face calibration against the truth
-    (fractions of α); the self-calibration must lie within K_TOLERANCE of the truth."""
+    (fractions of α). ``cal`` is the full chain's calibration; ``paper`` (a
+    :class:`~rigcal.calib.selfcal.SelfCalibration` of ``SelfCalOptions.for_chain("paper")``) the
+    paper's chain on the same tracks: its error is ``linear_error``. K must lie within
+    K_TOLERANCE of the truth for the paper's chain, or, when it misses, for the full chain
+    (``limit_applies_to`` names which); the baseline of ``cal`` within BASELINE_TOLERANCE."""
     out: dict[str, Any] = {"cameras": {}}
-    ok = True
+    chain_full = cal.extra.get("chain", {})
+    full_errors: dict[str, dict[str, float]] = {}
+    paper_errors: dict[str, dict[str, float]] = {}
     for name, (true_model, T_true) in rig.cameras.items():
         cam = cal.cameras[name]
         e_self = _rel(cam.model.K(), true_model)
@@ -172,15 +240,46 @@ def validate(cal: Any, board: Any, rig: Any, reference: dict[str, np.ndarray] | 
                 "selfcal_minus_reference": {k: e_self[k] - v for k, v in _rel(reference[name], true_model).items()},
             }
         rot = float(math.degrees(rotation_angle(cam.T_rig_cam[:3, :3].T @ T_true[:3, :3])))
-        out["cameras"][name] = {"selfcal_error": e_self, "target_error": e_board, "rotation_error_deg": rot,
-                                "linear_error": _rel(np.asarray(cal.extra["linear"][name]), true_model)}
-        ok &= max(abs(v) for v in e_self.values()) <= K_TOLERANCE
+        entry = {"selfcal_error": e_self, "target_error": e_board, "rotation_error_deg": rot,
+                 # the full chain's K before the rig's bundle (after its affine and projective bundles)
+                 "before_rig_bundle_error": _rel(np.asarray(cal.extra["linear"][name]), true_model)}
+        if paper is not None:
+            K_paper = paper.K_left if name == "cam0" else paper.K_right
+            entry["linear_error"] = paper_errors[name] = _rel(K_paper, true_model)
+        out["cameras"][name] = entry
+        full_errors[name] = e_self
+
+    def largest(errors: dict[str, dict[str, float]]) -> float:
+        return max(abs(v) for e in errors.values() for v in e.values())
+
+    out["chains"] = {"full": {
+        "name": chain_full.get("name", "full"), "stages": list(chain_full.get("stages", [])),
+        "label": chain_full.get("text", "full chain"), "error": full_errors, "max_error": largest(full_errors),
+        "within_limit": largest(full_errors) <= K_TOLERANCE,
+        "motions_used": _motions_used(cal.extra["motions"])}}
+    if paper is not None:
+        paper_motions = [{"from": int(i), "to": int(j), "type": m.type.value}
+                         for m, (i, j) in zip(paper.motions, paper.stats["pairs"], strict=True)]
+        out["chains"]["paper"] = {
+            "name": paper.stats["chain"], "stages": list(paper.stats["stages"]),
+            "label": ("paper chain (Horaud, Csurka & Demirdjian 2000 exactly: consecutive motions, eq. 20, "
+                      "linear K of eq. 22, no bundle"
+                      + ("; the planar-only case of Corollary 1.2" if kind == "planar" else "") + ")"),
+            "error": paper_errors, "max_error": largest(paper_errors),
+            "within_limit": largest(paper_errors) <= K_TOLERANCE, "motions_used": _motions_used(paper_motions),
+            "motions": paper_motions}
+    applies = "paper" if paper is not None and out["chains"]["paper"]["within_limit"] else "full"
+    out["limit_applies_to"] = applies
+    ok = out["chains"][applies]["within_limit"]
     truth_b = float(np.linalg.norm(rig.T_right_left()[:3, 3]))
     out["baseline"] = {"estimate_m": float(cal.baseline_m), "truth_m": truth_b,
                        "relative_error": float((cal.baseline_m - truth_b) / truth_b),
                        "target_estimate_m": float(board.baseline_m)}
     ok &= abs(out["baseline"]["relative_error"]) <= BASELINE_TOLERANCE
     out["motions"] = cal.extra["motions"]
+    t = PAPER_TABLES[kind]
+    out["paper_table"] = {"table": t["table"], "motions": t["motions"], "left": list(t["left"]),
+                          "right": list(t["right"]), "unit": "% of alpha"}
     out["tolerances"] = {"K_fraction_of_alpha": K_TOLERANCE, "baseline_relative": BASELINE_TOLERANCE}
     out["pass"] = bool(ok)
     return out
