@@ -4,7 +4,7 @@ that cannot be started are left out and named, and a fit that does not converge 
 convergence check.
 
 Corners are the lens's exact projections plus N(0, σ²) per coordinate (σ = 0.05 px), no
-rendering: the z-score study over 20 seeds is ``bench/bench_wide.py``; here two seeds. With
+rendering: the z-score study over 20 seeds is ``bench/bench_wide.py``; here one seed per case. With
 N corners and P unknowns a fit leaves an RMS of the residual norm of σ √(2 (2N − P) / 2N) with a
 relative spread of 1/√(4N) (N ≈ 1200: 1.4 %), so the bounds ±5 % are 3.5 spreads.
 """
