@@ -218,7 +218,8 @@ def test_calibrate_validate_export(captured_session, tmp_path):
     assert o.path == session / "results" / "calibration.yaml" and o.recording.is_file()
     # the capture stored every pose's corners: the calibration reads them and detects none
     assert DETECTION_COUNTER.count == 0
-    assert sum("stored" in m for m in progress) == 2 * POSES and progress[-1] == "done"
+    assert sum("stored" in m for m in progress) == 2 * POSES and "done" in progress
+    assert progress[-1].startswith("verdict: ")  # the verdict's checks come after the solve
     cal = read_calibration(o.path)
     truth = yaml.safe_load((session / "truth.yaml").read_text())
     for cam in ("cam0", "cam1"):
@@ -239,7 +240,9 @@ def test_calibrate_validate_export(captured_session, tmp_path):
     assert [(c.name, c.value, c.limit, c.unit) for c in val.checks] == [
         (c.name, c.to_dict()["value"], c.to_dict()["limit"], c.to_dict()["unit"]) for c in direct.checks]
     assert {c.unit for c in val.checks} <= {"deg", "mm", "%", "px"}
-    assert val.passed == direct.passed
+    # the panel's verdict is the stage's checks and the calibration's own verdict together
+    assert all(c.passed for c in val.checks) == direct.passed
+    assert val.passed == (direct.passed and cal.verdict is not None and cal.verdict.passed)
     stored = yaml.safe_load(val.path.read_text())
     assert stored["pass"] == val.passed
     assert f"Result: **{'PASS' if val.passed else 'FAIL'}**" in val.report_text

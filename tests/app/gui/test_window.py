@@ -190,7 +190,9 @@ def test_whole_flow_on_the_simulated_rig(qtbot, window, tmp_path, sim_world, mon
     files = [f for f in listed if not f.startswith(("kalibr/", "opencv/", "ros/"))]
     assert len(files) == 6 and all(Path(f).is_file() for f in files)
     assert all(f.startswith("session/results/") for f in files)  # where rigcal export writes them
-    assert any("refitted, largest difference" in f for f in listed)  # Kalibr holds no k3
+    # Kalibr's radtan holds no k3: a camera solved with one is refitted, one without is written exactly
+    with_k3 = any(c.model.params_dict().get("k3", 0.0) != 0.0 for c in cal.cameras.values())
+    assert any("refitted, largest difference" in f for f in listed) is with_k3
     cv = next(f for f in files if f.endswith(".opencv.yml"))
     import cv2
 
