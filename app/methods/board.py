@@ -108,6 +108,7 @@ def point_method(inp: MethodInput) -> Calibration:
     views = [(d.p_board, d.q) for d in inp.detections[cam].values() if len(d) >= 6]
     if not views:
         raise DegenerateInputError(f"no view of {cam} has the 6 corners the {method} method needs")
-    cal = calibrate_points(method, views, inp.sizes[cam], None, fix_center=inp.options.fix_center, trace=inp.trace)
+    cal = calibrate_points(method, views, inp.sizes[cam], None, fix_center=inp.options.fix_center,
+                           start=inp.options.start, focal_length=inp.options.focal_length, trace=inp.trace)
     cal.solve.update(target=inp.target.to_dict(), input=inp.source)
     return cal
