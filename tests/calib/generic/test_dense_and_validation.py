@@ -100,10 +100,36 @@ def test_turntable_circle_fits_are_exact_without_noise(case):
     assert v.rms_percent < 1e-6 and len(v.poses) == 14
 
 
-def test_table4_fisheye_circle_fits_within_the_report(fisheye_pair):
+@pytest.fixture(scope="module")
+def exact_fisheye(case):
+    """The central calibration of the same 14 grids without noise: exact rays (1e-7 rad)."""
+    return calibrate_central(case("fisheye", seed=21)[2])
+
+
+def test_table4_fisheye_circle_fits_are_what_the_noise_gives(fisheye_pair, exact_fisheye):
+    """Table 4 on the simulated fisheye, bounded by the noise instead of the report's real lens.
+
+    Two noises make the circle fits' error: the turntable images' own (what exact rays give on
+    them: ``ref``) and the calibration's (what the calibrated rays give on noise-free turntable
+    images: ``cal_only``); independent, they add in quadrature, so the central calibration's
+    figure must be sqrt(ref² + cal_only²) (seed 21: 0.0692 % against 0.0682 % and 0.0117 %),
+    within 15 %.
+
+    The order: the simulated fisheye is exactly central, and the relaxed non-central calibration
+    is worse (0.221 %; 0.190 % on noise-free turntable images, 16 times the central's 0.0117 %):
+    each of its lines is fitted to the few noisy points of its pixel and poses new grids less
+    well, the overfitting §5 names for the hyperbolic camera ("although the bundle adjustment's
+    residual is lower ... predictions ... unreliable"). The report's fisheye, a real lens, was
+    slightly non-central, which is why its non-central figure came out lower (0.49 against 0.64).
+    """
     cam, m, c, nc = fisheye_pair
     sc, ang = turntable_scene(cam, 14, 8.0, start_deg=-52)
-    tm = exact_matches(cam, m.lattice, sc, noise_px=0.1, rng=np.random.default_rng(3), min_pixels=0)
-    vc = turntable_circles(c, tm.grids, ang, P_GRID)
-    vn = turntable_circles(nc, tm.grids, ang, P_GRID)
-    assert 1e-4 < vc.rms_percent <= 0.64 and 1e-4 < vn.rms_percent <= 0.49  # Table 4: 0.64 C, 0.49 NC
+    noisy = exact_matches(cam, m.lattice, sc, noise_px=0.1, rng=np.random.default_rng(3), min_pixels=0)
+    clean = exact_matches(cam, m.lattice, sc, min_pixels=0)
+    ref = turntable_circles(exact_fisheye, noisy.grids, ang, P_GRID).rms_percent
+    cal_only = turntable_circles(c, clean.grids, ang, P_GRID).rms_percent
+    vc = turntable_circles(c, noisy.grids, ang, P_GRID).rms_percent
+    assert abs(vc / np.hypot(ref, cal_only) - 1) < 0.15
+    vn = turntable_circles(nc, noisy.grids, ang, P_GRID).rms_percent
+    vn_cal_only = turntable_circles(nc, clean.grids, ang, P_GRID).rms_percent
+    assert vc < vn and vn_cal_only > 5 * cal_only
