@@ -14,6 +14,15 @@ from rigcal.calib.errors import InputError
 from rigcal.calib.geometry import rotation_about_axis
 
 
+def _stage_passes_unvouched(r) -> None:
+    """The stage validation passes, the bench's verdict does not: the small session's
+    calibration.yaml was written without a verdict (as before verdicts existed), and a calibration
+    without one is not vouched for."""
+    assert r.report.passed and r.summary()["pass"] is True
+    assert r.calibration.verdict is None and not r.calibration_passed
+    assert not r.passed and r.summary()["ok"] is False and r.summary()["calibration_verdict"] is None
+
+
 def test_a_stage_driven_in_radians_gives_the_figures_of_one_driven_in_degrees(variant):
     deg = validate_session(ValidateOptions(variant("deg")))
     rad = validate_session(ValidateOptions(variant("rad", unit="rad")))
@@ -24,7 +33,8 @@ def test_a_stage_driven_in_radians_gives_the_figures_of_one_driven_in_degrees(va
     t = rad.report.to_dict()["turntable"]
     assert t["commanded_deg"][0] == pytest.approx(-50.0, abs=1e-9)  # people read degrees
     assert rad.report.turntable.commanded_rad[0] == pytest.approx(math.radians(-50.0), abs=1e-12)
-    assert rad.passed and t["step_error_max_abs_deg"] < 0.05
+    assert t["step_error_max_abs_deg"] < 0.05
+    _stage_passes_unvouched(rad)
 
 
 def test_a_pose_whose_gates_failed_is_left_out(variant):
@@ -47,7 +57,9 @@ def test_the_plans_tolerances_apply_and_the_callers_override_them(variant):
     assert strict.report.tolerances.planarity_m is None
     assert "planarity_mm" not in [c.name for c in strict.report.checks]
     loose = validate_session(ValidateOptions(s, tolerances={"step_deg": 0.05}))
-    assert loose.passed and loose.report.to_dict()["tolerances"]["step_deg"] == 0.05
+    assert loose.report.to_dict()["tolerances"]["step_deg"] == 0.05
+    assert not strict.report.passed
+    _stage_passes_unvouched(loose)
     with pytest.raises(InputError, match="unknown tolerance 'step'"):
         validate_session(ValidateOptions(s, tolerances={"step": 1}))
 
@@ -59,7 +71,7 @@ def test_the_target_is_the_calibrations_not_the_sessions(variant):
     (s / "session.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
     r = validate_session(ValidateOptions(s))
     assert r.target.to_dict()["type"] == "charuco" and r.target.corners()[1].shape == (70, 3)
-    assert r.passed
+    _stage_passes_unvouched(r)  # the stage checks pass on the calibration's 70-corner board
 
 
 def test_an_axis_the_stage_has_not_is_refused(variant):
