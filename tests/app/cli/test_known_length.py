@@ -11,6 +11,7 @@ import pytest
 
 from rigcal.app.cli import main
 from rigcal.testing.report_sessions import shared_session
+from rigcal.testing.verdicts import failed_checks
 
 #: the simulated board (30 mm squares, 22 mm markers) described with 25 mm squares
 WRONG_TARGET = "charuco:11x8:0.025:0.018333:DICT_5X5_100"
@@ -22,6 +23,12 @@ def _calibrate(capsys: pytest.CaptureFixture[str], tmp_path: Path, *extra: str) 
     return status, capsys.readouterr().out
 
 
+def _not_trustworthy(tmp_path: Path) -> bool:
+    """The shared session's calibration was written with a failed verdict that names the
+    projection uncertainty: one sweep of 8 poses leaves the outer image regions without a corner."""
+    return "uncertainty" in failed_checks(tmp_path / "calibration.yaml")
+
+
 def _calibrate_status(tmp_path: Path, *extra: str) -> int:
     session = shared_session()["session"]
     return main(["calibrate", str(session), "--out", str(tmp_path / "calibration.yaml"),
@@ -31,7 +38,7 @@ def _calibrate_status(tmp_path: Path, *extra: str) -> int:
 def test_a_25_mm_square_given_for_a_30_mm_board_is_reported(capsys: pytest.CaptureFixture[str],
                                                             tmp_path: Path) -> None:
     status, out = _calibrate(capsys, tmp_path, "--target", WRONG_TARGET)
-    assert status == 0
+    assert status == 1 and _not_trustworthy(tmp_path) and "NOT TRUSTWORTHY" in out
     assert "warning: baseline" in out
     assert "truth.yaml" in out
     assert "square size is probably wrong" in out
@@ -42,7 +49,7 @@ def test_a_25_mm_square_given_for_a_30_mm_board_is_reported(capsys: pytest.Captu
 def test_json_carries_the_ratio_to_the_known_baseline(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     status, out = _calibrate(capsys, tmp_path, "--target", WRONG_TARGET, "--json")
     check = json.loads(out)["known_baseline"]
-    assert status == 0
+    assert status == 1 and _not_trustworthy(tmp_path)
     assert check["ok"] is False and check["source"] == "truth.yaml"
     assert check["ratio"] == pytest.approx(25 / 30, abs=0.005)
     assert "square size is probably wrong" in check["message"]
@@ -51,7 +58,7 @@ def test_json_carries_the_ratio_to_the_known_baseline(capsys: pytest.CaptureFixt
 def test_the_right_square_size_agrees(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     status, out = _calibrate(capsys, tmp_path, "--json")
     check = json.loads(out)["known_baseline"]
-    assert status == 0 and check["ok"] is True
+    assert status == 1 and _not_trustworthy(tmp_path) and check["ok"] is True
     assert check["ratio"] == pytest.approx(1.0, abs=0.02)
 
 
@@ -60,7 +67,8 @@ def test_a_measured_baseline_given_on_the_command_line_wins(capsys: pytest.Captu
     truth = shared_session()["world"].truth_dict()["rig"]["baseline_m"]
     status, out = _calibrate(capsys, tmp_path, "--json", "--known-baseline", str(truth * 1.1))
     check = json.loads(out)["known_baseline"]
-    assert status == 0 and check["source"] == "--known-baseline" and check["ok"] is False
+    assert status == 1 and _not_trustworthy(tmp_path)
+    assert check["source"] == "--known-baseline" and check["ok"] is False
     assert check["ratio"] == pytest.approx(1 / 1.1, abs=0.02)
 
 
