@@ -152,3 +152,13 @@ def test_the_desktop_program_reopened_on_the_session_shows_its_calibration_verdi
         assert w.session_label.toolTip() == f"session {session.resolve()}"
     finally:
         w.state.close()
+
+
+def test_the_session_s_recording_holds_the_stored_verdict(first_hour):
+    from rerun.chunk import RrdReader
+
+    cal = first_hour["calibration"]
+    lines = [t for ch in RrdReader(str(first_hour["session"] / "recording.rrd")).stream()
+             if str(ch.entity_path) == "/results/verdict"
+             for row in ch.to_record_batch().column("TextLog:text").to_pylist() for t in row]
+    assert lines == [cal.verdict.line()]
