@@ -1,7 +1,6 @@
 """The model chosen from the data (``calib/model_selection.py``): on simulated views with a known
 lens the chosen terms are those the truth has and the views can support; on Zhang's data the
-chosen model reproduces his published values; a lens seeing 95° off its axis gets a fisheye-class
-model."""
+chosen model reproduces his published values (a wide lens: ``tests/app/cli/test_calibrate_model_auto.py``)."""
 
 from __future__ import annotations
 
@@ -15,7 +14,6 @@ from rigcal.calib.geometry import rotation_from_rvec
 from rigcal.calib.identifiability import unsupported_terms
 from rigcal.calib.io.points import read_points
 from rigcal.calib.model_selection import select_model, selection_lines, selection_summary
-from rigcal.calib.models.kannala_brandt import KannalaBrandt
 from rigcal.calib.models.pinhole import PinholeOpenCV
 from rigcal.calib.rig_from_boards import CalibrationOptions, calibrate_rig
 from rigcal.calib.uncertainty import camera_covariance
@@ -24,12 +22,10 @@ from rigcal.testing.synthetic_sweeps import synthetic_sweep
 NOISE_PX = 0.1
 
 
-def board_views(model, n: int, seed: int, *, max_off_axis_deg: float | None = None,
-                distance_m: tuple[float, float] = (0.3, 0.6)) -> dict[str, Detection]:
+def board_views(model, n: int, seed: int, *, distance_m: tuple[float, float] = (0.3, 0.6)) -> dict[str, Detection]:
     """``n`` views of a 9×6 board of 30 mm squares through ``model``, with Gaussian noise of
     NOISE_PX per coordinate: each board faces the camera, tilted by about 35°, its centre on the ray
-    of a random pixel (or ``max_off_axis_deg``: of a random direction up to that angle off the
-    axis); corners outside the image are dropped, as a detector drops them."""
+    of a random pixel; corners outside the image are dropped, as a detector drops them."""
     rng = np.random.default_rng(seed)
     x, y = np.meshgrid(np.arange(9) * 0.03, np.arange(6) * 0.03)
     board = np.column_stack([x.ravel() - 0.12, y.ravel() - 0.075, np.zeros(x.size)])
@@ -37,12 +33,8 @@ def board_views(model, n: int, seed: int, *, max_off_axis_deg: float | None = No
     w, h = model.image_size
     out: dict[str, Detection] = {}
     while len(out) < n:
-        if max_off_axis_deg is None:
-            _, d = model.unproject(rng.uniform([0.1 * w, 0.1 * h], [0.9 * w, 0.9 * h])[None])
-            d = d[0]
-        else:
-            th, ph = math.radians(rng.uniform(0, max_off_axis_deg)), rng.uniform(0, 2 * math.pi)
-            d = np.array([math.sin(th) * math.cos(ph), math.sin(th) * math.sin(ph), math.cos(th)])
+        _, d = model.unproject(rng.uniform([0.1 * w, 0.1 * h], [0.9 * w, 0.9 * h])[None])
+        d = d[0]
         ax = np.cross([0.0, 1.0, 0.0], d)
         ax /= np.linalg.norm(ax)
         R = np.column_stack([ax, np.cross(d, ax), d]) @ rotation_from_rvec(rng.normal(0, math.radians(23), 3))
@@ -144,24 +136,3 @@ def test_zhangs_data_reproduces_his_published_values(shared_data):
     est = cal.cameras["cam0"]
     for name, published in {"fx": 832.5, "fy": 832.53, "cx": 303.959, "k1": -0.228601, "k2": 0.190353}.items():
         assert abs(est.model.param(name) - published) < 3 * est.sigma[name], (name, est.model.param(name))
-
-
-def test_a_fisheye_seeing_95_degrees_off_axis_gets_a_fisheye_model():
-    """A Kannala–Brandt lens of 190° with corners up to 95° off the axis: the pinhole fit cannot
-    hold them, the wide models are tried, and a fisheye-class model is chosen; every pinhole
-    candidate fits worse by far."""
-    size = (800, 800)
-    truth = KannalaBrandt.from_values(size, {"fx": 230.0, "fy": 230.2, "cx": 399.5, "cy": 400.3, "k1": -0.02,
-                                             "k2": 0.003, "k3": -0.0005, "k4": 0.0001})
-    cal = select_model({"cam0": board_views(truth, 12, 4, max_off_axis_deg=95, distance_m=(0.25, 0.5))},
-                       {"cam0": size})
-    rec = selection_summary(cal)
-    assert rec["wide"] is not None
-    assert rec["model"] != "pinhole-opencv", selection_lines(cal)
-    chosen = next(c for c in rec["candidates"] if c["label"] == rec["chosen"])
-    assert chosen["family"] == "wide"
-    assert chosen["rms_px"] < 1.6 * NOISE_PX * math.sqrt(2)
-    for c in rec["candidates"]:
-        if c["family"] == "pinhole" and c["score"] is not None:
-            assert c["delta"] > 1000
-    assert_supported(cal)

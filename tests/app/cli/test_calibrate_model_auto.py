@@ -154,3 +154,29 @@ def test_auto_on_opencvs_left_images(shared_data, tmp_path, capsys):
     assert_within_noise_of_the_largest(rec)
     for c in rec["candidates"]:  # every candidate scored, and every refusal says why
         assert c["score"] is not None and (c["rejected"] is None or c["rejected"])
+
+
+def test_auto_on_a_220_degree_lens_chooses_its_fisheye_model(tmp_path, capsys):
+    """Frames rendered through a 220° three-term Kannala–Brandt lens (k4 = 0; the corners reach past
+    90°, which no pinhole projects): the pinhole fit is far off, the wide models are tried, and the
+    lens' own model and terms are chosen — k1 k2 k3 (k4's σ exceeds it), its parameters within 4σ of
+    the truth, every pinhole candidate far behind."""
+    from rigcal.testing.wide_sessions import WIDE_TARGET, write_wide_images
+
+    truth = write_wide_images(tmp_path / "frames", "kannala-brandt", 12, rim="diagonal", fov_deg=220.0,
+                              shape={"k4": 0.0}, seed=1, image_size=(480, 480))
+    status, s, _ = run_json(capsys, "calibrate", str(tmp_path / "frames"), "--target", WIDE_TARGET,
+                            "--out", str(tmp_path / "wide.yaml"))
+    assert status == (0 if s["ok"] else 1)
+    rec = s["model_selection"]
+    assert rec["wide"] is not None and rec["model"] == "kannala-brandt", rec["chosen"]
+    assert rec["terms"] == ["k1", "k2", "k3"]
+    cal = read_calibration(tmp_path / "wide.yaml")
+    est, lens = cal.cameras["cam0"], truth.models["cam0"]
+    assert est.model.param("k4") == 0.0 and cal.solve["fix"] == ["k4"]
+    for name in ("fx", "fy", "cx", "cy", "k1", "k2", "k3"):
+        assert abs(est.model.param(name) - lens.param(name)) < 4 * est.sigma[name], name
+    assert_supported(cal)
+    for c in rec["candidates"]:
+        if c["family"] == "pinhole":
+            assert c["delta"] is None or c["delta"] > 1000, c
