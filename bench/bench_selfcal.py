@@ -10,15 +10,23 @@ from the scene) moves before one of two set-ups (:data:`SETUPS`):
   points tracked over the sequence; Tables I and II come from such natural data.
 
 The study (Fig. 1), on the object: per cell — noise 0.1 or 0.5 px per coordinate, 2 to 8
-motions, general or planar (distinct planes) motions — TRIALS seeded trials run the linear chain
-once and solve K for the P3, P4 and P5 cameras from the same infinite homographies. The errors
-are |dα|, |dkα|, |du0|, |dv0| relative to α in % (the paper's eq. 27 and tables).
+motions, general or planar (distinct planes) motions — TRIALS seeded trials run the paper's chain
+(``SelfCalOptions.for_chain("paper")``: the consecutive motions, eq. 20 as written, the linear K
+of eq. 22, no bundle) once and solve K for the P3, P4 and P5 cameras from the same infinite
+homographies. The errors are |dα|, |dkα|, |du0|, |dv0| relative to α in % (the paper's eq. 27
+and tables).
 
 Against Tables I and II, at 0.5 px with 5 general and 6 planar motions, on both set-ups
-(COMPARE_TRIALS trials, P4): the median errors of the paper's linear chain (eq. 20 → eq. 22 →
-linear K), of the chain with the affine bundle after eq. 20 (rigcal's default), and of the bundle
-adjustment, beside the paper's figures; and, since each of the paper's figures is one real run,
-the share of our trials at or below it (linear) and at or below half of it (bundle).
+(COMPARE_TRIALS trials, P4): the median errors of one column per named stage (:data:`STAGES`),
+each adding one stage to the one before — the paper's chain exactly; + reweighting (of eq. 20);
++ affine bundle; + projective bundle; + all pairs (the motions between every pair of positions:
+in the planar case their compositions are general motions, so the planar motions stop being
+used as planar); full (+ the rig's bundle) — beside the paper's figures; and, since each of the
+paper's figures is one real run, the share of our trials at or below it for the paper's chain,
+and at or below half of it for the full chain. The planar case's paper column is the
+planar-only case of Corollary 1.2 (6 planar motions in distinct planes, used as planar). Seen:
+"+ projective bundle" equals "+ affine bundle" to three figures, since the affine bundle reaches
+the same maximum-likelihood optimum from either start.
 
 Run: ``python -m bench.bench_selfcal [--trials N] [--out DIR]``: prints the tables, and writes
 ``selfcal_study.md`` and ``selfcal_study.png`` (the distributions of Fig. 1, drawn with OpenCV)
@@ -37,6 +45,7 @@ import cv2
 import numpy as np
 
 from rigcal.calib.errors import RigcalError
+from rigcal.calib.selfcal.paper_tables import PAPER_TABLES
 from rigcal.calib.selfcal.pipeline import SelfCalOptions, StereoView, linear_intrinsics, self_calibrate
 from rigcal.drivers.sim import scenes as sc
 
@@ -46,17 +55,26 @@ KINDS = ("general", "planar")
 MODELS = ("p3", "p4", "p5")
 PARAMS = ("alpha", "k_alpha", "u0", "v0")
 TRIALS = 50
-COMPARE_TRIALS = 100
+COMPARE_TRIALS = 60
 SIZE = (512, 512)
 #: Worker processes (the machine's two cores).
 WORKERS = 2
 
 #: Seed 001 Tables I (5 general motions) and II (6 planar motions): relative errors in %,
 #: left camera (α, kα, u0, v0) then right camera.
-PAPER = {
-    "general": {"left": (0.65, 0.52, 0.52, 1.9), "right": (1.25, 1.4, 0.59, 1.4)},
-    "planar": {"left": (1.37, 2.08, 0.32, 0.84), "right": (1.25, 1.25, 0.06, 0.46)},
-}
+PAPER = {kind: {side: t[side] for side in ("left", "right")} for kind, t in PAPER_TABLES.items()}
+
+#: The comparison's columns: each adds one named stage (``calib/selfcal/pipeline.py`` ADDITIONS)
+#: to the column before; the last is the full chain, rigcal's default.
+STAGES: tuple[tuple[str, dict[str, bool]], ...] = (
+    ("paper chain", {}),
+    ("+ reweighting", {"reweight": True}),
+    ("+ affine bundle", {"reweight": True, "affine_bundle": True}),
+    ("+ projective bundle", {"reweight": True, "affine_bundle": True, "projective_bundle": True}),
+    ("+ all pairs", {"reweight": True, "affine_bundle": True, "projective_bundle": True, "all_pairs": True}),
+    ("full", {"reweight": True, "affine_bundle": True, "projective_bundle": True, "all_pairs": True,
+              "bundle": True}),
+)
 
 SETUPS: dict[str, Callable[[int], sc.Scene]] = {
     "object": lambda seed: sc.orthogonal_charuco_scene(squares=8),
@@ -84,7 +102,7 @@ def trial(kind: str, n_motions: int, noise_px: float, seed: int) -> dict[str, np
     """Linear K of the left camera per model: {model: (α, kα, u0, v0)} estimates; None if refused."""
     views, _ = simulate(kind, n_motions, noise_px, seed)
     try:
-        r = self_calibrate(views, SIZE, SIZE, SelfCalOptions(camera_model="p4", bundle=False, robust=False))
+        r = self_calibrate(views, SIZE, SIZE, SelfCalOptions.for_chain("paper", camera_model="p4", robust=False))
         out = {}
         for m in MODELS:
             K, _ = linear_intrinsics(r, m)
@@ -122,22 +140,29 @@ def study(trials: int = TRIALS) -> tuple[list[dict], dict]:
 
 
 def _compare_trial(args: tuple[str, str, int, int]) -> np.ndarray | None:
-    """Errors (3, 2, 4): eq. 20 chain, affine-refined chain, bundle; left, right; α kα u0 v0."""
+    """Errors (len(STAGES), 2, 4): one row per column of :data:`STAGES`; left, right; α kα u0 v0.
+    The "+ all pairs" column is the full chain before its rig bundle (the same run)."""
     setup, kind, n, t = args
     views, rig = simulate(kind, n, 0.5, seed=900_000 + 1000 * n + t, setup=setup)
     truth = [rig.cameras[c][0].K() for c in ("cam0", "cam1")]
+    out = []
     try:
-        eq20 = self_calibrate(views, SIZE, SIZE, SelfCalOptions(camera_model="p4", bundle=False, affine_bundle=False))
-        full = self_calibrate(views, SIZE, SIZE, SelfCalOptions(camera_model="p4"))
+        for name, stages in STAGES:
+            if name == "+ all pairs":
+                continue
+            r = self_calibrate(views, SIZE, SIZE, SelfCalOptions.for_chain("paper", camera_model="p4", **stages))
+            if name == "full":
+                out.append((r.linear.K_left, r.linear.K_right))
+            out.append((r.K_left, r.K_right))
     except RigcalError:
         return None
-    return np.array([[_rel(K, Kt) for K, Kt in zip(Ks, truth, strict=True)] for Ks in (
-        (eq20.K_left, eq20.K_right), (full.linear.K_left, full.linear.K_right), (full.K_left, full.K_right))])
+    return np.array([[_rel(K, Kt) for K, Kt in zip(Ks, truth, strict=True)] for Ks in out])
 
 
 def bundle_comparison(trials: int = COMPARE_TRIALS) -> list[dict]:
-    """Per set-up, case, camera and parameter: the paper's figure, our medians (eq. 20 chain,
-    affine-refined chain, bundle) and the shares of trials at or below the paper (0.5 px, P4)."""
+    """Per set-up, case, camera and parameter: the paper's figure, our median per column of
+    :data:`STAGES`, and the shares of trials at or below the paper (paper chain) and at or below
+    half of it (full chain), at 0.5 px, P4."""
     rows = []
     cases = [(setup, kind, n) for setup in SETUPS for kind, n in (("general", 5), ("planar", 6))]
     with ProcessPoolExecutor(WORKERS) as ex:
@@ -147,15 +172,14 @@ def bundle_comparison(trials: int = COMPARE_TRIALS) -> list[dict]:
         for s, side in enumerate(("left", "right")):
             paper = np.array(PAPER[kind][side])
             for j, p in enumerate(PARAMS):
-                lin, ba = np.median(e[:, 1, s, j]), np.median(e[:, 2, s, j])
-                rows.append({"set-up": setup, "case": f"{n} {kind}", "camera": side, "param": p,
-                             "paper %": float(paper[j]), "eq. 20 %": float(np.median(e[:, 0, s, j])),
-                             "linear %": float(lin), "bundle %": float(ba),
-                             "paper / linear": float(paper[j] / max(lin, 1e-12)),
-                             "paper / bundle": float(paper[j] / max(ba, 1e-12)),
-                             "linear <= paper": float(np.mean(e[:, 1, s, j] <= paper[j])),
-                             "bundle <= paper/2": float(np.mean(e[:, 2, s, j] <= paper[j] / 2)),
-                             "trials": int(e.shape[0])})
+                row = {"set-up": setup, "case": f"{n} {kind}", "camera": side, "param": p,
+                       "table": PAPER_TABLES[kind]["table"], "paper %": float(paper[j])}
+                for c, (name, _) in enumerate(STAGES):
+                    row[f"{name} %"] = float(np.median(e[:, c, s, j]))
+                row["paper chain <= paper"] = float(np.mean(e[:, 0, s, j] <= paper[j]))
+                row["full <= paper/2"] = float(np.mean(e[:, -1, s, j] <= paper[j] / 2))
+                row["trials"] = int(e.shape[0])
+                rows.append(row)
     return rows
 
 
@@ -205,8 +229,9 @@ def run(trials: int = TRIALS, out: Path | None = Path("bench/out"),
     """``make bench`` tables: the study (one row per cell and model) and the comparison with the
     paper's tables; both written with the plot to ``out`` (None: nothing written)."""
     rows, raw = study(trials)
-    tables = {"Sensitivity study (linear chain, object)": rows,
-              "Against seed 001 Tables I-II (0.5 px, P4, both set-ups)": bundle_comparison(compare_trials)}
+    tables = {"Sensitivity study (the paper's chain, object)": rows,
+              "Against seed 001 Tables I-II, one column per named stage (0.5 px, P4, both set-ups)":
+                  bundle_comparison(compare_trials)}
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         (out / "selfcal_study.md").write_text(
