@@ -3,30 +3,41 @@
 Candidates (:func:`candidates`): pinhole-opencv with nested distortion terms (none; k1; k1 k2;
 k1 k2 k3; k1 k2 p1 p2; k1 k2 p1 p2 k3), and — when the lens may be wide (below) — Kannala–Brandt
 with k1, k1 k2, k1…k3, k1…k4, the unified (omnidir) model with k1 k2 and with k1 k2 p1 p2, double
-sphere and EUCM. Every candidate is solved by the same bundle adjustment as a fixed model:
+sphere and EUCM; and, for a candidate refused only for unsupported terms, the same candidate with
+those held at zero (a tangential term alone, e.g. ``k1 k2 p1 (p2 = 0)``; a radial polynomial keeps
+its lower orders). Every candidate is solved by the same bundle adjustment as a fixed model:
 
-1. each model class once from scratch with :func:`~rigcal.calib.rig_from_boards.calibrate_rig`
-   and the caller's outlier rule (its *reference* fit): pinhole-opencv k1 k2 p1 p2 k3 always,
-   and each wide class when the lens may be wide;
+1. the *reference* fits, from scratch with :func:`~rigcal.calib.rig_from_boards.calibrate_rig` and
+   the caller's outlier rule: pinhole-opencv k1 k2 p1 p2 k3 always, Kannala–Brandt k1…k4 when
+   the lens may be wide, and the unified, double-sphere and EUCM models started from the
+   Kannala–Brandt fit (a model matched to its projection, its poses);
 2. the common corner set: the inliers of the reference fit that keeps the most corners (within
-   1 %, the lower RMS); every candidate is scored on exactly these corners;
-3. every candidate refitted on that set without rejection, started from its class's reference
-   fit (terms it lacks removed, or held at zero), so a refit costs a few iterations;
-4. the score, per camera, is the Bayesian information criterion of Gaussian residuals with a known
-   variance, ``BIC = SSR / σ² + k ln n`` (Schwarz 1978): SSR the camera's sum of squared
-   residuals (px²), n its residual coordinates, k its free intrinsics, and σ² per coordinate
-   estimated from the reference fit over the common set, ``σ² = SSR_ref / (n − k_ref − 6 V)``
-   (V views: the board poses' share);
+   1 %, the lower RMS), in the views every class could start; every candidate is scored on
+   exactly these corners;
+3. the score is the Bayesian information criterion of Gaussian residuals with a known variance,
+   ``BIC = Σ_cameras SSR / σ² + k ln n`` (Schwarz 1978): SSR a camera's sum of squared residuals
+   (px²), n its residual coordinates, k its free intrinsics, and σ² per coordinate estimated from
+   the reference fit over the common set, ``σ² = SSR_ref / (n − k_ref − 6 V)`` (V views: the
+   board poses' share);
+4. the candidates of the reference's own class are refitted on that set without rejection,
+   started from the reference (terms they lack removed, or held at zero), in the order of the
+   score the reference's covariance predicts for them — the sum of squares rises by the Wald
+   statistic vᵀ Σ⁻¹ v of the terms left out — until the prediction lies
+   :data:`PREDICTION_MARGIN` above the best candidate accepted so far; those left are recorded
+   with the predicted score (a pinhole lens costs the reference, one or two refits and the last
+   bundle); the other classes' candidates are all refitted;
 5. a candidate is rejected when its solve fails (no convergence, a start the model refuses),
    when its RMS exceeds :data:`CANNOT_FIT_RATIO` times the best candidate's (it cannot fit the
-   lens), or when it keeps a term that :func:`~rigcal.calib.identifiability.unsupported_terms`
-   rejects (the verdict's identifiability check: σ above the value, or correlated beyond 0.99);
-   of the others the lowest BIC is chosen.
+   lens), or when a camera's fit keeps a term that
+   :func:`~rigcal.calib.identifiability.unsupported_terms` rejects (the verdict's identifiability
+   check: σ above the value, or correlated beyond 0.99); of the others the lowest BIC is chosen.
+   When every candidate is rejected the lowest score is kept and the record says so
+   (``fallback``), for the verdict to fail it.
 
-The choice is made per camera (the cameras of a rig may differ: each camera's residuals and
-free intrinsics enter its own score), from the joint fits in which every camera has the
-candidate; the result is one last joint bundle of the chosen models over every corner with the
-caller's outlier rule, started from the candidates' fits.
+One model for every camera of a rig (its score sums the cameras'; one model keeps the result
+solvable again by the fixed-model solver, and ``solve`` holds its options); the result is one
+last joint bundle of the chosen model over every corner with the caller's outlier rule, started
+from the candidate's fit (the reference itself when it is chosen).
 
 The lens may be wide (:func:`wide_reason`) when the pinhole reference fails, puts a corner more
 than :data:`WIDE_ANGLE_DEG` off the axis, or leaves an RMS above :data:`WIDE_RMS_PX`; otherwise
@@ -684,10 +695,5 @@ def selection_lines(cal: Calibration, *, listed: int = 3) -> list[str]:
     return lines
 
 
-def candidate_labels(wide: bool = True) -> list[str]:
-    """The labels of every candidate (for help texts and documentation)."""
-    return [c.label for c in candidates(wide)]
-
-
-__all__ = ["AUTO", "Candidate", "CandidateScore", "candidate_labels", "candidates", "select_model",
+__all__ = ["AUTO", "Candidate", "CandidateScore", "candidates", "select_model",
            "selection_lines", "selection_summary", "wide_reason"]
