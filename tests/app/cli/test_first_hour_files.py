@@ -18,8 +18,12 @@ import pytest
 
 from rigcal.app.cli import main
 from rigcal.testing.report_sessions import build_session
+from rigcal.testing.verdicts import failed_checks
 
 EXPORTS = ("opencv", "ros", "kalibr", "colmap", "mrcal", "orbslam3", "vins", "json", "rigcal")
+#: six poses of one sweep: the outer image regions hold no corner (projection σ above 0.5 px
+#: there), and six views are too few for two halves of four; the calibration is NOT TRUSTWORTHY
+SIX_POSES_FAIL = {"uncertainty", "cross_validation"}
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +35,8 @@ def session_022(tmp_path_factory):
         out = tmp_path_factory.mktemp("first-hour") / "session"
         build_session(out, poses=6)
         cal = out / "results" / "calibration.yaml"
-        assert main(["validate", str(out), "--out", str(out / "results" / "validation.yaml")]) in (0, 1)
+        # build_session writes its calibration without a verdict: validation is not vouched for
+        assert main(["validate", str(out), "--out", str(out / "results" / "validation.yaml")]) == 1
         assert main(["report", str(out), "--no-cross-validation", "--no-recording"]) == 0
         for fmt in EXPORTS:
             # the files are what is checked here, not the loss: a tolerance that admits Kalibr's refit (0.42 px)
@@ -150,7 +155,9 @@ def test_report_compares_with_rigcals_own_truth_file(session_022, tmp_path, caps
     out = tmp_path / "compare.html"
     assert main(["report", str(session_022), "--compare", str(session_022 / "truth.yaml"), "--out", str(out),
                  "--no-cross-validation", "--no-recording", "--json"]) == 0, capsys.readouterr().err
-    assert json.loads(capsys.readouterr().out)["ok"]
+    d = json.loads(capsys.readouterr().out)
+    # the report is written; its badge is not a pass: the calibration carries no verdict
+    assert d["ok"] is False and "no verdict: calibrate again" in d["verdict"]["line"]
     assert "truth.yaml" in out.read_text(encoding="utf-8")
 
 
@@ -166,8 +173,9 @@ def test_calibrate_out_elsewhere_leaves_the_sessions_recording_alone(session_022
     own = session_022 / "results" / "calibration.rrd"
     before = own.read_bytes() if own.exists() else None
     out = tmp_path / "elsewhere.yaml"
-    assert main(["calibrate", str(session_022), "--out", str(out), "--json"]) == 0, capsys.readouterr().err
+    assert main(["calibrate", str(session_022), "--out", str(out), "--json"]) == 1, capsys.readouterr().err
     summary = json.loads(capsys.readouterr().out)
+    assert summary["ok"] is False and SIX_POSES_FAIL <= failed_checks(out) == failed_checks(summary)
     assert out.is_file() and summary["recording"] == str(tmp_path / "elsewhere.rrd")
     assert (tmp_path / "elsewhere.rrd").is_file()
     assert (own.read_bytes() if own.exists() else None) == before
@@ -176,5 +184,6 @@ def test_calibrate_out_elsewhere_leaves_the_sessions_recording_alone(session_022
 def test_calibrate_recording_follows_the_recording_option(session_022, tmp_path, capsys):
     rec = tmp_path / "mine.rrd"
     assert main(["calibrate", str(session_022), "--out", str(tmp_path / "c.yaml"), "--recording", str(rec),
-                 "--json"]) == 0, capsys.readouterr().err
+                 "--json"]) == 1, capsys.readouterr().err
+    assert SIX_POSES_FAIL <= failed_checks(tmp_path / "c.yaml")
     assert json.loads(capsys.readouterr().out)["recording"] == str(rec) and rec.is_file()
