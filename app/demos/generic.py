@@ -5,8 +5,11 @@ A simulated camera of the named kind sees planar grids placed around it (the rep
 setups: 3 grids for the pinhole and the rig, 23-24 overlapping grids for the wide-angle
 cameras); the pixel-to-grid matches are the simulator's exact dense maps with 0.1 px of image
 noise. ``generic-auto`` calibrates them — central, relaxed non-central, model selection — and
-the result is checked against the simulated truth. The output folder holds ``truth.yaml``,
-``recording.rrd`` (every stage) and ``results/`` (calibration.yaml, the ray table, validation).
+the result is checked against the simulated truth, and every grid left unposed is named (the
+demo fails with one). The output folder holds ``truth.yaml``, ``recording.rrd`` (every stage) and
+``results/`` (calibration.yaml, the ray table, validation). ``generic-multicam``'s folder is also
+a session of rendered ChArUco frames of its three cameras (:func:`write_rig_session`), for
+``rigcal calibrate OUT --method generic-noncentral`` from images.
 """
 
 from __future__ import annotations
@@ -152,6 +155,7 @@ def grid_pose_errors(scene: Any, matches: Any, cal: Any) -> dict[str, Any]:
 
 
 def run_generic_demo(req: DemoRequest, kind: str) -> dict[str, Any]:
+    from rigcal.app.methods.generic import model_selection_check, posed_grids_check
     from rigcal.app.output.recording import Recording
     from rigcal.calib.generic.calibrate import calibrate_auto
     from rigcal.calib.generic.clusters import cluster_rays
@@ -186,6 +190,8 @@ def run_generic_demo(req: DemoRequest, kind: str) -> dict[str, Any]:
     results = out / "results"
     results.mkdir(parents=True, exist_ok=True)
     calib = to_calibration(cal, m, extra={"selection": auto.choice.as_dict()})
+    calib.checks += [posed_grids_check(cal, camera="cam0"),
+                     model_selection_check(auto.choice.as_dict(), camera="cam0")]
     write_calibration(calib, results / "calibration.yaml")
     write_generic_model(camera_model(cal), results / "cam0.rays.yaml")
     rows = {}
@@ -203,7 +209,10 @@ def run_generic_demo(req: DemoRequest, kind: str) -> dict[str, Any]:
         D_est = np.sort(np.linalg.norm(cl.centres[:, None] - cl.centres[None], axis=2).ravel())
         validation["centre_distance_error_percent"] = float(100 * np.abs(D_est - D_true).max() / cal.scene_size_m)
         validation.update(grid_pose_errors(scene, m, cal))
-    ok = validation["chosen_model"] == validation["expected_model"]
+    # every grid left out is named: its pixels have no rays (the hyperbolic scene leaves some)
+    validation["unposed_grids"] = list(cal.unposed)
+    validation["checks"] = {c.name: {"pass": bool(c.passed), "detail": c.detail} for c in calib.checks}
+    ok = validation["chosen_model"] == validation["expected_model"] and not cal.unposed
     validation["pass"] = bool(ok)
     atomic_write_text(results / "validation.yaml", yaml.safe_dump(validation, sort_keys=False))
     return {
@@ -211,6 +220,8 @@ def run_generic_demo(req: DemoRequest, kind: str) -> dict[str, Any]:
         "ray_table": str(results / "cam0.rays.yaml"), "recording": str(out / "recording.rrd"),
         "truth": str(out / "truth.yaml"), "model": auto.choice.model, "method": cal.method,
         "rms_percent": cal.rms_percent, "rms_px": calib.residuals.rms_px, "views": cal.n_images,
-        "points": cal.n_points, "rays": cal.n_rays, "table3": rows, "selection": auto.choice.as_dict(),
+        "points": cal.n_points, "rays": cal.n_rays, "unposed": list(cal.unposed), "table3": rows,
+        "selection": auto.choice.as_dict(),
+        "demo_lines": [f"{c.name}: {'pass' if c.passed else 'FAIL'}: {c.detail}" for c in calib.checks],
         "validation": validation,
     }

@@ -169,23 +169,25 @@ def generic_auto(inp: MethodInput) -> Calibration:
     return _run(inp, "auto")
 
 
-SELECTION_ACTION = ("the model-selection criteria disagree: capture more grid poses that cover the image at several "
-                    "distances, or calibrate with --method generic-central and --method generic-noncentral and "
-                    "compare them on views neither was solved from")
+SELECTION_ACTION = ("the model-selection criteria disagree (the camera is measurably non-central, yet its "
+                    "non-central rays predict held-out points worse, or the reverse): capture more grid poses, so "
+                    "that every pixel is seen by more grids, at several distances; or calibrate with --method "
+                    "generic-central and --method generic-noncentral and validate both on a turntable sweep "
+                    "(rigcal validate)")
 
 
 def model_selection_check(selection: dict[str, Any], camera: str | None = None) -> VerdictCheck:
-    """Check ``generic_model_selection``: does all the evidence of §3.3 point to the model chosen?
+    """Check ``generic_model_selection``: does the evidence of §3.3 point to the model chosen?
 
     ``selection`` is :meth:`rigcal.calib.generic.selection.ModelChoice.as_dict` (``model``, ``F``,
-    ``rank_gap``, ``cv_central_m``, ``cv_noncentral_m``). Each criterion votes: the nested F test
-    non-central when F > F_THRESHOLD, the tensor rank gap non-central when above
-    RANK_GAP_THRESHOLD (when computed), the cross-validated residuals non-central when the
-    non-central rays predict held-out grid points better. Value: how many criteria point away
-    from the choice, limit 0. The choice rule itself is not changed here; a choice made without
-    a non-central fit to compare (no pixel seen by three grids) is shown as advisory.
+    ``rank_gap``, ``cv_central_m``, ``cv_noncentral_m``). The criteria that vote are those of the
+    decision rule (:data:`rigcal.calib.generic.selection.RULE`, :func:`~rigcal.calib.generic.selection.votes`):
+    the nested F test and the cross-validated residuals; the rank gap is shown beside them. Value:
+    how many votes point away from the choice, limit 0 — a camera measurably non-central (F) whose
+    non-central rays predict worse is kept central and fails here, with the figures. A choice made
+    without a non-central fit to compare (no pixel seen by three grids) is shown as advisory.
     """
-    from rigcal.calib.generic.selection import F_THRESHOLD, RANK_GAP_THRESHOLD
+    from rigcal.calib.generic.selection import F_THRESHOLD, votes
 
     model = str(selection.get("model", ""))
     F, gap = float(selection.get("F", math.nan)), float(selection.get("rank_gap", math.nan))
@@ -195,21 +197,18 @@ def model_selection_check(selection: dict[str, Any], camera: str | None = None) 
         return VerdictCheck("generic_model_selection", math.nan, 0.0, "criteria", False,
                             f"{model} kept without a non-central fit to compare (no pixel set supports one)",
                             camera=camera, advisory=True)
-    votes: dict[str, bool] = {}  # criterion -> says non-central
+    v = votes(F, cv_c, cv_n)
     figures = []
     if math.isfinite(F):
-        votes["F test"] = F > F_THRESHOLD
         figures.append(f"F = {F:.3g} (non-central above {F_THRESHOLD:g})")
-    if math.isfinite(gap):
-        votes["rank gap"] = gap > RANK_GAP_THRESHOLD
-        figures.append(f"rank gap {gap:.3g} (non-central above {RANK_GAP_THRESHOLD:g})")
     if math.isfinite(cv_c) and math.isfinite(cv_n):
-        votes["cross-validation"] = cv_n < cv_c
         figures.append(f"held-out error {1e3 * cv_c:.3g} mm central, {1e3 * cv_n:.3g} mm non-central")
+    if math.isfinite(gap):
+        figures.append(f"rank gap {gap:.3g} (shown, no vote)")
     chose_nc = model == "non-central"
-    against = [k for k, v in votes.items() if v != chose_nc]
-    passed = bool(votes) and not against
+    against = [k for k, says_nc in v.items() if says_nc != chose_nc]
+    passed = bool(v) and not against
     said = f"; {', '.join(against)} point{'s' if len(against) == 1 else ''} the other way" if against else ""
     detail = f"{model} chosen: {', '.join(figures) or 'no criterion could be computed'}{said} (seed 002 §3.3)"
-    return VerdictCheck("generic_model_selection", float(len(against)) if votes else math.nan, 0.0, "criteria",
+    return VerdictCheck("generic_model_selection", float(len(against)) if v else math.nan, 0.0, "criteria",
                         passed, detail, "" if passed else SELECTION_ACTION, camera=camera)

@@ -1,17 +1,22 @@
 """Choosing the camera model (seed 002 §3.3): central or non-central, and axial.
 
+The rule (:data:`RULE`): non-central when both the nested F test and the cross-validated
+residuals say so, central otherwise; the rank gap is shown beside them.
+
 - Nested-model test: the non-central model contains the central one; its residual drop is
   compared with what its extra parameters (two per ray, less the centre) would remove from
-  pure noise (an F statistic). This decides: the report's own comparison of the two bundle
-  residuals (Table 3), made independent of how many rays there are.
+  pure noise (an F statistic): the report's own comparison of the two bundle residuals
+  (Table 3), made independent of how many rays there are.
 - Cross-validated residuals: with the grid poses of each calibration fixed, every pixel seen by
   three or more grids predicts each of its grid points from the others — through the optical
   centre and the others' centroid (central) or the line through the others (non-central) —
   and the held-out point's distance to that ray is the prediction error. A non-central model
-  always fits better; it predicts better only when the camera really is non-central.
+  always fits better; it predicts better only when the camera is non-central beyond what the
+  points of a pixel can pin down.
 - Rank analysis of the non-central tensors (§3.1): data from a central camera leave more than
   one (near) null vector of the stacked system of Table 2; ``rank_gap`` = s[-2] / s[-1] is
-  large for a non-central camera and near 1 for a central one.
+  large for a non-central camera and near 1 for a central one. Without a noise model it only
+  says when to try the non-central linear start too.
 - Rank analysis of the rays: in Plücker coordinates (d, m = o × d), a line (e, n) meets ray i
   iff e·m_i + n·d_i = 0, linear in (e, n). Rays through one point leave a 3-dimensional null
   space, rays meeting one line (axial cameras) a 1-dimensional one, general rays none. The
@@ -197,31 +202,55 @@ class ModelChoice:
         return {"model": self.model, "axial": self.axial, "F": self.F, "rank_gap": self.rank_gap,
                 "cv_central_m": self.cv_central_m,
                 "cv_noncentral_m": self.cv_noncentral_m, "point_rms_m": self.point_rms_m,
-                "line_rms_m": self.line_rms_m}
+                "line_rms_m": self.line_rms_m, "rule": RULE}
 
 
-#: the non-central model is chosen when its residual drop is this many times what noise gives
+#: the nested F test's evidence of a non-central camera: the residual drop this many times what
+#: noise gives. F is only roughly F-distributed here (the residuals are unweighted and the noise
+#: differs from point to point), so its quantiles (1.2-1.3 at p = 0.001 for these degrees of
+#: freedom) are not used; central simulated cameras give 0.8-2 at 0.1 px of noise
 F_THRESHOLD = 3.0
-#: ... or when the non-central tensors have one clear null vector (s[-2] / s[-1] above this;
-#: central cameras give 1-1.6 at 0.1 px of noise, the three-camera rig 8-16)
+#: the tensor rank gap (s[-2] / s[-1]) above which the non-central linear start of §3.1 is also
+#: tried; it has no noise model, so it is a figure shown, never a vote (central cameras give
+#: 1-1.6 at 0.1 px of noise, the three-camera rig 8-16)
 RANK_GAP_THRESHOLD = 3.0
 #: rays are axial when the best line is this much closer to them than the best point
 AXIAL_RATIO = 0.2
 
+#: the decision rule, as the calibration states it
+RULE = ("non-central when the F test finds the central model's residual beyond noise (F > "
+        f"{F_THRESHOLD:g}) and the non-central rays predict held-out grid points better; central otherwise")
+
+
+def votes(F: float, cv_central_m: float, cv_noncentral_m: float) -> dict[str, bool]:
+    """The criteria that decide (criterion -> says non-central): the nested F test, and the
+    cross-validated prediction error when both are finite. The rank gap does not vote."""
+    out: dict[str, bool] = {}
+    if np.isfinite(F):
+        out["F test"] = bool(F > F_THRESHOLD)
+    if np.isfinite(cv_central_m) and np.isfinite(cv_noncentral_m):
+        out["cross-validation"] = bool(cv_noncentral_m < cv_central_m)
+    return out
+
 
 def select_model(matches: GridMatches, central: GenericCalibration | None,
                  noncentral: GenericCalibration, rank_gap: float = float("nan")) -> ModelChoice:
-    """Central or non-central by the nested-model F test or the tensor rank gap (non-central
-    when there is no central calibration); cross-validated residuals reported beside them; axial
-    by the Plücker analysis of the non-central rays."""
+    """Central or non-central by :data:`RULE` (non-central when there is no central calibration).
+
+    Both criteria must say non-central: the F test says whether the camera is measurably
+    non-central, the held-out error whether the non-central rays, fitted to the few points of
+    each pixel, predict better than the central ones — what a calibration is used for (seed 002
+    §5: a lower residual with worse predictions is overfitting). A camera measurably non-central
+    whose non-central rays predict worse stays central, and :func:`votes` shows the disagreement.
+    Axial by the Plücker analysis of the non-central rays."""
     if central is None:
         F, cv_c = float("inf"), float("inf")
     else:
         F = nested_f_test(matches, central, noncentral)["F"]
         cv_c = cross_validated_rms(matches, central)
     cv_n = cross_validated_rms(matches, noncentral)
-    noncentral_evidence = F > F_THRESHOLD or (np.isfinite(rank_gap) and rank_gap > RANK_GAP_THRESHOLD)
-    choice = "non-central" if (central is None or noncentral_evidence) else "central"
+    v = votes(F, cv_c, cv_n)
+    choice = "non-central" if (central is None or (v and all(v.values()))) else "central"
     fit = plucker_fit(*noncentral.rays_in_camera(), weights=_ray_weights(matches, noncentral))
     axial = choice == "non-central" and fit["line_rms_m"] < AXIAL_RATIO * fit["point_rms_m"]
     return ModelChoice(choice, bool(axial), float(F), float(rank_gap), cv_c, cv_n, float(fit["point_rms_m"]),

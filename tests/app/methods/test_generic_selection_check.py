@@ -1,5 +1,6 @@
-"""generic-auto's own check ``generic_model_selection`` (seed 002 §3.3): the F test, the tensor rank
-gap and the cross-validated residuals must all point to the model chosen; on the simulated cameras
+"""generic-auto's own check ``generic_model_selection`` (seed 002 §3.3): the F test and the
+cross-validated residuals, the criteria of the decision rule, must both point to the model chosen
+(the tensor rank gap is shown); on the simulated cameras
 of the generic tests (exact dense maps, 0.1 px of noise)."""
 
 from __future__ import annotations
@@ -33,15 +34,15 @@ def test_a_pinhole_found_central_by_every_criterion_passes():
     assert c.name == "generic_model_selection" and c.camera == "cam0" and "central chosen: F = 0.869" in c.detail
 
 
-def test_a_spherical_mirror_chosen_by_the_f_test_alone_fails_with_the_figures():
-    """The mirror of the selection tests: F = 4.1 says non-central, but the rank gap (1.11) and the
-    held-out error (1.89 mm central, 7.78 mm non-central) say central."""
+def test_a_spherical_mirror_the_criteria_disagree_on_fails_with_the_figures():
+    """The mirror of the selection tests: F = 4.1 says non-central, the held-out error (1.89 mm
+    central, 7.78 mm non-central) says central; the rule keeps central, and the check fails."""
     cam = SphericalMirrorCamera(radius_m=0.05, distance_m=0.1, f=380.0)
     auto = _auto(cam, 12, 16.0, seed=5, size_rad=(1.5, 2.2), distance_m=(0.3, 0.6))
     c = model_selection_check(auto.choice.as_dict())
-    assert auto.choice.model == "non-central" and auto.choice.F > 3.0
-    assert not c.passed and not c.advisory and c.value == 2
-    assert "rank gap, cross-validation point the other way" in c.detail and "held-out error 1.89 mm" in c.detail
+    assert auto.choice.model == "central" and auto.choice.F > 3.0
+    assert not c.passed and not c.advisory and c.value == 1
+    assert "F test points the other way" in c.detail and "held-out error 1.89 mm" in c.detail
     assert "generic-central" in c.action and "generic-noncentral" in c.action
 
 

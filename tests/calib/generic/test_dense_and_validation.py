@@ -112,8 +112,8 @@ def test_table4_fisheye_circle_fits_are_what_the_noise_gives(fisheye_pair, exact
     Two noises make the circle fits' error: the turntable images' own (what exact rays give on
     them: ``ref``) and the calibration's (what the calibrated rays give on noise-free turntable
     images: ``cal_only``); independent, they add in quadrature, so the central calibration's
-    figure must be sqrt(ref² + cal_only²) (seed 21: 0.0692 % against 0.0682 % and 0.0117 %),
-    within 15 %.
+    figure must be sqrt(ref² + cal_only²) within 15 % (seed 21: 0.0692 % against
+    sqrt(0.0703² + 0.0117²) = 0.0712 %, 0.97 of it).
 
     The order: the simulated fisheye is exactly central, and the relaxed non-central calibration
     is worse (0.221 %; 0.190 % on noise-free turntable images, 16 times the central's 0.0117 %):

@@ -20,11 +20,17 @@ def test_central_cameras_are_found_central(case, kind, seed):
     assert auto.chosen.method == "generic-central"
 
 
-def test_spherical_mirror_is_found_noncentral(case):
+def test_spherical_mirror_measurably_noncentral_but_predicting_worse_stays_central(case):
+    """12 grids at 0.1 px: the F test finds the mirror non-central (F = 4.1), but each pixel's
+    line through its 3-4 points predicts held-out points worse (7.8 mm) than the central rays
+    (1.9 mm): by the rule both must say non-central, so central is kept, and the disagreement
+    is what generic_model_selection reports."""
+    from rigcal.calib.generic.selection import F_THRESHOLD
+
     cam, scene, m = case("spherical", seed=5, noise_px=0.1)
     auto = calibrate_auto(m)
-    assert auto.choice.model == "non-central" and auto.choice.F > 3.0
-    assert auto.chosen.method == "generic-noncentral"
+    assert auto.choice.F > F_THRESHOLD and auto.choice.cv_central_m < auto.choice.cv_noncentral_m
+    assert auto.choice.model == "central" and auto.chosen.method == "generic-central"
 
 
 def test_noise_free_spherical_mirror_is_axial_and_its_axis_is_the_mirrors(case):
