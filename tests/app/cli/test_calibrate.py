@@ -10,8 +10,13 @@ import pytest
 
 from rigcal.app.cli import main
 from rigcal.calib.io.calibration_yaml import read_calibration
+from rigcal.testing.verdicts import failed_checks
 
 BOUGUET_BASELINE_M = 0.0998  # Bouguet's 14-pair stereo result (README of the data folder)
+
+# The sample's board never reaches the bottom-left of the left image (nor the top corners of the
+# right one): the projection σ there is 2-6 px, above the verdict's 0.5 px, so every calibration
+# of this set is NOT TRUSTWORTHY (exit 1), whatever else it gets right.
 
 
 def run_json(capsys, *argv: str) -> tuple[int, dict]:
@@ -30,7 +35,8 @@ def test_left_camera_plain_least_squares(stereo_dir, tmp_path, capsys):
     out = tmp_path / "left.yaml"
     status, s = run_json(capsys, "calibrate", str(stereo_dir / "left*.jpg"), "--target", "chessboard:10x7:0.030",
                          "--fix-aspect-ratio", "--outliers", "keep", "--out", str(out))
-    assert status == 0
+    # uncertainty 3.4 px; left02 (0.47 px) stays in and fails view_fit (3 x the noise's 0.13 px)
+    assert status == 1 and failed_checks(out) == failed_checks(s) == {"uncertainty", "view_fit"}
     cam = s["cameras"]["cam0"]
     assert s["views"] == 13 and s["points"] >= 13 * 54 - 3 and s["outliers"] == 0
     assert cam["rms_px"] <= 0.40
@@ -51,7 +57,9 @@ def test_left_camera_reproduces_opencvs_published_calibration(stereo_dir, tmp_pa
     status, s = run_json(capsys, "calibrate", str(stereo_dir / "left*.jpg"), "--target", "chessboard:10x7:0.030",
                          "--fix-aspect-ratio", "--outliers", "keep", "--detector", "opencv-sample",
                          "--out", str(tmp_path / "left.yaml"))
-    assert status == 0
+    # OpenCV's sample corners fit 3.1 x worse than the detector's noise allows (rms 0.41 px against
+    # a 0.26 px limit), left02 at 1.2 px, and the uncertainty reaches 6.3 px
+    assert status == 1 and failed_checks(s) == {"fit", "view_fit", "uncertainty"}
     p = s["cameras"]["cam0"]["params"]
     assert abs(p["fx"] - 535.916) <= 1.0 and abs(p["cx"] - 342.283) <= 1.0 and abs(p["cy"] - 235.571) <= 1.0
     assert s["points"] == 13 * 54
@@ -61,7 +69,7 @@ def test_left_camera_reproduces_opencvs_published_calibration(stereo_dir, tmp_pa
 def test_left_camera_with_outlier_rejection_names_left02(stereo_dir, tmp_path, capsys):
     status, s = run_json(capsys, "calibrate", str(stereo_dir / "left*.jpg"), "--target", "chessboard:10x7:0.030",
                          "--fix-aspect-ratio", "--out", str(tmp_path / "left.yaml"))
-    assert status == 0
+    assert status == 1 and failed_checks(tmp_path / "left.yaml") == {"uncertainty"}  # the fit passes: 2.2 px
     assert s["rms_px"] <= 0.20
     cal = read_calibration(tmp_path / "left.yaml")
     assert "2" in {o.view for o in cal.outliers}  # left02.jpg, OpenCV's worst view (1.2 px)
@@ -71,7 +79,8 @@ def test_left_camera_with_outlier_rejection_names_left02(stereo_dir, tmp_path, c
 def test_stereo_rig_baseline_matches_bouguet(stereo_dir, tmp_path, capsys):
     status, s = run_json(capsys, "calibrate", str(stereo_dir), "--left", "left*.jpg", "--right", "right*.jpg",
                          "--target", "chessboard:10x7:0.030", "--out", str(tmp_path / "rig.yaml"))
-    assert status == 0
+    # cam0 2.4 px, cam1 0.62 px, cam1's rig points 0.79 px; both halves agree (cross_validation passes)
+    assert status == 1 and failed_checks(tmp_path / "rig.yaml") == {"uncertainty", "rig_uncertainty"}
     assert s["method"] == "stereo"
     assert abs(s["baseline_m"] - BOUGUET_BASELINE_M) / BOUGUET_BASELINE_M < 0.01
     cal = read_calibration(tmp_path / "rig.yaml")
