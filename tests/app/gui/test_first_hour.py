@@ -236,6 +236,7 @@ def test_the_calibrate_panel_offers_the_command_line_options(qtbot, window, capt
     window.open_session(out)
     cp = window.calibrate_panel
     cp.method.setCurrentText("stereo")
+    cp.model.setCurrentText("pinhole")  # the five-term lens, k3 among them (auto may choose fewer)
     assert cp.fix.isEnabled() and cp.outliers.isEnabled() and cp.fix_aspect.isEnabled()
     assert "start value" in cp.fix.toolTip() and cp.outliers.toolTip()
     cp.fix.setText("k3")
