@@ -82,9 +82,21 @@ def test_no_bundle_means_none_of_the_three(session, capsys, tmp_path):
     assert status == 2 and "--no-bundle means no bundle at all" in s["error"]
 
 
-def test_a_stage_over_the_paper_chain(session, capsys, tmp_path):
-    status, s = _run(capsys, "calibrate", str(session), "--method", "selfcal", "--chain", "paper", "--affine-bundle",
-                     "--known-baseline", "0.12", "--out", str(tmp_path / "ab.yaml"))
-    assert s["chain"]["name"] == "paper + affine bundle" and s["chain"]["stages"] == ["affine bundle"]
-    paper = read_calibration(tmp_path / "ab.yaml")
-    assert len(paper.extra["motions"]) == 3
+@pytest.mark.parametrize("flag,name,motions", [
+    ("--reweight", "reweighting", 3), ("--affine-bundle", "affine bundle", 3),
+    ("--projective-bundle", "projective bundle", 3), ("--all-pairs", "all pairs", 6), ("--bundle", "bundle", 3)])
+def test_each_stage_over_the_paper_chain(session, capsys, tmp_path, flag, name, motions):
+    status, s = _run(capsys, "calibrate", str(session), "--method", "selfcal", "--chain", "paper", flag,
+                     "--known-baseline", "0.12", "--out", str(tmp_path / "st.yaml"))
+    assert s["chain"]["name"] == f"paper + {name}" and s["chain"]["stages"] == [name]
+    cal = read_calibration(tmp_path / "st.yaml")
+    assert cal.solve["stages"] == [name] and len(cal.extra["motions"]) == motions
+    bundled = not np.allclose(np.asarray(cal.extra["linear"]["cam0"]), cal.cameras["cam0"].model.K(), rtol=1e-12)
+    assert bundled == (name == "bundle")  # only the rig's bundle moves K after the linear K
+
+
+def test_a_stage_off_the_full_chain(session, capsys, tmp_path):
+    status, s = _run(capsys, "calibrate", str(session), "--method", "selfcal", "--no-reweight",
+                     "--known-baseline", "0.12", "--out", str(tmp_path / "nr.yaml"))
+    assert s["chain"]["name"] == "paper + affine bundle + projective bundle + all pairs + bundle"
+    assert s["chain"]["skipped"] == ["reweighting"]
