@@ -60,7 +60,7 @@ def test_chain_paper_is_the_core_s_paper_chain_and_says_so(session, capsys, tmp_
     assert np.allclose(K, r.K_left, rtol=1e-9) and np.allclose(np.asarray(cal.extra["linear"]["cam0"]), K, rtol=1e-12)
     truth = _true_K(session)
     err = np.abs(K - truth["cam0"])[[0, 1, 0, 1], [0, 1, 2, 2]] / truth["cam0"][0, 0]
-    assert err.max() < 0.05, err  # the linear chain at the renderer's noise, 3 motions
+    assert err.max() < 0.05, err  # 1.1 % seen (fy): the linear chain at the renderer's noise, 3 motions
     assert status in (0, 1) and s["ok"] == (status == 0)
     # the printout names the chain
     main(["calibrate", str(session), "--method", "selfcal", "--chain", "paper", "--known-baseline", "0.12",
