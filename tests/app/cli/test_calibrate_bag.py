@@ -20,11 +20,17 @@ from rigcal.app.cli import main
 from rigcal.calib.io.calibration_yaml import read_calibration
 from rigcal.testing.bags import COMPRESSED, IMAGE, raw, write_messages
 from rigcal.testing.bags import compressed as png_message
+from rigcal.testing.verdicts import failed_checks
 
 TOPICS = ("/left/image_raw", "/right/image_raw")
 T0_NS = 1_734_500_000_000_000_000  # a wall-clock stamp, as a recorder writes
 PERIOD_NS = 33_333_333  # 30 Hz
 TARGET = "charuco:11x8:0.030:0.022:DICT_5X5_100"
+#: what every calibration here fails: one sweep of ±32° leaves the image's outer regions without a
+#: corner (projection σ above the verdict's 0.5 px there), so none is TRUSTWORTHY and each exits 1;
+#: six views or fewer are also too few for the cross-validation's two halves of four
+UNCOVERED = {"uncertainty", "rig_uncertainty"}
+FEW_VIEWS = UNCOVERED | {"cross_validation"}
 
 
 def write_bag(path: Path, kind: str, frames: list[list[np.ndarray]], *, compressed: bool = False,
@@ -71,11 +77,14 @@ def session(tmp_path_factory) -> dict:
     return {"path": out, "frames": frames, "world": world}
 
 
-def calibrate_json(capsys, *argv: str) -> dict:
+def calibrate_json(capsys, *argv: str, fails: set[str]) -> dict:
+    """``rigcal calibrate … --json``'s summary; it exits 1 with the verdict's checks ``fails`` failed."""
     status = main(["calibrate", *argv, "--json"])
     captured = capsys.readouterr()
-    assert status == 0, captured.err
-    return json.loads(captured.out.strip().splitlines()[-1])
+    s = json.loads(captured.out.strip().splitlines()[-1])
+    assert status == 1 and s["ok"] is False, captured.err
+    assert failed_checks(s) == fails, s["verdict"]["line"]
+    return s
 
 
 @pytest.fixture(scope="module")
@@ -86,8 +95,10 @@ def session_result(session, tmp_path_factory) -> dict:
     out = tmp_path_factory.mktemp("session-cal") / "cal.yaml"
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        assert main(["calibrate", str(session["path"]), "--out", str(out), "--json"]) == 0
-    return json.loads(buf.getvalue().strip().splitlines()[-1])
+        assert main(["calibrate", str(session["path"]), "--out", str(out), "--json"]) == 1
+    s = json.loads(buf.getvalue().strip().splitlines()[-1])
+    assert failed_checks(out) == failed_checks(s) == FEW_VIEWS, s["verdict"]["line"]
+    return s
 
 
 def _params(result: dict) -> dict[str, float]:
@@ -102,7 +113,7 @@ def test_a_bag_of_the_session_calibrates_as_the_session(session, session_result,
                     compressed=compressed)
     out = tmp_path / "cal.yaml"
     s = calibrate_json(capsys, str(bag), "--topics", ",".join(TOPICS), "--target", TARGET, "--select", "all",
-                       "--out", str(out))
+                       "--out", str(out), fails=FEW_VIEWS)
     ref, got = _params(session_result), _params(s)
     assert set(got) == set(ref) and len(ref) == 2 * 9
     worst = max(abs(got[k] - ref[k]) / max(abs(ref[k]), 1e-12) for k in ref)
@@ -134,9 +145,10 @@ def test_a_30hz_slow_sweep_is_thinned_by_target_motion_within_one_sigma(session,
                            .astype(np.uint8) for img in images])
     bag = write_bag(tmp_path / "sweep.bag", "ros1", frames)
     every = calibrate_json(capsys, str(bag), "--topics", ",".join(TOPICS), "--target", TARGET, "--select", "all",
-                           "--out", str(tmp_path / "all.yaml"))
+                           "--out", str(tmp_path / "all.yaml"), fails=UNCOVERED)
     out = tmp_path / "sel.yaml"
-    sel = calibrate_json(capsys, str(bag), "--topics", ",".join(TOPICS), "--target", TARGET, "--out", str(out))
+    sel = calibrate_json(capsys, str(bag), "--topics", ",".join(TOPICS), "--target", TARGET, "--out", str(out),
+                         fails=FEW_VIEWS)
     assert every["bag"]["kept"] == 48 and every["views"] == 48
     assert sel["bag"]["select"] == "motion"
     assert sel["bag"]["kept"] == 6 and sel["views"] == 6
@@ -164,7 +176,7 @@ def test_a_time_step_keeps_one_frame_set_per_interval(session, tmp_path, capsys)
     bag = write_bag(tmp_path / "sweep.bag", "ros1", frames)
     out = tmp_path / "cal.yaml"
     s = calibrate_json(capsys, str(bag), "--topics", ",".join(TOPICS), "--target", TARGET, "--select", "time:0.2",
-                       "--out", str(out))
+                       "--out", str(out), fails=UNCOVERED)
     views = read_calibration(out).extra["bag"]["selection"]["views"]
     assert [int(v["view"]) for v in views] == list(range(0, 60, 6))
     assert s["bag"]["kept"] == 10 and s["bag"]["dropped"]["too_soon"] == 50 and s["views"] == 10
@@ -181,7 +193,7 @@ def test_right_frames_beyond_the_skew_are_dropped_and_counted(session, tmp_path,
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--max-skew" in err[0]
     s = calibrate_json(capsys, str(bag), "--topics", ",".join(TOPICS), "--target", TARGET, "--select", "all",
-                       "--max-skew", "0.015", "--out", str(tmp_path / "c.yaml"))
+                       "--max-skew", "0.015", "--out", str(tmp_path / "c.yaml"), fails=FEW_VIEWS)
     assert s["bag"]["matched"] == 6 and s["views"] == 6
 
 
@@ -202,7 +214,7 @@ def test_dropped_frames_leave_their_partners_unmatched(session, tmp_path, capsys
                             height=300, width=480, encoding="mono8", is_bigendian=0, step=480, data=img.reshape(-1))
                 w.write(conns[c], t, ts.serialize_ros1(msg, "sensor_msgs/msg/Image"))
     s = calibrate_json(capsys, str(path), "--topics", ",".join(TOPICS), "--target", TARGET, "--select", "all",
-                       "--out", str(tmp_path / "c.yaml"))
+                       "--out", str(tmp_path / "c.yaml"), fails=FEW_VIEWS)
     assert s["bag"]["messages"] == {TOPICS[0]: 5, TOPICS[1]: 5}
     assert s["bag"]["matched"] == 4 and s["bag"]["unmatched"] == {TOPICS[0]: 1, TOPICS[1]: 1}
     assert s["views"] == 4
