@@ -65,3 +65,13 @@ def test_validate_a_generic_calibration_on_the_turntable(mono, tmp_path, capsys)
     generic_rms = checks["circle_rms_percent"]["value"]
     bundle_rms = {k["name"]: k for k in b["checks"]}["circle_rms_percent"]["value"]
     assert bundle_rms < generic_rms < 2.7 * bundle_rms
+
+
+def test_generic_noncentral_refuses_a_central_camera_in_one_line(mono, tmp_path, capsys):
+    """One pinhole is central: the non-central tensors of §3.1 have no single null vector, and the
+    command says so in one line (exit 2) and writes nothing."""
+    out = tmp_path / "nc.yaml"
+    status = main(["calibrate", str(mono), "--method", "generic-noncentral", "--json", "--no-progress",
+                   "--out", str(out), "--recording", str(tmp_path / "nc.rrd")])
+    s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert status == 2 and "try generic-central" in s["error"] and not out.exists()
