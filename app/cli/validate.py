@@ -54,7 +54,10 @@ def human_text(v: ValidationResult) -> str:
     if r.turntable is not None:
         d = r.turntable.to_dict()
         ax = ", ".join(f"{x:+.5f}" for x in d["axis_rig"])
-        lines.append(f"axis ({ax}) in the rig frame; circles and rotations agree within "
+        # a generic calibration's frame is its rays' own (origin at the centre, z along the middle ray)
+        generic = v.calibration.method.startswith("generic")
+        frame = "the generic rays' frame" if generic else "the rig frame"
+        lines.append(f"axis ({ax}) in {frame}; circles and rotations agree within "
                      f"{d['axis_agreement_deg']:.4f} deg")
         lines.append(f"circle fits: RMS {d['circle_rms_m'] * 1e3:.4f} mm = {d['circle_rms_percent']:.4f} % of the "
                      f"{d['scene_size_m'] * 1e3:.1f} mm scene (Ramalingam, Sturm & Lodha 2005, Table 4: 0.49-2.40 %); "

@@ -61,6 +61,8 @@ def test_validate_a_generic_calibration_on_the_turntable(mono, tmp_path, capsys)
     assert truth["frame"].startswith("the generic rays' own") and truth["cameras"] == {}
     # over-travel is frame-free: the stage has none, measured within the truth tolerance
     assert abs(truth["turntable"]["overtravel_deg"]["error"]) < truth["tolerances"]["overtravel_deg"]
+    assert main(["validate", str(mono), "--calibration", str(tmp_path / "generic-central.yaml"), "--no-progress"]) == v
+    assert "in the generic rays' frame" in capsys.readouterr().out
     _, _, b = _validate(mono, "bundle", tmp_path, capsys)
     generic_rms = checks["circle_rms_percent"]["value"]
     bundle_rms = {k["name"]: k for k in b["checks"]}["circle_rms_percent"]["value"]
