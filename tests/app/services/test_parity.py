@@ -17,6 +17,7 @@ import pytest
 
 from rigcal.calib.io.calibration_yaml import read_calibration
 from rigcal.testing.session_variants import session_variant
+from rigcal.testing.verdicts import failed_checks
 
 #: the plan's tolerances, as a person writes them; planarity is set below what the sweep reaches
 PLAN_TOLERANCES = {"step_deg": 0.08, "planarity_mm": 0.005, "circle_rms_percent": 0.05}
@@ -46,8 +47,11 @@ def three_ways(tmp_path_factory) -> dict[str, dict]:
                               results=False) for way in ("cli", "gui", "demo")}
     out: dict[str, dict] = {}
 
-    rc, _ = _main_json(["calibrate", str(s["cli"]), "--model", "pinhole", "--json"])
-    assert rc == 0
+    rc, calibrated = _main_json(["calibrate", str(s["cli"]), "--model", "pinhole", "--json"])
+    # seven poses of one sweep leave the image's outer regions without a corner (projection σ
+    # above 0.5 px there) and are too few for two halves of four: NOT TRUSTWORTHY, exit 1
+    assert rc == 1 and calibrated["ok"] is False
+    assert {"uncertainty", "cross_validation"} <= failed_checks(calibrated)
     rc, figures = _main_json(["validate", str(s["cli"]), "--json"])
     out["cli"] = {"status": rc, "figures": figures}
 
@@ -79,6 +83,7 @@ def test_the_three_calibrations_are_bit_equal(three_ways):
         for a, b in zip(cal.views, ref.views):
             assert np.array_equal(a.T_rig_board, b.T_rig_board), (way, a.name)
         assert cal.residuals.rms_px == ref.residuals.rms_px
+        assert cal.verdict.to_dict() == ref.verdict.to_dict(), way  # the same checks, the same figures
 
 
 def test_the_three_validations_give_one_verdict_and_the_same_figures(three_ways):
@@ -88,9 +93,14 @@ def test_the_three_validations_give_one_verdict_and_the_same_figures(three_ways)
         got = three_ways[way]["figures"]
         for k in keys:
             assert got[k] == ref[k], (way, k)
+    for k in ("ok", "calibration_verdict"):  # the desktop program's figures hold the stage's alone
+        assert three_ways["demo"]["figures"][k] == ref[k], k
         assert three_ways[way]["status"] == three_ways["cli"]["status"] == 1
-    # the verdict: the plan's planarity limit fails, its step limit holds (in degrees, radians inside)
+    # the verdict: the plan's planarity limit fails, its step limit holds (in degrees, radians inside);
+    # the calibration's own verdict fails too, and the bench's verdict is both
     assert [c["name"] for c in ref["checks"] if not c["pass"]] == ["planarity_mm"]
+    assert ref["ok"] is False and ref["pass"] is False
+    assert {"uncertainty", "cross_validation"} <= failed_checks(ref)
     assert ref["tolerances"]["step_deg"] == 0.08 and ref["tolerances"]["planarity_mm"] == 0.005
     assert ref["unit"] == "rad" and ref["excluded"] == {"3": "failed its gates (cam1: 3 corners, fewer than 6)"}
     t = ref["turntable"]
