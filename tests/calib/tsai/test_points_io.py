@@ -13,6 +13,7 @@ from rigcal.app.methods.options import add_point_method_arguments
 from rigcal.calib.errors import FileFormatError, InputError
 from rigcal.calib.io.calibration_yaml import read_calibration
 from rigcal.calib.io.points import guess_format, read_points, read_sensor
+from rigcal.testing.verdicts import failed_checks
 
 
 def test_shared_files_read_with_their_units(shared_data):
@@ -103,8 +104,11 @@ def test_run_points_writes_a_tsai_calibration(tmp_path, shared_data, capsys):
         str(shared_data / "tsai_willson_noncoplanar_synthetic" / "ncc_data.txt"),
         "--sensor", str(sensor), "--out", str(out),
     ])
-    assert run_points(args) == 0
+    # one view of Willson's 300 points leaves the projection σ at 1.33 px in the image's top-right
+    # corner, above the verdict's 0.5 px: the calibration is written, NOT TRUSTWORTHY, exit 1
+    assert run_points(args) == 1
     summary = json.loads(capsys.readouterr().out)
+    assert summary["ok"] is False and failed_checks(out) == failed_checks(summary) == {"uncertainty"}
     assert summary["model"] == "tsai" and abs(summary["intrinsics"]["cx"] - 262.303) < 0.01
     cal = read_calibration(out)
     cam = cal.cameras["cam0"]
