@@ -21,6 +21,7 @@ from rigcal.app.services.calibrate import CalibrateOptions, calibrate_session
 from rigcal.calib.errors import InputError
 from rigcal.calib.io.calibration_yaml import read_calibration, solve_record
 from rigcal.testing.report_sessions import shared_session
+from rigcal.testing.verdicts import failed_checks
 
 POSES = 8
 
@@ -73,15 +74,20 @@ def test_a_rad_axis_gives_the_same_stage_as_a_deg_axis(session, tmp_path):
 
 def test_the_command_line_and_the_desktop_program_give_the_same_parameters(session, tmp_path, capsys):
     _fail_gates(session, 5)
+    # seven poses of one sweep: the image's outer regions hold no corner (projection σ above
+    # 0.5 px there) and are too few for two halves of four: NOT TRUSTWORTHY, exit 1
     assert main(["calibrate", str(session), "--model", "pinhole4", "--out", str(tmp_path / "cli.yaml"),
-                 "--recording", str(tmp_path / "cli.rrd")]) == 0
-    assert "1 pose(s) left out: 5 failed its gates" in capsys.readouterr().out
+                 "--recording", str(tmp_path / "cli.rrd")]) == 1
+    text = capsys.readouterr().out
+    assert "1 pose(s) left out: 5 failed its gates" in text and "NOT TRUSTWORTHY" in text
     gui = CalibrationState().run(session, method="bundle", model="pinhole4").calibration
     cli = read_calibration(tmp_path / "cli.yaml")
     for cam in ("cam0", "cam1"):
         assert cli.cameras[cam].model.params_dict() == gui.cameras[cam].model.params_dict()  # bit-equal
     assert solve_record(cli).options == solve_record(gui).options
     assert solve_record(cli).views == solve_record(gui).views and "5" not in solve_record(cli).views
+    assert {"uncertainty", "cross_validation"} <= failed_checks(cli)
+    assert cli.verdict.to_dict() == gui.verdict.to_dict()  # the same verdict, figure for figure
 
 
 def test_options_of_another_method_are_refused(session):
