@@ -13,9 +13,20 @@ from rigcal.app.cli import validate as validate_command
 from rigcal.calib.turntable import axis_angle_error_rad
 from rigcal.testing.report_sessions import command, shared_session
 
+#: what validate says of the shared session's calibration.yaml, written without a verdict (by
+#: ``build_session``, as before verdicts existed): not vouched for, so no validation passes on it
+NO_VERDICT = "calibration: NOT TRUSTWORTHY: the calibration carries no verdict; calibrate again"
+
 
 def _json(capsys) -> dict:
     return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def _stage_passed_without_a_verdict(d: dict) -> None:
+    """The stage checks pass (``pass``) but the bench's verdict (``ok``) does not: the calibration
+    carries none."""
+    assert d["pass"] is True and d["checks"] and all(c["pass"] for c in d["checks"])
+    assert d["ok"] is False and d["calibration_verdict"] is None
 
 
 def test_a_stage_that_turns_a_tenth_too_far_fails_and_is_measured(capsys):
@@ -37,16 +48,19 @@ def test_a_looser_tolerance_on_the_command_line_passes(capsys, tmp_path):
     out = tmp_path / "validation.yaml"
     rc = command(validate_command, [str(s["session"]), "--tolerance", "step_deg=0.2", "--out", str(out), "--json"])
     d = _json(capsys)
-    assert rc == 0 and d["pass"] is True
-    assert yaml.safe_load(out.read_text())["tolerances"]["step_deg"] == 0.2
+    _stage_passed_without_a_verdict(d)
+    assert rc == 1
+    written = yaml.safe_load(out.read_text())
+    assert written["tolerances"]["step_deg"] == 0.2 and written["pass"] is True and written["ok"] is False
 
 
 def test_an_exact_stage_passes_with_the_text_summary(capsys):
     s = shared_session(0.0)
     rc = command(validate_command, [str(s["session"]), "--calibration", str(s["calibration"])])
     text = capsys.readouterr().out
-    assert rc == 0, text
-    assert "validation PASS" in text and "Table 4" in text
+    assert rc == 1, text
+    assert "stage validation PASS" in text and "Table 4" in text
+    assert NO_VERDICT in text and text.rstrip().endswith("validation FAIL")
 
 
 def test_bad_input_exits_2(capsys, tmp_path):
@@ -69,10 +83,13 @@ def test_tolerances_written_in_the_session_apply(capsys, tmp_path):
     copy = tmp_path / "copy"
     shutil.copytree(s["session"], copy)
     Session.open(copy).update_meta(validation={"tolerances": {"step_deg": 0.2}})
-    assert command(validate_command, [str(copy), "--json"]) == 0
-    assert _json(capsys)["tolerances"]["step_deg"] == 0.2
+    assert command(validate_command, [str(copy), "--json"]) == 1
+    d = _json(capsys)
+    assert d["tolerances"]["step_deg"] == 0.2
+    _stage_passed_without_a_verdict(d)
     # the command line still overrides the session
     assert command(validate_command, [str(copy), "--tolerance", "step_deg=0.05", "--json"]) == 1
+    assert [c["name"] for c in _json(capsys)["checks"] if not c["pass"]] == ["step_deg"]
 
 
 def test_a_rad_axis_and_a_pose_whose_gates_failed_are_read_as_the_plan_says(capsys, tmp_path):
@@ -81,11 +98,13 @@ def test_a_rad_axis_and_a_pose_whose_gates_failed_are_read_as_the_plan_says(caps
     s = session_variant(shared_session(0.0)["session"], tmp_path / "rad", unit="rad", failed_pose=3)
     rc = command(validate_command, [str(s), "--json"])
     d = _json(capsys)
-    assert rc == 0 and d["unit"] == "rad" and d["views"] == ["0", "1", "2", "4", "5", "6", "7"]
+    _stage_passed_without_a_verdict(d)
+    assert rc == 1 and d["unit"] == "rad" and d["views"] == ["0", "1", "2", "4", "5", "6", "7"]
     assert d["turntable"]["commanded_deg"][-1] == pytest.approx(50.0, abs=1e-9)
     assert d["turntable"]["step_error_max_abs_deg"] < 0.05  # a rad value read as degrees would be off by ~14 deg
-    assert command(validate_command, [str(s)]) == 0
+    assert command(validate_command, [str(s)]) == 1
     text = capsys.readouterr().out
+    assert NO_VERDICT in text
     assert "on 7 poses of axis A" in text
     assert "left out: pose 3 (failed its gates (cam1: 3 corners, fewer than 6))" in text
     assert "PASS  step_deg:" in text and "(limit 0.05)" in text
