@@ -162,11 +162,15 @@ def test_both_starts_reach_the_same_optimum_on_a_simulated_session(capsys, tmp_p
     initial conditions from f = 0.9 × the true focal length reach Tsai's optimum."""
     shared = shared_session(poses=8)
     fy = shared["world"].truth_dict()["cameras"]["cam0"]["intrinsics"]["fy"]
+    verdicts = []
     for start in ("tsai", "initial-conditions"):
-        main(["calibrate", str(shared["session"]), "--method", "nonlinear", "--start", start,
-              "--focal-length", f"{0.9 * fy:.1f}", "--out", str(tmp_path / f"{start}.yaml"),
-              "--recording", str(tmp_path / f"{start}.rrd"), "--json"])
-        capsys.readouterr()
+        status = main(["calibrate", str(shared["session"]), "--method", "nonlinear", "--start", start,
+                       "--focal-length", f"{0.9 * fy:.1f}", "--out", str(tmp_path / f"{start}.yaml"),
+                       "--recording", str(tmp_path / f"{start}.rrd"), "--json"])
+        verdicts.append((status, json.loads(capsys.readouterr().out.strip().splitlines()[-1])["verdict"]["line"]))
+    # the same optimum, the same verdict: one sweep leaves the image's outer regions uncovered, and
+    # the model's yp, kappa3 unsupported (exit 1, written)
+    assert verdicts[0] == verdicts[1] and verdicts[0][0] == 1 and "uncertainty[cam0]" in verdicts[0][1]
     a, sa = _params_and_sigma(tmp_path / "tsai.yaml")
     b, _ = _params_and_sigma(tmp_path / "initial-conditions.yaml")
     assert read_calibration(tmp_path / "initial-conditions.yaml").extra["start"] == "initial-conditions"
