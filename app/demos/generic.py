@@ -76,6 +76,63 @@ def simulate(kind: str, seed: int, grids: int | None = None, noise_px: float = N
     return cam, scene, m
 
 
+#: a rendered grid: a ChArUco board of this many squares, sized to the grid (seed 002 §4: dense
+#: matches from the detected corners by local homographies)
+RENDERED_SQUARES = (12, 9)
+
+
+def rendered_matches(cam: Any, scene: Any, lattice: Any, seed: int) -> tuple[Any, dict[str, str]]:
+    """The grid matches of ``scene`` from rendered images: each grid printed as a ChArUco board of
+    :data:`RENDERED_SQUARES` squares over its width, rendered through ``cam`` (blur 0.6 px, read
+    noise 2 grey levels), detected, and matched densely to ``lattice`` (``calib/generic/dense.py``).
+    Returns the matches and every grid left out with the reason. The board faces the rays that see
+    it (its print is on its -z side; a grid whose +z faces them is the board turned half a turn)."""
+    from rigcal.calib.detect import detect
+    from rigcal.calib.generic.dense import dense_matches
+    from rigcal.calib.generic.matches import GridMatches
+    from rigcal.calib.targets import load_target
+    from rigcal.drivers.sim.generic_scenes import exact_matches
+    from rigcal.drivers.sim.render import RayTable, render
+
+    # a calib model is rendered by inverting its projection (faster); a ray provider by its rays
+    rays = RayTable.for_model(cam, supersample=2, method="auto" if hasattr(cam, "project") else "unproject")
+    hits = {g.name: g for g in exact_matches(cam, lattice, scene).grids}
+    rng = np.random.default_rng(40_000 + seed)
+    nx, ny = RENDERED_SQUARES
+    grids, left_out = [], {}
+    for k, (T, (W, H)) in enumerate(zip(scene.T_cam_grid, scene.sizes)):
+        name = f"grid{k:02d}"
+        if name not in hits or hits[name].pixel.size == 0:
+            left_out[name] = "not in the image"
+            continue
+        _, d = cam.unproject(lattice.pixels()[hits[name].pixel[:1]])
+        T_board = T
+        if float(T[:3, 2] @ d[0]) < 0:
+            F = np.diag([1.0, -1.0, -1.0, 1.0])
+            F[1, 3] = H
+            T_board = T @ F
+        sq = W / nx
+        target = load_target(f"charuco:{nx}x{ny}:{sq:.6g}:{0.75 * sq:.6g}:DICT_5X5_100")
+        img = render(rays, T_board, target.texture(px_per_m=100 * nx / W), blur_sigma_px=RIG_BLUR_PX,
+                     noise_sigma=RIG_READ_NOISE, rng=rng)
+        det = detect(target, img)
+        if len(det.ids) < 4:  # a mirror shows the board mirrored: read the image mirrored, as one would
+            flipped = detect(target, np.ascontiguousarray(img[:, ::-1]))
+            if len(flipped.ids) > len(det.ids):
+                q = flipped.q.copy()
+                q[:, 0] = img.shape[1] - 1 - q[:, 0]
+                det = type(flipped)(flipped.ids, q, flipped.p_board)
+        if len(det.ids) < 4:
+            left_out[name] = f"{len(det.ids)} corners detected"
+            continue
+        g = dense_matches(name, det.q, det.p_board, lattice)
+        if g.pixel.size < 10:
+            left_out[name] = f"{g.pixel.size} lattice pixels matched"
+            continue
+        grids.append(g)
+    return GridMatches(tuple(int(v) for v in cam.image_size), lattice, grids), left_out
+
+
 def rig_board_poses(scene: Any) -> list[np.ndarray]:
     """T_rig_board (4, 4) of the printed board on each grid of ``rig_scene``: the grids face the
     rig with their +z, a board shows its print towards its -z, so the board is the grid turned
@@ -154,7 +211,10 @@ def grid_pose_errors(scene: Any, matches: Any, cal: Any) -> dict[str, Any]:
     return {"grid_rotation_error_rad": rot, "grid_centroid_error_percent": trans}
 
 
-def run_generic_demo(req: DemoRequest, kind: str) -> dict[str, Any]:
+def run_generic_demo(req: DemoRequest, kind: str, from_images: bool = False) -> dict[str, Any]:
+    """Simulate, calibrate (``generic-auto``), check against the truth. ``from_images``: the
+    matches come from rendered images through detection and dense matching
+    (:func:`rendered_matches`), not from the simulator's exact maps."""
     from rigcal.app.methods.generic import model_selection_check, posed_grids_check
     from rigcal.app.output.recording import Recording
     from rigcal.calib.generic.calibrate import calibrate_auto
@@ -167,6 +227,9 @@ def run_generic_demo(req: DemoRequest, kind: str) -> dict[str, Any]:
         raise InputError(f"{out} exists and is not empty; choose another --out or remove it")
     out.mkdir(parents=True, exist_ok=True)
     cam, scene, m = simulate(kind, req.seed, req.poses)
+    left_out: dict[str, str] = {}
+    if from_images:
+        m, left_out = rendered_matches(cam, scene, m.lattice, req.seed)
     if kind == "multicam":  # the rig's frames too: rigcal calibrate OUT --method generic-noncentral
         write_rig_session(out, cam, scene, req.seed)
     truth = {
@@ -211,6 +274,8 @@ def run_generic_demo(req: DemoRequest, kind: str) -> dict[str, Any]:
         validation.update(grid_pose_errors(scene, m, cal))
     # every grid left out is named: its pixels have no rays (the hyperbolic scene leaves some)
     validation["unposed_grids"] = list(cal.unposed)
+    validation["matches"] = "rendered images" if from_images else "exact maps"
+    validation["grids_left_out"] = left_out
     validation["checks"] = {c.name: {"pass": bool(c.passed), "detail": c.detail} for c in calib.checks}
     ok = validation["chosen_model"] == validation["expected_model"] and not cal.unposed
     validation["pass"] = bool(ok)
@@ -222,6 +287,9 @@ def run_generic_demo(req: DemoRequest, kind: str) -> dict[str, Any]:
         "rms_percent": cal.rms_percent, "rms_px": calib.residuals.rms_px, "views": cal.n_images,
         "points": cal.n_points, "rays": cal.n_rays, "unposed": list(cal.unposed), "table3": rows,
         "selection": auto.choice.as_dict(),
-        "demo_lines": [f"{c.name}: {'pass' if c.passed else 'FAIL'}: {c.detail}" for c in calib.checks],
+        "demo_lines": [f"{c.name}: {'pass' if c.passed else 'FAIL'}: {c.detail}" for c in calib.checks]
+        + [f"grid {n} left out: {why}" for n, why in left_out.items()]
+        + [f"Table 3 {k}: {r['images']} images, {r['rays']} rays, {r['points']} points, RMS {r['rms_percent']:.4f} %"
+           for k, r in rows.items()],
         "validation": validation,
     }

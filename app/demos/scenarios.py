@@ -64,11 +64,11 @@ def _wide_fisheye(req: DemoRequest) -> dict[str, Any]:
     return run_wide_demo(req)
 
 
-def _generic(kind: str) -> Callable[[DemoRequest], dict[str, Any]]:
+def _generic(kind: str, from_images: bool = False) -> Callable[[DemoRequest], dict[str, Any]]:
     def run(req: DemoRequest) -> dict[str, Any]:
         from rigcal.app.demos.generic import run_generic_demo
 
-        return run_generic_demo(req, kind)
+        return run_generic_demo(req, kind, from_images=from_images)
 
     return run
 
@@ -99,6 +99,11 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario("generic-spherical", "generic calibration of a spherical-mirror camera from 24 grids: central, "
                  "then relaxed to non-central, which the model selection chooses", _generic("spherical")),
         Scenario("generic-multicam", "three pinhole cameras calibrated as one non-central camera from 3 grids; "
-                 "optical centres by clustering the rays", _generic("multicam")),
+                 "optical centres by clustering the rays; the folder is also the rig's rendered session",
+                 _generic("multicam")),
+        Scenario("generic-fisheye-images", "as generic-fisheye, from rendered ChArUco images through detection "
+                 "and dense matching; every grid left out named", _generic("fisheye", from_images=True)),
+        Scenario("generic-spherical-images", "as generic-spherical, from rendered ChArUco images through "
+                 "detection and dense matching; every grid left out named", _generic("spherical", from_images=True)),
     ]
 }

@@ -330,6 +330,8 @@ def _pick_triple(matches: GridMatches) -> tuple[int, int, int]:
                 n = int(np.sum(ab & masks[c]))
                 if best is None or n > best[0]:
                     best = (n, a, int(b), c)
+    if best is None:
+        raise GenericInputError(f"a non-central start needs three grid images, got {G}")
     return best[1], best[2], best[3]
 
 
