@@ -12,8 +12,8 @@ the optical centres, 1 m behind the grids, some 5 times amplified (0.2-0.5 mm pe
 centres are the average of several hundred lines, but the three grids' poses move every line
 of a grid together, so the error does not average away: the bounds on the centre distances
 (1.5 mm) and the grid poses (3 mrad, 2.5 mm at the grid's centre) are 5 times the single-point
-error at the centre's lever, and 2-4 times what seed 3 gives (0.3-0.6 mm, 1.0-1.2 mrad,
-0.4-0.8 mm).
+error at the centre's lever, and 2-4 times what seed 3 gives (0.14-0.35 mm, 0.4-1.1 mrad,
+0.36-0.69 mm).
 """
 
 from __future__ import annotations
