@@ -119,8 +119,9 @@ def covariance_at_solution(cal: Calibration, detections: Detections) -> dict[str
     index = {name: i for i, name in enumerate(views)}
     obs = []
     for c in cams:
-        for key, d in (detections.get(c) or {}).items():
-            if str(key) not in views or d is None:
+        dets = _by_view_name(detections.get(c) or {}, list(views))
+        for key, d in dets.items():
+            if key not in views or d is None:
                 continue
             q = np.asarray(d.q, dtype=float).reshape(-1, 2)
             ids = np.asarray(getattr(d, "ids", np.arange(q.shape[0])), dtype=np.int64)
@@ -141,6 +142,17 @@ def covariance_at_solution(cal: Calibration, detections: Detections) -> dict[str
             "source": f"Gauss–Newton at the {cal.method} solution (the method estimates none)"}
 
 
+def _by_view_name(dets: Mapping[Any, Any], names: list[str]) -> dict[str, Any]:
+    """A camera's detections keyed by the calibration's view names: as they are when the keys are
+    the names; else in order, when a method renamed the views it kept every one of (``0`` →
+    ``000``)."""
+    out = {str(k): d for k, d in dets.items()}
+    if set(out) & set(names) or len(out) != len(names):
+        return out
+    ordered = sorted(dets, key=lambda k: (str(type(k)), k))
+    return {n: dets[k] for n, k in zip(names, ordered)}
+
+
 def working_distance_m(cal: Calibration) -> float:
     """The median distance (m) of the board centres from the first camera over the views; 1 m
     when the calibration has no board views."""
@@ -156,8 +168,10 @@ def fit_checks(cal: Calibration, cam: str, dets: Mapping[Any, Any] | None,
     rms = float(cal.cameras[cam].rms_px)
     if dets is None:
         return [VerdictCheck("fit", rms, float("nan"), "px", False,
-                             "the detections are not at hand, so the detector's noise is unknown",
-                             "calibrate from the images or the session", camera=cam)]
+                             f"no board corners of {cam} to measure the detector's noise on (the method "
+                             f"{cal.method} does not solve from a board's corners, or composes its camera from "
+                             "several)", "calibrate from a board's corners with a board method (--method bundle)",
+                             camera=cam)]
     noise = detector_noise(dets)
     if not noise.known:
         return [VerdictCheck("fit", rms, float("nan"), "px", False,

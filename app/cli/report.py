@@ -62,4 +62,5 @@ def run(args: argparse.Namespace) -> int:
         human.append(f"stage validation {'PASS' if v.passed else 'FAIL'}"
                      + (f" ({', '.join(c.name for c in v.failed)})" if v.failed else ""))
     emit(args, r.to_dict(), "\n".join(human))
-    return 0
+    # the page is written either way; the exit status is its badge's
+    return 0 if r.verdict.passed else 1

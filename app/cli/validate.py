@@ -11,6 +11,7 @@ NAME=VALUE`` on the command line. Arguments -> :class:`ValidateOptions` ->
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -83,20 +84,17 @@ def human_text(v: ValidationResult) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    import yaml
-
     from rigcal.app.cli import emit
-    from rigcal.app.services.validate import validate_session
-    from rigcal.calib.io.atomic import atomic_write_text, check_output_file
+    from rigcal.app.output.progress import progress_trace
+    from rigcal.app.services.validate import validate_session, write_validation
+    from rigcal.calib.io.atomic import check_output_file
 
     if args.out:
         check_output_file(args.out)  # before the validation, not after it
-    from rigcal.app.output.progress import progress_trace
-
     v = validate_session(options_from_args(args), progress_trace(args))
     summary = v.summary()
     if args.out:
-        atomic_write_text(args.out, yaml.safe_dump(summary, sort_keys=False))
+        write_validation(v, Path(args.out))
         summary["written"] = str(args.out)
     emit(args, summary, human_text(v))
     return 0 if v.passed else 1

@@ -156,9 +156,12 @@ def run_selfcal_demo(req: DemoRequest, kind: str) -> dict[str, Any]:
         validation["chains"]["paper"] = {"refused": refused}
     atomic_write_text(results / "validation.yaml", yaml.safe_dump(validation, sort_keys=False))
     s = dict(solved.summary)
-    s.update(ok=validation["pass"], session=str(out), calibration=str(results / "calibration.yaml"),
+    # the demo vouches for its calibration only as the verdict does: the truth comparison is shown beside it
+    verdict = cal.verdict.line() if cal.verdict is not None else "NOT TRUSTWORTHY: no verdict"
+    s.update(ok=bool(s.get("ok")) and bool(validation["pass"]), truth_comparison_pass=bool(validation["pass"]),
+             session=str(out), calibration=str(results / "calibration.yaml"),
              recording=str(session.recording_path), truth=str(session.truth_path), validation=validation,
-             demo_lines=chain_lines(validation))
+             demo_lines=[*chain_lines(validation), f"calibration: {verdict}"])
     return s
 
 

@@ -29,10 +29,9 @@ from rigcal.app.capture.session import Session
 from rigcal.app.demos.scenarios import DemoRequest
 from rigcal.app.methods.options import BoardOptions
 from rigcal.app.services.calibrate import summary
-from rigcal.app.services.validate import ValidateOptions, validate_session
+from rigcal.app.services.validate import ValidateOptions, validate_session, write_validation
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.errors import InputError, RigcalError
-from rigcal.calib.io.atomic import atomic_write_text
 from rigcal.calib.io.formats import default_output, write_any
 from rigcal.calib.models.base import CameraModel
 
@@ -130,11 +129,12 @@ def run_turntable_demo(
     capture_session(out, rig_plan(world, req.poses), world.truth_dict, progress=req.progress)
     Session.open(out).update_meta(scenario=scenario)
     cal = calibrate_captured(out, BoardOptions(model=req.model))
-    validation = validate_session(ValidateOptions(out)).truth
+    checked = validate_session(ValidateOptions(out))
+    validation = checked.truth
     if validation is None:
         raise InputError(f"{out / 'truth.yaml'} was not written; the demo cannot compare with the truth")
     results = out / "results"
-    atomic_write_text(results / "validation.yaml", yaml.safe_dump(validation, sort_keys=False))
+    write_validation(checked, results / "validation.yaml")
     verdict_ok = cal.verdict is not None and cal.verdict.passed
     if verdict_ok:
         exports = export_calibration(cal, results / "calibration.yaml")

@@ -14,13 +14,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from rigcal.app.capture.session import Session
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.errors import InputError
 from rigcal.calib.io.atomic import atomic_write_text
-from rigcal.calib.io.yamlsafe import plain_data
 
 from .errors import log
 from .observable import Observable
@@ -93,7 +90,7 @@ class ValidationState(Observable):
         """Validate through ``app/services/validate.py`` (the command line's path: the same poses,
         axis, units, tolerances and target); ``tolerances`` override the plan's by the names
         people write. Writes ``results/validation.yaml`` and ``results/report.md``."""
-        from rigcal.app.services.validate import ValidateOptions, validate_session
+        from rigcal.app.services.validate import ValidateOptions, validate_session, write_validation
 
         result = validate_session(ValidateOptions(session_dir, calibration, dict(tolerances or {}),
                                                   "validation tolerances", axis))
@@ -101,12 +98,9 @@ class ValidationState(Observable):
         checks = [CheckRow(c.name, c.written_value, c.written_limit, c.written_unit, c.passed, c.description)
                   for c in report.checks]
         passed = result.passed  # the bench's verdict; the truth comparison is shown beside it
-        figures = report.to_dict()
-        if result.truth is not None:
-            figures["truth"] = result.truth
-        figures["pass"] = passed
+        figures = result.summary()
         path = session.results_dir / "validation.yaml"
-        atomic_write_text(path, yaml.safe_dump(plain_data(figures), sort_keys=False))
+        write_validation(result, path)
         text = report_markdown(session, cal, checks, passed, result.truth, result.axis, len(report.views),
                                result.views.excluded)
         report_path = session.results_dir / "report.md"
@@ -170,13 +164,12 @@ def load_outcome(session_dir: str | Path) -> ValidationOutcome | None:
     figures = load_yaml(path.read_text(encoding="utf-8"), str(path))
     if not isinstance(figures, dict):
         raise InputError(f"{path}: expected a mapping of validation figures; validate the session again")
-    # the panel's file holds its checks at the top; rigcal demo's (the truth comparison) under stage_validation
-    stage = figures.get("stage_validation") if isinstance(figures.get("stage_validation"), dict) else {}
+    # written by write_validation: the stage's checks at the top, ``ok`` the verdict with the calibration's
     checks = [CheckRow(str(c["name"]), float(c["value"]), float(c["limit"]), str(c.get("unit", "")),
                       bool(c["pass"]), str(c.get("description", "")))
-              for c in figures.get("checks") or stage.get("checks") or []]
+              for c in figures.get("checks") or []]
     text = report.read_text(encoding="utf-8") if report.is_file() else ""
-    return ValidationOutcome(bool(figures.get("pass")), checks, figures, figures.get("truth"), path, report, text)
+    return ValidationOutcome(bool(figures.get("ok")), checks, figures, figures.get("truth"), path, report, text)
 
 
 def write_session_report(session_dir: str | Path, calibration: str | Path | None = None) -> Path:

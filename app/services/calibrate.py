@@ -215,6 +215,7 @@ def calibrate_session(options: CalibrateOptions, trace: Trace | None = None) -> 
                                          refit=_board_refit(cal, sizes) if isinstance(method_options, BoardOptions)
                                          else None)
         run_trace.stage("verdict", **cal.verdict.to_dict())
+        run_trace.progress(1, 1, "verdict: " + cal.verdict.status)
         if recording is not None:
             recording.calibration(cal, None if target is None else target.corners()[1])
     finally:

@@ -106,6 +106,16 @@ class ValidationResult:
         return out
 
 
+def write_validation(result: ValidationResult, path: Path) -> None:
+    """``validation.yaml`` of a validation, as every caller writes it (the command line's ``--out``,
+    the desktop program, the demos): :meth:`ValidationResult.summary` — ``ok`` the verdict,
+    ``pass`` and ``checks`` the stage's, ``calibration_verdict``, and ``truth`` when simulated."""
+    from rigcal.calib.io.atomic import atomic_write_text
+    from rigcal.calib.io.yamlsafe import dump_yaml, plain_data
+
+    atomic_write_text(path, dump_yaml(plain_data(result.summary())))
+
+
 def plan_tolerances(meta: Mapping[str, Any]) -> dict[str, Any]:
     """Tolerances written in the session, by the names people write: ``plan.validation.tolerances``
     then ``validation.tolerances``."""

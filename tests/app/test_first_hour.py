@@ -84,12 +84,12 @@ def test_the_demo_s_verdict_is_the_stored_one_and_its_exit_status(first_hour):
 def test_the_report_s_badge_is_the_calibration_s_verdict_with_the_stage_s(first_hour):
     rc, d, _ = first_hour["report"]
     cal, session = first_hour["calibration"], first_hour["session"]
-    stage = yaml.safe_load((session / "results" / "validation.yaml").read_text(encoding="utf-8"))["stage_validation"]
+    stage = yaml.safe_load((session / "results" / "validation.yaml").read_text(encoding="utf-8"))
     page = (session / "results" / "report.html").read_text(encoding="utf-8")
     badge = re.search(r'<span id="verdict-badge"><span class="(pass|fail)">', page).group(1)
     line = html.unescape(re.search(r'<span id="verdict-line">(.*?)</span>', page, re.S).group(1))
     expected = session_verdict(cal.verdict, None)  # the stage's checks join below
-    assert rc == 0 and d["verdict"]["line"] == line
+    assert rc == (0 if d["ok"] else 1) and d["verdict"]["line"] == line
     assert line.startswith(expected.line)
     stage_ok = d["validation_pass"]
     assert badge == ("pass" if cal.verdict.passed and stage_ok else "fail") and d["ok"] is (badge == "pass")

@@ -165,7 +165,7 @@ def test_a_method_without_covariance_or_detections_is_never_trustworthy(covered)
     cal2.extra.pop("covariance")
     verdict = assess_calibration(cal2, None)
     assert not verdict.passed
-    assert not by_name(verdict, "fit").passed and "noise is unknown" in by_name(verdict, "fit").detail
+    assert not by_name(verdict, "fit").passed and "no board corners" in by_name(verdict, "fit").detail
     assert "no covariance" in by_name(verdict, "uncertainty").detail
 
 

@@ -37,7 +37,8 @@ def session_022(tmp_path_factory):
         cal = out / "results" / "calibration.yaml"
         # build_session writes its calibration without a verdict: validation is not vouched for
         assert main(["validate", str(out), "--out", str(out / "results" / "validation.yaml")]) == 1
-        assert main(["report", str(out), "--no-cross-validation", "--no-recording"]) == 0
+        # the page is written; its badge (no verdict) makes the exit status 1
+        assert main(["report", str(out), "--no-cross-validation", "--no-recording"]) == 1
         for fmt in EXPORTS:
             # the files are what is checked here, not the loss: a tolerance that admits Kalibr's refit (0.42 px)
             assert main(["export", str(cal), "--format", fmt, "--approximate", "1"]) == 0, fmt
@@ -154,7 +155,7 @@ def test_suggested_poses_are_rounded_as_a_person_types_them():
 def test_report_compares_with_rigcals_own_truth_file(session_022, tmp_path, capsys):
     out = tmp_path / "compare.html"
     assert main(["report", str(session_022), "--compare", str(session_022 / "truth.yaml"), "--out", str(out),
-                 "--no-cross-validation", "--no-recording", "--json"]) == 0, capsys.readouterr().err
+                 "--no-cross-validation", "--no-recording", "--json"]) == 1, capsys.readouterr().err
     d = json.loads(capsys.readouterr().out)
     # the report is written; its badge is not a pass: the calibration carries no verdict
     assert d["ok"] is False and "no verdict: calibrate again" in d["verdict"]["line"]

@@ -64,7 +64,7 @@ def failing(tmp_path_factory):
 
 def test_a_failing_verdict_makes_the_badge_fail_with_the_check_s_action(failing):
     _, _, _, rc, d, page = failing
-    assert rc == 0 and d["validation_pass"] is True  # the stage is fine: the calibration is not
+    assert rc == 1 and d["validation_pass"] is True  # the stage is fine: the calibration is not
     badge, line = summary_verdict(page)
     assert badge == "fail" and line == failing_verdict().line()
     assert line.startswith("NOT TRUSTWORTHY: uncertainty[cam1] ") and UNCERTAINTY_ACTION in line
