@@ -217,6 +217,7 @@ def run_generic_demo(req: DemoRequest, kind: str, from_images: bool = False) -> 
     (:func:`rendered_matches`), not from the simulator's exact maps."""
     from rigcal.app.methods.generic import model_selection_check, posed_grids_check
     from rigcal.app.output.recording import Recording
+    from rigcal.calib.assess import assess_calibration
     from rigcal.calib.generic.calibrate import calibrate_auto
     from rigcal.calib.generic.clusters import cluster_rays
     from rigcal.calib.generic.result import camera_model, to_calibration, write_generic_model
@@ -255,6 +256,8 @@ def run_generic_demo(req: DemoRequest, kind: str, from_images: bool = False) -> 
     calib = to_calibration(cal, m, extra={"selection": auto.choice.as_dict()})
     calib.checks += [posed_grids_check(cal, camera="cam0"),
                      model_selection_check(auto.choice.as_dict(), camera="cam0")]
+    # the verdict every calibration carries (a ray table has no covariance: the whole image is not vouched for)
+    calib.verdict = assess_calibration(calib, None)
     write_calibration(calib, results / "calibration.yaml")
     write_generic_model(camera_model(cal), results / "cam0.rays.yaml")
     rows = {}
@@ -279,6 +282,9 @@ def run_generic_demo(req: DemoRequest, kind: str, from_images: bool = False) -> 
     validation["checks"] = {c.name: {"pass": bool(c.passed), "detail": c.detail} for c in calib.checks}
     ok = validation["chosen_model"] == validation["expected_model"] and not cal.unposed
     validation["pass"] = bool(ok)
+    # the demo vouches for its calibration only as the verdict does; the truth comparison is shown beside it
+    validation["calibration_verdict"] = calib.verdict.to_dict()
+    ok = ok and calib.verdict.passed
     atomic_write_text(results / "validation.yaml", yaml.safe_dump(validation, sort_keys=False))
     return {
         "ok": bool(ok), "session": str(out), "calibration": str(results / "calibration.yaml"),
@@ -287,7 +293,9 @@ def run_generic_demo(req: DemoRequest, kind: str, from_images: bool = False) -> 
         "rms_percent": cal.rms_percent, "rms_px": calib.residuals.rms_px, "views": cal.n_images,
         "points": cal.n_points, "rays": cal.n_rays, "unposed": list(cal.unposed), "table3": rows,
         "selection": auto.choice.as_dict(),
-        "demo_lines": [f"{c.name}: {'pass' if c.passed else 'FAIL'}: {c.detail}" for c in calib.checks]
+        "truth_comparison_pass": bool(validation["pass"]), "verdict": calib.verdict.to_dict(),
+        "demo_lines": [f"calibration: {calib.verdict.line()}"]
+        + [f"{c.name}: {'pass' if c.passed else 'FAIL'}: {c.detail}" for c in calib.checks]
         + [f"grid {n} left out: {why}" for n, why in left_out.items()]
         + [f"Table 3 {k}: {r['images']} images, {r['rays']} rays, {r['points']} points, RMS {r['rms_percent']:.4f} %"
            for k, r in rows.items()],

@@ -120,7 +120,8 @@ def test_demo_of_each_kind_asks_for_progress_unless_json_or_no_progress(scenario
 
 def test_the_generic_demo_shows_its_stages_and_progress(tmp_path, capsys):
     """The real generic demo (3 grids, the quickest kind) names its stages and posed grids."""
-    assert main(["demo", "--scenario", "generic-pinhole", "--out", str(tmp_path / "g")]) == 0
+    # exit 1: the truth comparison passes, but a ray table's whole image is not vouched for (no covariance)
+    assert main(["demo", "--scenario", "generic-pinhole", "--out", str(tmp_path / "g")]) == 1
     err = capsys.readouterr().err
     assert "stage: generic/linear" in err and "stage: generic/model-selection" in err
     assert "3/3 100 %  ETA" in err and "grids posed" in err

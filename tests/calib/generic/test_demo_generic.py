@@ -18,7 +18,10 @@ def test_generic_pinhole_demo(tmp_path):
     out = tmp_path / "demo"
     s = SCENARIOS["generic-pinhole"].run(DemoRequest(out=out, seed=3))
     json.dumps(s)  # the --json summary is plain data
-    assert s["ok"] and s["model"] == "central" and s["method"] == "generic-central"
+    # the truth comparison passes; the ray table has no covariance, so the verdict cannot vouch for it
+    assert s["truth_comparison_pass"] and s["model"] == "central" and s["method"] == "generic-central"
+    assert s["ok"] is False and s["verdict"]["status"] == "fail"
+    assert {c["name"] for c in s["verdict"]["checks"] if not c["pass"]} >= {"uncertainty"}
     assert s["views"] == 3
     assert 0.001 < s["rms_percent"] <= 0.04  # Table 3, pinhole: 0.04 %
     assert s["validation"]["ray_angle_max_deg"] < 0.2
