@@ -109,7 +109,7 @@ def test_images_without_the_board(tmp_path, capsys):
     for i in range(4):
         cv2.imwrite(str(tmp_path / f"img{i}.png"), np.full((120, 160), 128, np.uint8))
     out = tmp_path / "c.yaml"
-    status = main(["calibrate", str(tmp_path), "--target", "chessboard:10x7:0.030", "--out", str(out)])
+    status = main(["calibrate", str(tmp_path), "--target", "chessboard:10x7:0.030", "--out", str(out), "--no-progress"])
     assert status == 2
     msg = _one_line_error(capsys)
     assert "found in none" in msg and "squares are counted" in msg
@@ -130,7 +130,7 @@ def test_fewer_than_three_usable_views(tmp_path, capsys, stereo_dir):
     for name in ("left01.jpg", "left03.jpg"):
         shutil.copy(stereo_dir / name, tmp_path / name)
     out = tmp_path / "c.yaml"
-    status = main(["calibrate", str(tmp_path), "--target", "chessboard:10x7:0.030", "--out", str(out)])
+    status = main(["calibrate", str(tmp_path), "--target", "chessboard:10x7:0.030", "--out", str(out), "--no-progress"])
     assert status == 2
     assert "at least 3" in _one_line_error(capsys)
     assert not out.exists()

@@ -31,8 +31,10 @@ MODELS = {name: (lambda n=name: model_class(n).example()) for name in known_mode
 MODELS["omnidir-skewed"] = _skewed_omnidir
 MODELS["omnidir-zero-skew-kept"] = _zero_skew_kept
 
-#: The models no foreign format has (their Kalibr, OpenCV-omnidir and Basalt exports are not built).
+#: The models OpenCV's and ROS's pinhole/fisheye files cannot hold.
 UNHELD = ("double-sphere", "eucm", "omnidir", "omnidir-skewed")
+#: The ones Kalibr holds exactly (omni-radtan, ds-none, eucm-none); a skewed omnidir it cannot.
+KALIBR_HELD = ("double-sphere", "eucm", "omnidir")
 
 
 def calibration_of(model) -> Calibration:
@@ -74,8 +76,10 @@ def test_omnidir_skew_in_calibration_yaml(tmp_path):
     assert list(cam["intrinsics"]) == ["xi", "fx", "fy", "cx", "cy"] and "options" not in cam
 
 
-@pytest.mark.parametrize("fmt", ["opencv", "ros", "kalibr"])
-@pytest.mark.parametrize("name", UNHELD)
+@pytest.mark.parametrize(
+    "name, fmt",
+    [(n, f) for n in UNHELD for f in ("opencv", "ros")] + [("omnidir-skewed", "kalibr")],
+)
 def test_foreign_formats_refuse_the_omnidirectional_models_and_write_nothing(tmp_path, name, fmt):
     cal = calibration_of(MODELS[name]())
     out = tmp_path / f"cal.{fmt}.yaml"
@@ -84,6 +88,18 @@ def test_foreign_formats_refuse_the_omnidirectional_models_and_write_nothing(tmp
     with pytest.raises(LossyConversionError, match=expected):
         write_any(cal, fmt, out)
     assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("name", KALIBR_HELD)
+def test_kalibr_holds_the_omnidirectional_models_exactly(tmp_path, name):
+    cal = calibration_of(MODELS[name]())
+    out = tmp_path / "camchain.yaml"
+    write_any(cal, "kalibr", out)
+    back, detected = read_any(out)
+    assert detected == "kalibr"
+    a, b = cal.cameras["cam0"].model, back.cameras["cam0"].model
+    assert type(b) is type(a) and b.image_size == a.image_size and b.param_names == a.param_names
+    assert np.array_equal(b.params, a.params)
 
 
 @pytest.mark.parametrize(
