@@ -231,7 +231,8 @@ def test_calibrate_on_a_full_or_read_only_disk(tmp_path, capsys, disk, left_imag
     out.parent.mkdir()
     out.write_text("earlier\n")
     disk("calibration.yaml", code)
-    rc, _, err = _main(capsys, "calibrate", left_images, "--target", "chessboard:10x7:0.030", "--out", out)
+    rc, _, err = _main(capsys, "calibrate", left_images, "--target", "chessboard:10x7:0.030", "--out", out,
+                        "--no-progress")
     assert rc == 1 and f"{out}: {words}" in _one_line(err, "calibrate")
     assert out.read_text() == "earlier\n" and _files(tmp_path) == ["results/calibration.yaml"]
 

@@ -1,6 +1,6 @@
 """A wrong square size scales every length the calibration gives: where the session knows its
-rig's baseline (a simulated session's truth.yaml, or ``--known-baseline``), ``rigcal calibrate``
-says when the result disagrees with it, and what that means."""
+rig's baseline (``--known-baseline``, the plan's ``nominal_baseline_m``, or a simulated session's
+truth.yaml, in that order), ``rigcal calibrate`` says when the result disagrees with it, and what that means."""
 
 from __future__ import annotations
 
@@ -40,17 +40,20 @@ def test_a_25_mm_square_given_for_a_30_mm_board_is_reported(capsys: pytest.Captu
     status, out = _calibrate(capsys, tmp_path, "--target", WRONG_TARGET)
     assert status == 1 and _not_trustworthy(tmp_path) and "NOT TRUSTWORTHY" in out
     assert "warning: baseline" in out
-    assert "truth.yaml" in out
+    assert "the plan's nominal_baseline_m" in out
     assert "square size is probably wrong" in out
     assert "ratio 0.83" in out
-    assert "squares measure about 30.0" in out and "not the 25.00 mm given" in out
+    # against the plan's nominal 100 mm (the simulated rig's true baseline is 100.2 mm): 25 mm x
+    # 100 / 83.47 measured = 29.95 mm, where the truth gave 30.0
+    assert "known 100.000 mm" in out
+    assert "squares measure about 29.95 mm" in out and "not the 25.00 mm given" in out
 
 
 def test_json_carries_the_ratio_to_the_known_baseline(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     status, out = _calibrate(capsys, tmp_path, "--target", WRONG_TARGET, "--json")
     check = json.loads(out)["known_baseline"]
     assert status == 1 and _not_trustworthy(tmp_path)
-    assert check["ok"] is False and check["source"] == "truth.yaml"
+    assert check["ok"] is False and check["source"] == "the plan's nominal_baseline_m"
     assert check["ratio"] == pytest.approx(25 / 30, abs=0.005)
     assert "square size is probably wrong" in check["message"]
 
