@@ -14,8 +14,11 @@ from rigcal.app.cli import main
 from rigcal.calib.io.calibration_yaml import read_calibration
 from rigcal.calib.turntable import axis_angle_error_rad, axis_distance_m
 from rigcal.drivers.sim.world import turntable_stereo_world
+from rigcal.testing.verdicts import failed_labels
 
 BOUGUET_BASELINE_M = 0.0998
+#: the checks the seven-pose sweep below fails, as measured: the verdict of a small session
+SMALL_SWEEP_FAILS = {"uncertainty[cam0]", "uncertainty[cam1]", "rig_uncertainty[cam1]", "cross_validation"}
 
 
 def run_json(capsys, *argv: str) -> tuple[int, dict]:
@@ -30,7 +33,11 @@ def test_stereo_method_on_left_right_folders(shared_data: Path, tmp_path, capsys
                          "left*.jpg", "--right", "right*.jpg", "--target", "chessboard:10x7:0.030", "--method",
                          "stereo", "--detector", "classic", "--outliers", "keep", "--out", str(out),
                          "--recording", str(tmp_path / "stereo.rrd"))
-    assert status == 0 and s["method"] == "stereo"
+    # exit 1: the board never reaches the sample's bottom-left (uncertainty), left02 kept by
+    # --outliers keep fails view_fit, and OpenCV's sample corners on the right fail fit
+    assert status == 1 and s["method"] == "stereo" and s["ok"] is False
+    assert failed_labels(s) == {"uncertainty[cam0]", "uncertainty[cam1]", "rig_uncertainty[cam1]",
+                                "view_fit[cam0]", "view_fit[cam1]", "fit[cam1]"}
     assert abs(s["baseline_m"] / BOUGUET_BASELINE_M - 1) < 0.01
     cal = read_calibration(out)
     st = cal.extra["stereo"]
@@ -61,7 +68,10 @@ def turntable_session(tmp_path_factory):
 def test_handeye_method_finds_the_turntable_axis(turntable_session, capsys):
     root, world = turntable_session
     status, s = run_json(capsys, "calibrate", str(root), "--method", "handeye", "--out", str(root / "he.yaml"))
-    assert status == 0 and s["method"] == "handeye"
+    # exit 1: seven poses of one ±45° sweep leave the image's outer regions without a corner
+    # (uncertainty) and are fewer than the 8 views cross-validation needs
+    assert status == 1 and s["method"] == "handeye" and s["ok"] is False
+    assert failed_labels(s) == SMALL_SWEEP_FAILS
     stage = read_calibration(root / "he.yaml").extra["stage"]
     truth = world.truth_dict()["stage"]
     d = np.asarray(stage["direction_rig"])
@@ -75,7 +85,7 @@ def test_handeye_method_finds_the_turntable_axis(turntable_session, capsys):
 def test_stereo_method_on_a_session(turntable_session, capsys):
     root, world = turntable_session
     status, s = run_json(capsys, "calibrate", str(root), "--method", "stereo", "--out", str(root / "st.yaml"))
-    assert status == 0
+    assert status == 1 and s["ok"] is False and failed_labels(s) == SMALL_SWEEP_FAILS
     B_true = world.truth_dict()["rig"]["baseline_m"]
     assert abs(s["baseline_m"] / B_true - 1) < 0.005
 
