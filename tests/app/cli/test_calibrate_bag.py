@@ -31,6 +31,8 @@ TARGET = "charuco:11x8:0.030:0.022:DICT_5X5_100"
 #: six views or fewer are also too few for the cross-validation's two halves of four
 UNCOVERED = {"uncertainty", "rig_uncertainty"}
 FEW_VIEWS = UNCOVERED | {"cross_validation"}
+#: the parameters of the lens --model auto chooses for each camera of this session
+K1_ONLY = ("fx", "fy", "cx", "cy", "k1")
 
 
 def write_bag(path: Path, kind: str, frames: list[list[np.ndarray]], *, compressed: bool = False,
@@ -115,7 +117,8 @@ def test_a_bag_of_the_session_calibrates_as_the_session(session, session_result,
     s = calibrate_json(capsys, str(bag), "--topics", ",".join(TOPICS), "--target", TARGET, "--select", "all",
                        "--out", str(out), fails=FEW_VIEWS)
     ref, got = _params(session_result), _params(s)
-    assert set(got) == set(ref) and len(ref) == 2 * 9
+    # --model auto (the default) chose the pinhole with k1 alone for both cameras on these six views
+    assert set(got) == set(ref) == {f"{cam}.{n}" for cam in ("cam0", "cam1") for n in K1_ONLY}
     worst = max(abs(got[k] - ref[k]) / max(abs(ref[k]), 1e-12) for k in ref)
     assert worst <= 1e-9, {k: (got[k], ref[k]) for k in ref}
     print(f"{kind}{' png' if compressed else ''}: largest relative parameter difference bag vs session {worst:.3g}")
@@ -159,7 +162,9 @@ def test_a_30hz_slow_sweep_is_thinned_by_target_motion_within_one_sigma(session,
         c_sel, c_all = sel["cameras"][cam], every["cameras"][cam]
         for name, value in c_sel["params"].items():
             ratios[f"{cam}.{name}"] = abs(value - c_all["params"][name]) / c_sel["sigma"][name]
-    assert len(ratios) == 18 and max(ratios.values()) <= 1.0, ratios
+    # --model auto chose the same lens (k1 alone) from 6 and from 48 views, so the parameters compare
+    assert all(set(r["cameras"][cam]["params"]) == set(K1_ONLY) for r in (sel, every) for cam in ("cam0", "cam1"))
+    assert len(ratios) == 10 and max(ratios.values()) <= 1.0, ratios
     record = read_calibration(out).extra["bag"]["selection"]
     views = record["views"]
     assert [v["view"] for v in views] == [str(8 * k) for k in range(6)]  # the first frame of every dwell
