@@ -30,6 +30,11 @@ UNCOVERED = {"uncertainty", "rig_uncertainty"}
 SELFCAL_FAILS = {"fit", "uncertainty", "identifiability"}
 
 
+#: what the verdict of each single-camera point method fails on the sweep (see its test)
+POINT_METHOD_FAILS = {"tsai": {"fit", "view_fit", "uncertainty"},
+                      "nonlinear": {"fit", "view_fit", "uncertainty", "identifiability"}}
+
+
 def run_json(capsys, *argv: str) -> tuple[int, dict]:
     status = main([*argv, "--json"])
     lines = capsys.readouterr().out.strip().splitlines()
@@ -47,10 +52,14 @@ def captured(tmp_path_factory) -> tuple[Path, dict]:
 
 @pytest.fixture(scope="module")
 def selfcal_session(tmp_path_factory) -> Path:
-    """The session ``rigcal demo --scenario selfcal-general`` writes (3 positions, 640x480)."""
+    """The session ``rigcal demo --scenario selfcal-general`` writes (3 positions, 640x480). The demo
+    exits 1: its ok needs the calibration's verdict, which selfcal never earns (SELFCAL_FAILS); the
+    session and its calibration are written all the same."""
     out = tmp_path_factory.mktemp("selfcal") / "s"
     assert main(["demo", "--scenario", "selfcal-general", "--out", str(out), "--poses", "4", "--no-progress",
-                 "--json"]) == 0
+                 "--json"]) == 1
+    assert (out / "session.yaml").is_file() and (out / "poses.jsonl").is_file()
+    assert failed_checks(out / "results" / "calibration.yaml") == SELFCAL_FAILS
     return out
 
 
@@ -79,8 +88,11 @@ def test_calibrating_a_captured_session_detects_nothing_again(captured, capsys, 
     assert record.method == "bundle" and record.input == str(root)
     assert record.views == tuple(str(i) for i in range(POSES))
     assert record.detector["method"] == "auto" and record.target == cal.solve["target"]
-    assert record.options == {"model": "pinhole", "distortion": None, "fix": [], "fix_aspect_ratio": False,
+    assert record.options == {"model": "auto", "distortion": None, "fix": [], "fix_aspect_ratio": False,
                               "outliers": "reject"}
+    # what --model auto (the default) chose on the sweep: the pinhole with k1 alone
+    assert cal.solve["model"] == "pinhole-opencv" and cal.solve["model_options"] == {"distortion": ["k1"]}
+    assert cal.cameras["cam0"].model.param_names == ("fx", "fy", "cx", "cy", "k1")
 
 
 def test_only_the_poses_without_stored_corners_are_detected(captured, capsys, tmp_path):
@@ -110,11 +122,11 @@ def test_point_methods_on_the_first_camera(captured, capsys, tmp_path, method):
                          "--recording", str(tmp_path / "c.rrd"))
     assert s["method"] == method and s["views"] == POSES
     # one camera model for a lens with k1 k2 p1 p2: rms 0.199 px, 2.2 x the detector's noise (limit
-    # 2 x); the worst view 0.32 px. Tsai's covariance is not found on a session (its views are named
-    # 000…007, the session's 0…7), so uncertainty and identifiability fail as unknown; the
+    # 2 x); the worst view 0.32 px. Tsai's covariance (found though its views are named 000…007, the
+    # session's 0…7) supports its 5 parameters but gives 1.38 px at the bottom-left corner; the
     # nonlinear method's own covariance gives 3654 px and yp, kappa3 unsupported
     assert status == 1, s["verdict"]["line"]
-    assert failed_checks(tmp_path / "c.yaml") == {"fit", "view_fit", "uncertainty", "identifiability"}
+    assert failed_checks(tmp_path / "c.yaml") == POINT_METHOD_FAILS[method]
     assert s["rms_px"] < 0.3  # 0.20 px seen
     cal = read_calibration(tmp_path / "c.yaml")
     assert _fx_error(cal, truth, name="f") < 0.003  # 0.12 % seen
