@@ -54,7 +54,8 @@ def test_report_of_a_captured_session_detects_nothing_again(report):
     """The capture stored every pose's corners: the report reads them (its coverage figures show
     all 8 poses of both cameras) and runs no detection at all."""
     s, _, rc, d = report
-    assert rc == 0 and s["detections_run"] == 0
+    assert rc == 1 and d["ok"] is False  # the badge fails: see the test below
+    assert s["detections_run"] == 0
     assert sorted(p.name for p in (s["session"] / "detections").iterdir()) == [f"{i:06d}.npz" for i in range(8)]
     for cam in ("cam0", "cam1"):
         n = sum(len(x) for x in s["detections"][cam].values())
@@ -62,8 +63,12 @@ def test_report_of_a_captured_session_detects_nothing_again(report):
 
 
 def test_report_command_writes_a_self_contained_page_with_every_section(report, capsys):
-    s, out, rc, _ = report
-    assert rc == 0
+    s, out, rc, d = report
+    # the page is written and the exit status is its badge's: FAIL, for the stage's over-travel
+    # (step_deg 0.113 deg against 0.05) and the shared calibration, written without its checks
+    assert rc == 1 and d["ok"] is False and d["verdict"]["badge"] == "FAIL"
+    assert {c["check"] for c in d["verdict"]["validation_checks"] if not c["pass"]} == {"step_deg"}
+    assert d["verdict"]["calibration_checks"] is None and "no verdict" in d["verdict"]["line"]
     page = out.read_text(encoding="utf-8")
     for sid in SECTIONS:
         m = re.search(f'<section id="{sid}">(.*?)</section>', page, re.S)
