@@ -12,6 +12,7 @@ import pytest
 
 from rigcal.app.cli import main
 from rigcal.calib.selfcal.paper_tables import PAPER_TABLES
+from rigcal.testing.verdicts import failed_labels, verdict_status
 
 
 @pytest.fixture(scope="module")
@@ -42,11 +43,17 @@ def test_the_planar_only_case_is_the_paper_chain_on_the_captured_planar_motions(
     # the demo's 2 % limit applies to the paper's chain when it meets it, else to the full chain
     assert v["limit_applies_to"] == ("paper" if paper["max_error"] <= 0.02 else "full")
     assert full["max_error"] < paper["max_error"]  # 1.1 % against 3.9 % seen (seed 0)
-    assert s["ok"] == (status == 0) and s["ok"] == (v["chains"][v["limit_applies_to"]]["max_error"] <= 0.02
-                                                    and abs(v["baseline"]["relative_error"]) <= 0.02)
+    # the truth comparison passes (1.08 % of α, baseline 0.16 % seen); the demo vouches only as the
+    # calibration's verdict does, and selfcal gives no covariance: ok False, exit 1
+    assert s["truth_comparison_pass"] is True
+    assert (v["chains"][v["limit_applies_to"]]["max_error"] <= 0.02 and abs(v["baseline"]["relative_error"]) <= 0.02)
+    assert status == 1 and s["ok"] is False and verdict_status(s) == "fail"
+    assert failed_labels(s) == {f"{name}[{cam}]" for name in ("fit", "uncertainty", "identifiability")
+                                for cam in ("cam0", "cam1")}
     t = PAPER_TABLES["planar"]
     assert v["paper_table"]["table"] == "Table II" and v["paper_table"]["left"] == list(t["left"])
     lines = "\n".join(s["demo_lines"])
+    assert s["demo_lines"][-1] == f"calibration: {s['verdict']['line']}"  # printed: NOT TRUSTWORTHY, and why
     assert "paper chain (Horaud, Csurka & Demirdjian 2000 exactly" in lines and "Corollary 1.2" in lines
     assert "chain full: the paper's chain with reweighting, affine bundle, projective bundle, all pairs, bundle" \
         in lines

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from rigcal.testing.verdicts import failed_checks, failed_labels
+
 from .conftest import CAMERA_SPEC, POSES, wait_jobs
 
 
@@ -184,7 +186,14 @@ def test_the_validation_box_reads_as_a_person_would_read_it(qtbot, window, finis
     qtbot.waitUntil(lambda: "stage validation pass" in vp.verdict.text())
     shown = vp.report.toPlainText()
     stored = yaml.safe_load((finished_session / "results" / "validation.yaml").read_text(encoding="utf-8"))
-    assert f"Result: {'PASS' if stored['pass'] else 'FAIL'}" in shown
+    # every stage check passes, but the six poses' calibration is NOT TRUSTWORTHY: the box says FAIL
+    # and names what the calibration's verdict failed
+    assert stored["pass"] is True and stored["ok"] is False
+    assert [vp.checks.item(i, 4).text() for i in range(vp.checks.rowCount())] == ["pass"] * 5
+    assert failed_checks(stored) == {"uncertainty", "rig_uncertainty", "cross_validation"}
+    assert vp.verdict.text().startswith("FAIL — NOT TRUSTWORTHY: ")
+    assert all(label in vp.verdict.text() for label in failed_labels(stored))
+    assert "Result: FAIL" in shown
     assert "**" not in shown and "|---" not in shown and "| check |" not in shown
     assert "step_deg" in shown  # the checks' table is a table
     assert "largest |measured − commanded| turn of one step" in shown  # one cell, not split at its "|"

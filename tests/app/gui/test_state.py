@@ -24,6 +24,7 @@ from rigcal.app.gui_state.validation import ValidationState
 from rigcal.calib.errors import Cancelled, InputError
 from rigcal.calib.io.calibration_yaml import read_calibration
 from rigcal.drivers.errors import DeviceSpecError, SoftLimitError
+from rigcal.testing.verdicts import failed_labels
 
 from .conftest import CAMERA_SPEC, POSES
 
@@ -240,12 +241,17 @@ def test_calibrate_validate_export(captured_session, tmp_path):
     assert [(c.name, c.value, c.limit, c.unit) for c in val.checks] == [
         (c.name, c.to_dict()["value"], c.to_dict()["limit"], c.to_dict()["unit"]) for c in direct.checks]
     assert {c.unit for c in val.checks} <= {"deg", "mm", "%", "px"}
-    # the panel's verdict is the stage's checks and the calibration's own verdict together
-    assert all(c.passed for c in val.checks) == direct.passed
-    assert val.passed == (direct.passed and cal.verdict is not None and cal.verdict.passed)
+    # the panel's verdict is the stage's checks and the calibration's own verdict together: every
+    # stage check passes, but six poses leave the five-term pinhole NOT TRUSTWORTHY (47 px and 128 px
+    # of uncertainty over the image, k2 and k3 unsupported, too few views to cross-validate)
+    assert [c.passed for c in val.checks] == [True] * 5 and direct.passed is True
+    assert failed_labels(cal) == {"uncertainty[cam0]", "uncertainty[cam1]", "rig_uncertainty[cam1]",
+                                  "identifiability[cam0]", "identifiability[cam1]", "cross_validation"}
+    assert val.passed is False
+    # validation.yaml: ``pass`` the stage's checks, ``ok`` the verdict with the calibration's
     stored = yaml.safe_load(val.path.read_text())
-    assert stored["pass"] == val.passed
-    assert f"Result: **{'PASS' if val.passed else 'FAIL'}**" in val.report_text
+    assert stored["pass"] is True and stored["ok"] is False and failed_labels(stored) == failed_labels(cal)
+    assert "Result: **FAIL**" in val.report_text
 
     exp = ValidationState()
     files = exp.export(o.path, ["rigcal", "opencv", "ros", "json"])

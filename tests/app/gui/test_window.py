@@ -14,6 +14,7 @@ from PySide6.QtCore import QTimer
 
 from rigcal.app.capture.session import Session
 from rigcal.calib.io.calibration_yaml import read_calibration
+from rigcal.testing.verdicts import failed_checks
 
 from .conftest import CAMERA_SPEC, POSES, wait_jobs
 
@@ -168,19 +169,17 @@ def test_whole_flow_on_the_simulated_rig(qtbot, window, tmp_path, sim_world, mon
     vp.validate_button.click()
     wait_jobs(qtbot, window)
     stored = yaml.safe_load((session.path / "results" / "validation.yaml").read_text())
-    # PASS only when the calibration's verdict and the stage's checks both pass
-    stage_ok = all(c["pass"] for c in stored["checks"])
-    both = stage_ok and cal.verdict is not None and cal.verdict.passed
-    assert vp.verdict.text().startswith("PASS" if both else "FAIL")
-    assert f"stage validation {'pass' if stage_ok else 'FAIL'}" in vp.verdict.text()
-    assert cp.verdict.text() == (cal.verdict.line() if cal.verdict is not None else
-                                 "NOT TRUSTWORTHY: no verdict: calibrate again (this calibration was written "
-                                 "without its checks)")
+    # PASS only when the calibration's verdict and the stage's checks both pass: every stage check
+    # passes, but six poses leave the calibration NOT TRUSTWORTHY, and the box names why
+    assert stored["pass"] is True and all(c["pass"] for c in stored["checks"]) and stored["ok"] is False
+    assert failed_checks(cal) == {"uncertainty", "rig_uncertainty", "cross_validation"}
+    assert vp.verdict.text().startswith(f"FAIL — {cal.verdict.line()} — stage validation pass, report ")
+    assert cp.verdict.text() == cal.verdict.line()
     assert vp.checks.rowCount() == len(stored["checks"])
     assert vp.checks.item(0, 0).text() == stored["checks"][0]["name"]
     shown = vp.report.toPlainText()  # the Markdown report, rendered
     assert "**" not in shown and "|---" not in shown
-    assert ("Result: PASS" if stored["pass"] else "Result: FAIL") in shown
+    assert "Result: FAIL" in shown
     truth_check = stored["truth"]["turntable"]
     assert truth_check["axis_error_deg"] < 0.1  # the recovered axis against the simulated one
     assert f"axis direction error {truth_check['axis_error_deg']:.4f} deg" in vp.report.toPlainText()

@@ -16,6 +16,7 @@ from rigcal.calib.errors import DegenerateInputError, InputError
 from rigcal.calib.io.calibration_yaml import read_calibration
 from rigcal.calib.targets import load_target
 from rigcal.calib.trace import NULL_TRACE
+from rigcal.testing.verdicts import failed_labels, verdict_status
 
 
 def _input(options, target, session):
@@ -29,8 +30,13 @@ def test_selfcal_general_demo(tmp_path):
     """The whole scenario (6 rendered positions); the bounded run is the method test below."""
     assert {"selfcal-general", "selfcal-planar"} <= set(SCENARIOS) and "selfcal" in METHODS
     out = run_selfcal_demo(DemoRequest(out=tmp_path / "s", seed=2, progress=False), "general")
-    assert out["ok"], out["validation"]
     v = out["validation"]
+    # the truth comparison passes; the demo vouches only as the calibration's verdict does, and selfcal
+    # gives no covariance nor board corners to measure the noise on: ok False
+    assert out["truth_comparison_pass"] is True and v["pass"] is True, v
+    assert out["ok"] is False and verdict_status(out) == "fail"
+    assert failed_labels(out) == {f"{name}[{cam}]" for name in ("fit", "uncertainty", "identifiability")
+                                  for cam in ("cam0", "cam1")}
     truth = yaml.safe_load((tmp_path / "s" / "truth.yaml").read_text())
     assert truth["motions"]["kind"] == "general" and len(truth["motions"]["T_world_rig"]) == 6
     for cam in ("cam0", "cam1"):
