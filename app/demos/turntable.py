@@ -128,7 +128,8 @@ def run_turntable_demo(
     set_world(world)
     capture_session(out, rig_plan(world, req.poses), world.truth_dict, progress=req.progress)
     Session.open(out).update_meta(scenario=scenario)
-    cal = calibrate_captured(out, BoardOptions(model=req.model))
+    # the pinhole rig is calibrated as rigcal calibrate does by default: the model chosen from the data
+    cal = calibrate_captured(out, BoardOptions() if req.model == "pinhole" else BoardOptions(model=req.model))
     checked = validate_session(ValidateOptions(out))
     validation = checked.truth
     if validation is None:
