@@ -20,8 +20,10 @@ lint: $(STAMP)
 	$(BIN)/ruff check app calib drivers testing tests bench packaging
 	$(BIN)/lint-imports --no-cache
 
+# the suite on both cores, one test file per worker (a file's fixtures are built once); one BLAS
+# thread per worker, so that the two workers do not fight over the two cores
 test: lint
-	$(BIN)/python -m pytest -q
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 bench: $(STAMP)
 	$(BIN)/python -m bench

@@ -14,10 +14,12 @@ BOMB = ("a: &a [lol, lol, lol, lol, lol, lol, lol, lol, lol]\n"
 
 
 def _refused(text: str, source: str = "f.yaml") -> str:
-    t0 = time.perf_counter()
+    # a hang guard (the unguarded parser took minutes): this process's CPU time, which a loaded
+    # machine's other work does not add to
+    t0 = time.process_time()
     with pytest.raises(FileFormatError) as e:
         load_yaml(text, source)
-    assert time.perf_counter() - t0 < 1.0
+    assert time.process_time() - t0 < 2.0
     assert "\n" not in str(e.value), str(e.value)
     return str(e.value)
 
