@@ -11,6 +11,9 @@
   fit the lens (a pinhole on a fisheye: 20 × and more).
 - ``view_fit`` (per camera): the worst view's RMS against the same yardstick ×
   :attr:`AssessOptions.view_ratio_limit`; names the views to drop or recapture.
+- ``coverage`` (per camera): every one of the nine image regions (3 × 3) holds corners; where
+  none was seen the projection is an extrapolation that no σ vouches for (a lean model supported
+  by the centre alone can be pixels off at the edges with a small σ).
 - ``uncertainty`` (per camera): the projection σ over the whole image of a point at the
   working distance (the median board distance), propagated from the bundle's covariance of the
   intrinsics with the board poses marginalised, after the rotation that any use of the camera
@@ -99,6 +102,7 @@ def assess_calibration(
     for cam in cal.cameras:
         dets = None if detections is None else detections.get(cam)
         checks.extend(fit_checks(cal, cam, dets, options))
+        checks.append(coverage_check(cal, cam, dets))
         checks.extend(uncertainty_checks(cal, cam, dets, distance, options))
         checks.append(identifiability_check(cal, cam, options.grid_step_px, options.uncertainty_limit_px))
     checks.extend(cross_validation_checks(cal, detections, distance, options, refit))
@@ -216,6 +220,23 @@ def uncovered_regions(cal: Calibration, cam: str, dets: Mapping[Any, Any] | None
         row = np.clip((q[:, 1] / h * 3).astype(int), 0, 2)
         seen[row, col] = True
     return [REGION_NAMES[r][c] for r in range(3) for c in range(3) if not seen[r, c]]
+
+
+def coverage_check(cal: Calibration, cam: str, dets: Mapping[Any, Any] | None) -> VerdictCheck:
+    """``coverage``: the image regions (3 × 3) where no corner was seen. The projection σ there is
+    an extrapolation of the model, blind to what the model leaves out (a lean model that the
+    centre alone supports can be wrong by pixels at the edges while its σ stays small), so every
+    region must hold corners."""
+    if not dets:
+        return VerdictCheck("coverage", float("nan"), 0.0, "regions", False,
+                            f"no board corners of {cam}: where the calibration holds is unknown",
+                            "calibrate from a board's corners", camera=cam)
+    missing = uncovered_regions(cal, cam, dets)
+    ok = not missing
+    return VerdictCheck(
+        "coverage", float(len(missing)), 0.0, "regions", ok,
+        "corners in each of the nine image regions" if ok else f"no corner in the {', '.join(missing)} of the image",
+        "" if ok else f"capture views with the board in the {', '.join(missing)} of {cam}'s image", camera=cam)
 
 
 def uncertainty_checks(cal: Calibration, cam: str, dets: Mapping[Any, Any] | None, distance_m: float,

@@ -214,3 +214,24 @@ def test_the_predicted_worst_sigma_matches_the_actual_worst_error_over_20_sessio
     assert 0.6 <= np.median(ratios) <= 1.5
     # never far on the optimistic side: the actual worst error within 3 × the predicted
     assert ratios.max() < 3.0
+
+
+def test_a_lean_model_on_views_of_the_centre_fails_coverage_where_its_sigma_would_not():
+    """k1 alone, fitted where the board stayed near the centre: its σ at the edges is small, its
+    error there (k2 of the truth, unseen) is not; the coverage check names the regions."""
+    dets = views(TRUTH, n=16, spread=0.15, noise_px=0.1, seed=4, distance_m=0.9)
+    cal, _ = solve(dets, distortion=("k1",))
+    verdict = assess_calibration(cal, dets, AssessOptions(cross_validation=False))
+    u = calibration_uncertainty(cal, "cam0", distance_m=0.9, grid_step_px=24)
+    diff = projection_difference(TRUTH, cal.cameras["cam0"].model, distance_m=0.9, grid_step_px=24)
+    assert np.nanmax(diff.diff_px) > 3 * np.nanmax(u.sigma_px)  # the σ alone would be wrong in the user's favour
+    cov = by_name(verdict, "coverage")
+    assert not cov.passed and cov.value >= 4
+    assert "top-left" in cov.action and "bottom-right" in cov.action
+    assert not verdict.passed
+
+
+def test_views_over_the_whole_image_cover_every_region(covered):
+    _, _, verdict = covered
+    cov = by_name(verdict, "coverage")
+    assert cov.passed and cov.value == 0

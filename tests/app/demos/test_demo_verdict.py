@@ -76,8 +76,15 @@ def test_turntable_only_is_not_trustworthy_and_names_what_to_capture(turntable_o
         actual = s["actual_corner_error_px"][cam]
         assert actual == pytest.approx(s["truth_error"][cam]["corner_error_px"])
         assert actual > 5.0, s["truth_error"]
+        # the model the centre supports is lean (no k3) and its σ at the corners stays under a pixel,
+        # blind to what it leaves out: the coverage check is what refuses to vouch for the corners
         predicted = s["predicted_corner_sigma_px"][cam]
-        assert predicted is not None and predicted > 0.5, s["truth_error"]
+        assert predicted is not None and predicted < actual / 5, s["truth_error"]
+    failed = {(c["name"], c["camera"]) for c in s["verdict"]["checks"] if not c["pass"]}
+    assert {("coverage", "cam0"), ("coverage", "cam1")} <= failed
+    coverage = next(c for c in s["verdict"]["checks"] if c["name"] == "coverage" and c["camera"] == "cam0")
+    # three of the nine regions (3 × 3) hold no corner at all: the image corners the sweep never reaches
+    assert coverage["value"] >= 3 and coverage["action"].startswith("capture views with the board in the ")
 
 
 def test_turntable_only_leaves_no_export_of_its_calibration(turntable_only_demo) -> None:
