@@ -29,7 +29,7 @@ TARGET = "charuco:11x8:0.030:0.022:DICT_5X5_100"
 #: what every calibration here fails: one sweep of ±32° leaves the image's outer regions without a
 #: corner (projection σ above the verdict's 0.5 px there), so none is TRUSTWORTHY and each exits 1;
 #: six views or fewer are also too few for the cross-validation's two halves of four
-UNCOVERED = {"uncertainty", "rig_uncertainty"}
+UNCOVERED = {"coverage", "uncertainty", "rig_uncertainty"}
 FEW_VIEWS = UNCOVERED | {"cross_validation"}
 #: the parameters of the lens --model auto chooses for each camera of this session
 K1_ONLY = ("fx", "fy", "cx", "cy", "k1")

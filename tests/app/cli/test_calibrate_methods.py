@@ -24,15 +24,15 @@ POSES = 8
 #: what the verdict finds on the captured sweep: one turn of the stage leaves the image's outer
 #: regions without a corner, so the projection σ there exceeds 0.5 px (every method that has a
 #: covariance says so); none of these calibrations is TRUSTWORTHY and each exits 1
-UNCOVERED = {"uncertainty", "rig_uncertainty"}
+UNCOVERED = {"coverage", "uncertainty", "rig_uncertainty"}
 #: selfcal matches the images itself: no board corners to measure the detector's noise by (fit)
 #: and no covariance (uncertainty, identifiability), so its verdict cannot vouch for it
-SELFCAL_FAILS = {"fit", "uncertainty", "identifiability"}
+SELFCAL_FAILS = {"fit", "coverage", "uncertainty", "identifiability"}
 
 
 #: what the verdict of each single-camera point method fails on the sweep (see its test)
-POINT_METHOD_FAILS = {"tsai": {"fit", "view_fit", "uncertainty"},
-                      "nonlinear": {"fit", "view_fit", "uncertainty", "identifiability"}}
+POINT_METHOD_FAILS = {"tsai": {"fit", "view_fit", "coverage", "uncertainty"},
+                      "nonlinear": {"fit", "view_fit", "coverage", "uncertainty", "identifiability"}}
 
 
 def run_json(capsys, *argv: str) -> tuple[int, dict]:
@@ -181,8 +181,8 @@ def test_generic_methods_on_the_captured_session(captured, capsys, tmp_path, met
     assert s["method"] == chosen
     # the generic model's camera is "rig": no detections under that name (fit unknown) and no
     # covariance (uncertainty, identifiability unknown)
-    assert status == 1 and failed_checks(tmp_path / "g.yaml") == {"fit", "uncertainty", "identifiability"}, \
-        s["verdict"]["line"]
+    assert status == 1, s["verdict"]["line"]
+    assert failed_checks(tmp_path / "g.yaml") == {"fit", "coverage", "uncertainty", "identifiability"}
     assert s["views"] == POSES and s["cameras"]["rig"]["parameters"] > 100
     assert s["rms_px"] < 0.15 if chosen == "generic-noncentral" else s["rms_px"] > 1.0
     # the rays and grid poses are drawn by the recording (app/output/recording.py)

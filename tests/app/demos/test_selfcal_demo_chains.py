@@ -48,7 +48,7 @@ def test_the_planar_only_case_is_the_paper_chain_on_the_captured_planar_motions(
     assert s["truth_comparison_pass"] is True
     assert (v["chains"][v["limit_applies_to"]]["max_error"] <= 0.02 and abs(v["baseline"]["relative_error"]) <= 0.02)
     assert status == 1 and s["ok"] is False and verdict_status(s) == "fail"
-    assert failed_labels(s) == {f"{name}[{cam}]" for name in ("fit", "uncertainty", "identifiability")
+    assert failed_labels(s) == {f"{name}[{cam}]" for name in ("fit", "coverage", "uncertainty", "identifiability")
                                 for cam in ("cam0", "cam1")}
     t = PAPER_TABLES["planar"]
     assert v["paper_table"]["table"] == "Table II" and v["paper_table"]["left"] == list(t["left"])

@@ -190,7 +190,7 @@ def test_the_validation_box_reads_as_a_person_would_read_it(qtbot, window, finis
     # and names what the calibration's verdict failed
     assert stored["pass"] is True and stored["ok"] is False
     assert [vp.checks.item(i, 4).text() for i in range(vp.checks.rowCount())] == ["pass"] * 5
-    assert failed_checks(stored) == {"uncertainty", "rig_uncertainty", "cross_validation"}
+    assert failed_checks(stored) == {"coverage", "uncertainty", "rig_uncertainty", "cross_validation"}
     assert vp.verdict.text().startswith("FAIL — NOT TRUSTWORTHY: ")
     assert all(label in vp.verdict.text() for label in failed_labels(stored))
     assert "Result: FAIL" in shown

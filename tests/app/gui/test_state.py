@@ -245,7 +245,8 @@ def test_calibrate_validate_export(captured_session, tmp_path):
     # stage check passes, but six poses leave the five-term pinhole NOT TRUSTWORTHY (47 px and 128 px
     # of uncertainty over the image, k2 and k3 unsupported, too few views to cross-validate)
     assert [c.passed for c in val.checks] == [True] * 5 and direct.passed is True
-    assert failed_labels(cal) == {"uncertainty[cam0]", "uncertainty[cam1]", "rig_uncertainty[cam1]",
+    assert failed_labels(cal) == {"coverage[cam0]", "coverage[cam1]", "uncertainty[cam0]", "uncertainty[cam1]",
+                                  "rig_uncertainty[cam1]",
                                   "identifiability[cam0]", "identifiability[cam1]", "cross_validation"}
     assert val.passed is False
     # validation.yaml: ``pass`` the stage's checks, ``ok`` the verdict with the calibration's

@@ -172,7 +172,7 @@ def test_whole_flow_on_the_simulated_rig(qtbot, window, tmp_path, sim_world, mon
     # PASS only when the calibration's verdict and the stage's checks both pass: every stage check
     # passes, but six poses leave the calibration NOT TRUSTWORTHY, and the box names why
     assert stored["pass"] is True and all(c["pass"] for c in stored["checks"]) and stored["ok"] is False
-    assert failed_checks(cal) == {"uncertainty", "rig_uncertainty", "cross_validation"}
+    assert failed_checks(cal) == {"coverage", "uncertainty", "rig_uncertainty", "cross_validation"}
     assert vp.verdict.text().startswith(f"FAIL — {cal.verdict.line()} — stage validation pass, report ")
     assert cp.verdict.text() == cal.verdict.line()
     assert vp.checks.rowCount() == len(stored["checks"])

@@ -18,7 +18,8 @@ from rigcal.testing.verdicts import failed_labels
 
 BOUGUET_BASELINE_M = 0.0998
 #: the checks the seven-pose sweep below fails, as measured: the verdict of a small session
-SMALL_SWEEP_FAILS = {"uncertainty[cam0]", "uncertainty[cam1]", "rig_uncertainty[cam1]", "cross_validation"}
+SMALL_SWEEP_FAILS = {"coverage[cam0]", "coverage[cam1]", "uncertainty[cam0]", "uncertainty[cam1]",
+                     "rig_uncertainty[cam1]", "cross_validation"}
 
 
 def run_json(capsys, *argv: str) -> tuple[int, dict]:

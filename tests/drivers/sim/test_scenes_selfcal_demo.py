@@ -35,7 +35,7 @@ def test_selfcal_general_demo(tmp_path):
     # gives no covariance nor board corners to measure the noise on: ok False
     assert out["truth_comparison_pass"] is True and v["pass"] is True, v
     assert out["ok"] is False and verdict_status(out) == "fail"
-    assert failed_labels(out) == {f"{name}[{cam}]" for name in ("fit", "uncertainty", "identifiability")
+    assert failed_labels(out) == {f"{name}[{cam}]" for name in ("fit", "coverage", "uncertainty", "identifiability")
                                   for cam in ("cam0", "cam1")}
     truth = yaml.safe_load((tmp_path / "s" / "truth.yaml").read_text())
     assert truth["motions"]["kind"] == "general" and len(truth["motions"]["T_world_rig"]) == 6
