@@ -33,7 +33,8 @@ from rigcal.app.gui_state.calibration import (
 )
 from rigcal.app.gui_state.paths import display_path
 from rigcal.app.methods.registry import METHODS
-from rigcal.app.output.report.verdicts import CheckLine, SessionVerdict
+from rigcal.app.output.report.verdicts import SessionVerdict
+from rigcal.calib.verdict import VerdictCheck
 
 from .plots import ResidualPlot
 
@@ -67,7 +68,7 @@ def verdict_style(passed: bool) -> str:
             "padding: 3px 6px; border-radius: 3px")
 
 
-def fill_checks(table: QTableWidget, lines: list[CheckLine]) -> None:
+def fill_checks(table: QTableWidget, lines: list[VerdictCheck]) -> None:
     """Fill ``table`` (CHECK_COLUMNS) with ``lines``: value, limit, unit, pass/FAIL on green or red,
     what was measured and what fixes it."""
     table.setRowCount(len(lines))

@@ -16,6 +16,7 @@ import numpy as np
 
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.io.atomic import atomic_write_text
+from rigcal.calib.verdict import VerdictCheck
 
 from .data import TABLE4, ReportInputs
 from .figures import (
@@ -29,7 +30,7 @@ from .figures import (
     residual_figure,
     step_figure,
 )
-from .verdicts import CheckLine, SessionVerdict, report_verdict
+from .verdicts import SessionVerdict, report_verdict
 
 CSS = """
 body{font-family:DejaVu Sans,Arial,sans-serif;margin:16px 20px;color:#222;max-width:1220px}
@@ -330,7 +331,7 @@ def _stage_fit(inp: ReportInputs) -> str:
             + '<p class="note">A stage that moves as commanded leaves both RMS alike.</p></div>')
 
 
-def _check_table(lines: Sequence[CheckLine]) -> str:
+def _check_table(lines: Sequence[VerdictCheck]) -> str:
     """Checks as a table: value, limit, unit, pass/fail, what was measured, what fixes it."""
     rows = [[_e(c.label), _num(c.value), _num(c.limit, ".4g"), _e(c.unit),
              _badge(c.passed) + (" advisory" if c.advisory else ""), _e(c.detail), _e(c.action)] for c in lines]

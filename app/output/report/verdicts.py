@@ -11,10 +11,10 @@ and the recording show what :func:`session_verdict` returns.
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
-from rigcal.calib.verdict import NOT_TRUSTWORTHY, TRUSTWORTHY, Verdict
+from rigcal.calib.verdict import NOT_TRUSTWORTHY, TRUSTWORTHY, Verdict, VerdictCheck
 
 #: what a calibration without a stored verdict says (files written before verdicts existed)
 NO_VERDICT = "no verdict: calibrate again (this calibration was written without its checks)"
@@ -33,37 +33,21 @@ VALIDATION_ACTIONS: dict[str, str] = {
 
 
 @dataclass(frozen=True)
-class CheckLine:
-    """One row of a checks table as every front end shows it: ``label``, ``value`` and ``limit``
-    in ``unit`` (NaN when not computed), ``passed``, ``detail`` (what was measured), ``action``
-    (what fixes it; empty when passed), ``advisory`` (shown, not deciding)."""
-
-    label: str
-    value: float
-    limit: float
-    unit: str
-    passed: bool
-    detail: str
-    action: str = ""
-    advisory: bool = False
-
-
-@dataclass(frozen=True)
 class SessionVerdict:
     """The badge (``passed``) and the ``line`` beside it; the rows of the calibration's checks and
     of the stage validation's (None: the session has no stage validation)."""
 
     passed: bool
     line: str
-    calibration: list[CheckLine] | None
-    validation: list[CheckLine] | None
+    calibration: list[VerdictCheck] | None
+    validation: list[VerdictCheck] | None
 
     @property
     def badge(self) -> str:
         return "PASS" if self.passed else "FAIL"
 
     def to_dict(self) -> dict[str, Any]:
-        def rows(lines: list[CheckLine] | None) -> list[dict[str, Any]] | None:
+        def rows(lines: list[VerdictCheck] | None) -> list[dict[str, Any]] | None:
             return None if lines is None else [
                 {"check": c.label, "value": c.value, "limit": c.limit, "unit": c.unit, "pass": c.passed,
                  "detail": c.detail, "action": c.action, "advisory": c.advisory} for c in lines]
@@ -72,15 +56,14 @@ class SessionVerdict:
                 "calibration_checks": rows(self.calibration), "validation_checks": rows(self.validation)}
 
 
-def calibration_lines(verdict: Verdict | None) -> list[CheckLine] | None:
+def calibration_lines(verdict: Verdict | None) -> list[VerdictCheck] | None:
     """The calibration verdict's checks as rows (None without a verdict)."""
     if verdict is None:
         return None
-    return [CheckLine(c.label, c.value, c.limit, c.unit, c.passed, c.detail, "" if c.passed else c.action,
-                      c.advisory) for c in verdict.checks]
+    return [c if not (c.passed and c.action) else replace(c, action="") for c in verdict.checks]
 
 
-def validation_lines(checks: Iterable[Any]) -> list[CheckLine]:
+def validation_lines(checks: Iterable[Any]) -> list[VerdictCheck]:
     """Stage-validation checks as rows in the units people read, with the action of each failed
     one: ``calib.validate.Check`` (SI, with ``written_value``…) or rows that hold the written
     figures as ``value``, ``limit``, ``unit`` (the desktop program's, read back from validation.yaml)."""
@@ -88,8 +71,8 @@ def validation_lines(checks: Iterable[Any]) -> list[CheckLine]:
     for c in checks:
         value, limit, unit = (getattr(c, "written_value", c.value), getattr(c, "written_limit", c.limit),
                               getattr(c, "written_unit", c.unit))
-        out.append(CheckLine(c.name, float(value), float(limit), unit, bool(c.passed), c.description,
-                             "" if c.passed else VALIDATION_ACTIONS.get(c.name, "capture the stage sweep again")))
+        out.append(VerdictCheck(c.name, float(value), float(limit), unit, bool(c.passed), c.description,
+                                "" if c.passed else VALIDATION_ACTIONS.get(c.name, "capture the stage sweep again")))
     return out
 
 
