@@ -30,6 +30,7 @@ import numpy as np
 
 from ..errors import ModelInputError
 from .base import CameraModel, as_points, exact_values, register_model
+from .tsai import check_options, perspective, sensor_constants
 
 _NAMES = ("f", "xp", "yp", "kappa1", "kappa2", "kappa3", "sx")
 _OPTIONS = ("dx", "dy", "ncx", "nfx", "cx_nominal", "cy_nominal")
@@ -111,11 +112,7 @@ class JKSNonlinear(CameraModel):
     ) -> None:
         super().__init__(image_size, params)
         w, h = self.image_size
-        ncx = float(w if ncx is None else ncx)
-        nfx = float(w if nfx is None else nfx)
-        for key, v in (("dx", dx), ("dy", dy), ("ncx", ncx), ("nfx", nfx)):
-            if not np.isfinite(v) or v <= 0:
-                raise ModelInputError(f"jks-nonlinear sensor constant {key} must be a positive number, got {v}")
+        self.dx, self.dy, self.ncx, self.nfx = sensor_constants("jks-nonlinear", w, dx, dy, ncx, nfx)
         cxn = float((w - 1) / 2.0 if cx_nominal is None else cx_nominal)
         cyn = float((h - 1) / 2.0 if cy_nominal is None else cy_nominal)
         if not (np.isfinite(cxn) and np.isfinite(cyn)):
@@ -124,7 +121,6 @@ class JKSNonlinear(CameraModel):
             raise ModelInputError(f"jks-nonlinear camera constant f must be positive, got {self._params[0]}")
         if self._params[6] <= 0:
             raise ModelInputError(f"jks-nonlinear horizontal scale sx must be positive, got {self._params[6]}")
-        self.dx, self.dy, self.ncx, self.nfx = float(dx), float(dy), ncx, nfx
         self.cx_nominal, self.cy_nominal = cxn, cyn
         self.dpx = self.dx * self.ncx / self.nfx
         self.dpy = self.dy
@@ -154,9 +150,7 @@ class JKSNonlinear(CameraModel):
     @classmethod
     def from_values(cls, image_size: tuple[int, int], values: dict[str, float], **options: Any) -> JKSNonlinear:
         """Build from ``{f, xp, yp, kappa1, kappa2, kappa3, sx}`` and the sensor options."""
-        unknown = sorted(set(options) - set(_OPTIONS))
-        if unknown:
-            raise ModelInputError(f"jks-nonlinear has no option(s) {unknown}; it takes {' '.join(_OPTIONS)}")
+        check_options("jks-nonlinear", options, _OPTIONS)
         return cls(image_size, exact_values("jks-nonlinear", _NAMES, values, extra="unexpected"), **options)
 
     @classmethod
@@ -191,11 +185,7 @@ class JKSNonlinear(CameraModel):
         """Corrected (xu, N×2), uncorrected (w, N×2) coordinates, D (N,) and 1/zc (N,); NaN behind
         the camera or beyond the fold."""
         f, _, _, k1, k2, k3, _ = self._params
-        z = p[:, 2]
-        front = z > 0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            iz = np.where(front, 1.0 / np.where(front, z, 1.0), np.nan)
-        xu = f * p[:, :2] * iz[:, None]
+        xu, iz, _ = perspective(f, p)
         ru = np.hypot(xu[:, 0], xu[:, 1])
         ok = np.isfinite(ru)
         r = solve_corrected_radius(np.where(ok, ru, 0.0), k1, k2, k3, self.r_fold)
@@ -226,11 +216,7 @@ class JKSNonlinear(CameraModel):
         Dp = k1 + s * (2.0 * k2 + 3.0 * k3 * s)
         outer = w[:, :, None] * w[:, None, :]
         Minv = (np.eye(2)[None] - (2.0 * Dp / (D + 2.0 * Dp * s))[:, None, None] * outer) / D[:, None, None]
-        dxu_dp = np.zeros((n, 2, 3))
-        dxu_dp[:, 0, 0] = f * iz
-        dxu_dp[:, 1, 1] = f * iz
-        dxu_dp[:, 0, 2] = -xu[:, 0] * iz
-        dxu_dp[:, 1, 2] = -xu[:, 1] * iz
+        dxu_dp = perspective(f, p)[2]
         S = np.array([sx / self.dpx, 1.0 / self.dpy])  # dq / dw, diagonal
         dq_dp = S[None, :, None] * (Minv @ dxu_dp)
         dq_dk = np.zeros((n, 2, 7))

@@ -61,6 +61,43 @@ def solve_distorted_radius(ru: np.ndarray, kappa1: float) -> np.ndarray:
     return rd
 
 
+def sensor_constants(model: str, width: int, dx: float, dy: float, ncx: float | None,
+                     nfx: float | None) -> tuple[float, float, float, float]:
+    """Tsai's sensor constants ``(dx, dy, ncx, nfx)`` checked, ``ncx`` and ``nfx`` defaulting to
+    the image ``width`` (pixels); a constant that is not a positive number raises
+    ModelInputError naming ``model``. The effective pitch is ``dx · ncx / nfx`` by ``dy``."""
+    ncx = float(width if ncx is None else ncx)
+    nfx = float(width if nfx is None else nfx)
+    for key, v in (("dx", dx), ("dy", dy), ("ncx", ncx), ("nfx", nfx)):
+        if not np.isfinite(v) or v <= 0:
+            raise ModelInputError(f"{model} sensor constant {key} must be a positive number, got {v}")
+    return float(dx), float(dy), ncx, nfx
+
+
+def check_options(model: str, options: dict[str, Any], allowed: tuple[str, ...]) -> None:
+    """Raise ModelInputError when ``options`` names one that ``model`` does not take."""
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ModelInputError(f"{model} has no option(s) {unknown}; it takes {' '.join(allowed)}")
+
+
+def perspective(f: float, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The undistorted sensor-plane point ``f (xc, yc) / zc`` (N, 2), 1/zc (N,) (NaN for points
+    with zc <= 0) and its Jacobian d(f xc/zc, f yc/zc) / d(xc, yc, zc) (N, 2, 3), for points
+    ``p`` (N, 3) of the camera frame (eqs. 10.29–10.30)."""
+    z = p[:, 2]
+    front = z > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        iz = np.where(front, 1.0 / np.where(front, z, 1.0), np.nan)
+    xu = f * p[:, :2] * iz[:, None]
+    d = np.zeros((p.shape[0], 2, 3))
+    d[:, 0, 0] = f * iz
+    d[:, 1, 1] = f * iz
+    d[:, 0, 2] = -xu[:, 0] * iz
+    d[:, 1, 2] = -xu[:, 1] * iz
+    return xu, iz, d
+
+
 @dataclass(frozen=True)
 class PinholeConversion:
     """An equivalent OpenCV pinhole model and how far it is from the Tsai model.
@@ -91,17 +128,11 @@ class TsaiModel(CameraModel):
         nfx: float | None = None,
     ) -> None:
         super().__init__(image_size, params)
-        w = self.image_size[0]
-        ncx = float(w if ncx is None else ncx)
-        nfx = float(w if nfx is None else nfx)
-        for key, v in (("dx", dx), ("dy", dy), ("ncx", ncx), ("nfx", nfx)):
-            if not np.isfinite(v) or v <= 0:
-                raise ModelInputError(f"tsai sensor constant {key} must be a positive number, got {v}")
+        self.dx, self.dy, self.ncx, self.nfx = sensor_constants("tsai", self.image_size[0], dx, dy, ncx, nfx)
         if self._params[0] <= 0:
             raise ModelInputError(f"tsai focal length f must be positive (sensor unit), got {self._params[0]}")
         if self._params[2] <= 0:
             raise ModelInputError(f"tsai horizontal scale sx must be positive, got {self._params[2]}")
-        self.dx, self.dy, self.ncx, self.nfx = float(dx), float(dy), ncx, nfx
         self.dpx = self.dx * self.ncx / self.nfx
         self.dpy = self.dy
 
@@ -126,9 +157,7 @@ class TsaiModel(CameraModel):
     @classmethod
     def from_values(cls, image_size: tuple[int, int], values: dict[str, float], **options: Any) -> TsaiModel:
         """Build from ``{f, kappa1, sx, cx, cy}`` and the sensor options ``dx dy ncx nfx``."""
-        unknown = sorted(set(options) - set(_OPTIONS))
-        if unknown:
-            raise ModelInputError(f"tsai has no option(s) {unknown}; it takes {' '.join(_OPTIONS)}")
+        check_options("tsai", options, _OPTIONS)
         return cls(image_size, exact_values("tsai", _NAMES, values, extra="unexpected"), **options)
 
     @classmethod
@@ -159,11 +188,7 @@ class TsaiModel(CameraModel):
     def _distorted(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Undistorted (N, 2), distorted (N, 2) sensor coordinates and 1/zc (N,) (NaN behind)."""
         f, k1 = self._params[0], self._params[1]
-        z = p[:, 2]
-        front = z > 0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            iz = np.where(front, 1.0 / np.where(front, z, 1.0), np.nan)
-        xu = f * p[:, :2] * iz[:, None]
+        xu, iz, _ = perspective(f, p)
         ru = np.hypot(xu[:, 0], xu[:, 1])
         rd = solve_distorted_radius(np.where(np.isfinite(ru), ru, 0.0), k1)
         rd = np.where(np.isfinite(ru), rd, np.nan)
@@ -193,11 +218,7 @@ class TsaiModel(CameraModel):
         a = 1.0 + k1 * rd2
         outer = xd[:, :, None] * xd[:, None, :]
         Minv = (np.eye(2)[None] - (2.0 * k1 / (a + 2.0 * k1 * rd2))[:, None, None] * outer) / a[:, None, None]
-        dxu_dp = np.zeros((n, 2, 3))
-        dxu_dp[:, 0, 0] = f * iz
-        dxu_dp[:, 1, 1] = f * iz
-        dxu_dp[:, 0, 2] = -xu[:, 0] * iz
-        dxu_dp[:, 1, 2] = -xu[:, 1] * iz
+        dxu_dp = perspective(f, p)[2]
         S = np.array([sx / self.dpx, 1.0 / self.dpy])  # dq / dxd, diagonal
         dq_dp = S[None, :, None] * (Minv @ dxu_dp)
         dq_dk = np.zeros((n, 2, 5))
