@@ -23,7 +23,8 @@
   image regions where no corner was seen.
 - ``identifiability`` (per camera): a term whose σ exceeds its value or that is correlated
   beyond 0.99 with another (``calib/identifiability.py``).
-- ``cross_validation`` (per camera): the two halves of the views calibrated apart
+- ``cross_validation`` (per camera): the two halves of the views the full fit kept (a view it
+  left out stays out of both) calibrated apart
   (:attr:`refit`) and their projection difference over the whole image, against the difference
   their own covariances predict: the worst ``|Δq| / σ_Δ`` must stay below
   ``sqrt(χ²_P(1 − α))`` — the bound for every pixel at once, since ``Δq = J (δ_A − δ_B)`` with
@@ -352,7 +353,8 @@ def cross_validation_checks(cal: Calibration, detections: Detections | None, dis
         return [VerdictCheck("cross_validation", float("nan"), float("nan"), "σ", True,
                              f"not run: method {cal.method} is not refitted on halves of its views",
                              advisory=True)]
-    keys = sorted({v for c in detections for v in detections[c]}, key=lambda k: (str(type(k)), k))
+    kept = fitted_detections(cal, detections)
+    keys = sorted({v for c in kept for v in kept[c]}, key=lambda k: (str(type(k)), k))
     a, b = split_views(keys, "alternate")
     if min(len(a), len(b)) < 4:
         return [VerdictCheck("cross_validation", float("nan"), float("nan"), "σ", False,
@@ -360,7 +362,7 @@ def cross_validation_checks(cal: Calibration, detections: Detections | None, dis
                              "capture at least 8 views", )]
     halves = []
     for part in (set(a), set(b)):
-        sub = {c: {v: d for v, d in detections[c].items() if v in part} for c in detections}
+        sub = {c: {v: d for v, d in kept[c].items() if v in part} for c in kept}
         try:
             halves.append(refit(sub))
         except RigcalError as e:
@@ -371,6 +373,17 @@ def cross_validation_checks(cal: Calibration, detections: Detections | None, dis
     for cam in cal.cameras:
         out.append(_halves_check(cam, halves[0], halves[1], distance_m, options))
     return out
+
+
+def fitted_detections(cal: Calibration, detections: Detections) -> dict[str, dict[Any, Any]]:
+    """The detections of the views the full fit kept (``cal.views``): a view it left out (a
+    wide start that could not pose it, too few corners, every corner an outlier) stays out of
+    the halves too, so the halves test the calibration that was made and not another one. When
+    no detection key names a kept view (a method that renamed its views), all are kept."""
+    names = {v.name for v in cal.views}
+    if not any(str(k) in names for c in detections for k in detections[c]):
+        return {c: dict(detections[c]) for c in detections}
+    return {c: {k: d for k, d in detections[c].items() if str(k) in names} for c in detections}
 
 
 def _halves_check(cam: str, ha: Calibration, hb: Calibration, distance_m: float,

@@ -235,3 +235,27 @@ def test_views_over_the_whole_image_cover_every_region(covered):
     _, _, verdict = covered
     cov = by_name(verdict, "coverage")
     assert cov.passed and cov.value == 0
+
+
+def test_the_cross_validation_halves_refit_only_the_views_the_full_fit_kept(covered):
+    """A view the full fit left out (here two with 5 corners, below the 6 a view needs) is in
+    neither half: the halves test the calibration that was made."""
+    dets, _, _ = covered
+    cam = dict(dets["cam0"])
+    for k in ("900", "901"):
+        d = cam["000"] if "000" in cam else next(iter(cam.values()))
+        cam[k] = Detection(d.ids[:5], d.q[:5] + 40.0, d.p_board[:5])
+    few = {"cam0": cam}
+    cal, refit = solve(few, distortion=("k1", "k2"))
+    kept = {v.name for v in cal.views}
+    assert {"900", "901"}.isdisjoint(kept) and len(kept) == len(dets["cam0"])
+    seen: list[set[str]] = []
+
+    def spy(sub):
+        seen.append({str(k) for k in sub["cam0"]})
+        return refit(sub)
+
+    cv = by_name(assess_calibration(cal, few, refit=spy), "cross_validation")
+    assert len(seen) == 2 and seen[0] | seen[1] == kept and not seen[0] & seen[1]
+    assert abs(len(seen[0]) - len(seen[1])) <= 1
+    assert np.isfinite(cv.value)
