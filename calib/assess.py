@@ -48,6 +48,7 @@ from .calibration import Calibration
 from .compare import PixelGrid, focus_mask, projection_difference, scene_points
 from .errors import RigcalError
 from .identifiability import CORRELATION_LIMIT, SIGMA_RATIO_LIMIT, unsupported_terms
+from .image_circle import inside_image_circle
 from .noise import detector_noise
 from .uncertainty import camera_covariance, intrinsics_jacobian, projection_uncertainty
 from .validate import split_views
@@ -264,7 +265,8 @@ def uncertainty_checks(cal: Calibration, cam: str, dets: Mapping[Any, Any] | Non
                                     f"the projection uncertainty could not be computed: {e}",
                                     "calibrate again", camera=cam))
             continue
-        s = u.sigma_px
+        # a circular fisheye's dark surround holds no ray of the scene: judged inside its circle
+        s = np.where(inside_image_circle(cal, cam, u.grid), u.sigma_px, np.nan)
         finite = np.isfinite(s)
         if not finite.any():
             out.append(VerdictCheck("uncertainty", float("nan"), limit, "px", False,

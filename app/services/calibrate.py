@@ -31,6 +31,7 @@ from rigcal.app.services.views import SelectedViews, select_views, unit_of
 from rigcal.calib.assess import AssessOptions, Detections, Refit, assess_calibration
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.errors import Cancelled, InputError
+from rigcal.calib.image_circle import frame_circles, set_image_circles
 from rigcal.calib.io.atomic import check_output_file, output_error
 from rigcal.calib.io.calibration_yaml import SolveRecord, set_solve_record, write_calibration
 from rigcal.calib.io.stereo_points import stereo_points_format
@@ -205,6 +206,8 @@ def calibrate_session(options: CalibrateOptions, trace: Trace | None = None) -> 
         inp = MethodInput(method_options, target, detections, sizes, run_trace, session.path if session else None,
                           source, views, stage_si=stage_si, axis_kinds=kinds)
         cal = run_method(spec.name, inp)
+        if views is not None:  # a circular fisheye's lit disc bounds the verdict's whole-image figures
+            set_image_circles(cal, frame_circles(views.files))
         rejected = rejected_corners(detections)
         if rejected:
             cal.extra["rejected_corners"] = rejected
