@@ -190,7 +190,8 @@ def fit_checks(cal: Calibration, cam: str, dets: Mapping[Any, Any] | None,
               f"({noise.sigma_px:.3g} px per coordinate, {noise.samples} samples)")
     action = "" if ok else (
         f"the model does not fit the lens ({cal.cameras[cam].model.name}, rms {rms / expected:.1f}× the noise): "
-        "choose a model that can (--model auto), or look for a moved board or wrong target size")
+        "choose a model that can (--model auto, or for a wide lens a wide model: --model fisheye, omnidir, "
+        "double-sphere, eucm), or look for a moved board or wrong target size")
     out = [VerdictCheck("fit", rms, limit, "px", ok, detail, action, camera=cam)]
     views = [(v.rms_px[cam], v.name) for v in cal.views if cam in v.rms_px and np.isfinite(v.rms_px[cam])]
     if views:

@@ -139,18 +139,41 @@ def intrinsics_from_homographies(
     b11, b22, b13, b23, b33 = Vt[-1]
     if b11 < 0:
         b11, b22, b13, b23, b33 = -b11, -b22, -b13, -b23, -b33
-    u0 = -b13 / b11
-    v0 = -b23 / b22
-    lam = b33 - b13 * b13 / b11 - b23 * b23 / b22
-    if b11 <= 0 or b22 <= 0 or lam <= 0:
-        raise DegenerateInputError(
-            "the views are inconsistent with a pinhole camera (no positive focal length): check the "
-            "target description, and capture the board at several clearly different tilts"
-        )
-    fx = np.sqrt(lam / b11)
-    fy = np.sqrt(lam / b22)
-    Kn = np.array([[fx, 0, u0], [0, fy, v0], [0, 0, 1.0]])
+    lam = b33 - b13 * b13 / b11 - b23 * b23 / b22 if b11 > 0 and b22 > 0 else -1.0
+    if lam > 0:
+        Kn = np.array([[np.sqrt(lam / b11), 0, -b13 / b11], [0, np.sqrt(lam / b22), -b23 / b22], [0, 0, 1.0]])
+    else:
+        # the homographies of a lens far from a pinhole (a fisheye's) admit no positive focal length
+        # with the centre free; the start is then the one the centre fixed allows, and the bundle's
+        # fit (with the verdict's fit check) says how far the lens is from a pinhole
+        Kn = _intrinsics_with_centre_fixed(V)
     return np.linalg.solve(N, Kn)
+
+
+def _intrinsics_with_centre_fixed(V: np.ndarray) -> np.ndarray:
+    """K (3, 3) in the normalised frame of :func:`intrinsics_from_homographies` with the principal
+    point at the image centre (its origin), as OpenCV's ``initCameraMatrix2D`` starts: with
+    b = (1/fx², 1/fy², 0, 0, 1) the rows of ``V`` (Zhang's eq. 9) give ``V[:, :2] (1/fx², 1/fy²) =
+    −V[:, 4]``, solved by least squares. When that gives no positive focal length (a lens whose
+    corners reach past 90° gives homographies of no camera at all), each view's own square-pixel
+    focal length (fx = fy, its two rows alone) is taken and the median of the positive ones kept.
+    DegenerateInputError when no view gives one."""
+    beta, *_ = np.linalg.lstsq(V[:, :2], -V[:, 4], rcond=None)
+    if not np.all(beta > 0):
+        a = (V[:, 0] + V[:, 1]).reshape(-1, 2)
+        c = V[:, 4].reshape(-1, 2)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            per_view = -np.sum(a * c, axis=1) / np.sum(a * a, axis=1)
+        per_view = per_view[np.isfinite(per_view) & (per_view > 0)]
+        beta = np.full(2, np.median(per_view) if per_view.size else -1.0)
+    if not np.all(beta > 0):
+        raise DegenerateInputError(
+            "the views are inconsistent with a pinhole camera (no view gives a positive focal length, even "
+            "with the principal point at the image centre): check the target description, capture the board at several "
+            "clearly different tilts, or calibrate a wide lens with --model auto or a wide model (fisheye, "
+            "omnidir, double-sphere, eucm)"
+        )
+    return np.array([[1.0 / np.sqrt(beta[0]), 0, 0], [0, 1.0 / np.sqrt(beta[1]), 0], [0, 0, 1.0]])
 
 
 def poses_from_homographies(H: np.ndarray, K: np.ndarray, z: np.ndarray | float = 0.0) -> np.ndarray:
