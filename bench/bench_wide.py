@@ -1,25 +1,36 @@
 """Wide-angle calibration on 200° lenses (corners past 90°): the z-scores of every wide model
-against its own truth over 20 seeds, mono and stereo, and Mei's model against
-``cv2.omnidir.calibrate`` on the same corners (same optimum, time ratio).
+against its own truth over 20 seeds, mono and stereo — on exact corners and on corners detected
+in rendered frames — and Mei's model against ``cv2.omnidir.calibrate`` on the same corners (same
+optimum, time ratio).
 
-Corners are exact projections plus N(0, 0.05²) px per coordinate (``testing/wide_sessions.py``).
-A calibration whose σ are right gives z = (estimate − truth) / σ of unit spread: the table
-gives the spread over every parameter and seed, which should lie in [0.7, 1.4], and the share
-beyond 3 (0.27 % for a unit normal).
+Exact corners are projections plus N(0, 0.05²) px per coordinate (``testing/wide_sessions.py``).
+Rendered corners come from frames the simulator draws through a circular 200° lens
+(``drivers/sim/wide_lens.py``: blur 0.6 px, read noise 2 grey levels, 480 x 480, 24 views per
+seed) and are found by the command line's detector; their noise is measured against the truth
+projection (σ per coordinate, and the mean radial error, which a detector biased by the lens's
+curvature would move off zero). Each lens is fitted with its own model, the one model of the
+four that represents it exactly. A calibration whose σ are right gives z = (estimate − truth) / σ
+of unit spread: the tables give the spread over every parameter and seed, which should lie in
+[0.7, 1.4], and the share beyond 3 (0.27 % for a unit normal); the RMS is set against the RMS
+the measured detector noise leaves after the fit's degrees of freedom.
 
-``python -m bench.bench_wide [zscores|omnidir]`` prints one table; ``run()`` returns both.
+``python -m bench.bench_wide [zscores|rendered|omnidir]`` prints one table; ``run()`` returns all.
 """
 
 from __future__ import annotations
 
 import sys
+import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from rigcal.calib.geometry import transform_points
 from rigcal.calib.rig_from_boards import CalibrationOptions, calibrate_rig
-from rigcal.testing.wide_sessions import wide_corner_views
+from rigcal.drivers.sim.wide_lens import camera_pose
+from rigcal.testing.wide_sessions import WIDE_TARGET, wide_corner_views, write_wide_images
 
 from .common import markdown_table
 
@@ -27,6 +38,104 @@ MODELS = ("kannala-brandt", "omnidir", "double-sphere", "eucm")
 SEEDS = 20
 NOISE_PX = 0.05
 VIEWS = 24
+#: the rendered study's frames: small enough to render and detect 24 views in seconds
+RENDER_SIZE = (480, 480)
+#: a detected corner further than this (px) from the truth is counted as misplaced, not as noise
+OFF_PX = 0.2
+
+
+def _dof_rms(noise_px: float, n: int, p: int) -> float:
+    """The RMS of the residual norm that N(0, noise_px²) per coordinate leaves after a fit of
+    ``p`` parameters to ``n`` corners (2n coordinates)."""
+    return noise_px * np.sqrt(2.0 * (2 * n - p) / (2 * n))
+
+
+def rendered_session(kind: str, stereo: bool, seed: int, folder: Path):
+    """Render ``VIEWS`` frames (per camera) of a circular 200° ``kind`` lens into ``folder`` and
+    detect them as ``rigcal calibrate`` does: (truth, detections[cam][view], image sizes)."""
+    from rigcal.app.capture.detections import detect_views, find_images
+    from rigcal.calib.targets import load_target
+
+    truth = write_wide_images(folder, kind, VIEWS, stereo=stereo, seed=seed, image_size=RENDER_SIZE)
+    views = find_images(str(folder), "left*.png", "right*.png") if stereo else find_images(str(folder))
+    dets, sizes = detect_views(load_target(WIDE_TARGET), views, workers=1)
+    # the view names of the folder (``view07``, ``left07``) to the truth's view order
+    return truth, {c: {v: d for v, d in dv.items() if d is not None and len(d)} for c, dv in dets.items()}, sizes
+
+
+def _detector_errors(truth, dets) -> np.ndarray:
+    """(N, 2) detected minus true corner pixel of every detected corner, and (N,) its radial part."""
+    out, radial = [], []
+    for c, dv in dets.items():
+        m = truth.models[c]
+        centre = np.array([m.param("cx"), m.param("cy")])
+        for v, d in dv.items():
+            k = int("".join(ch for ch in str(v) if ch.isdigit()))
+            q = m.project(transform_points(camera_pose(truth.T_rig_cam[c], truth.T_rig_board[k]), d.p_board))
+            e = np.asarray(d.q) - q
+            u = (q - centre) / np.linalg.norm(q - centre, axis=1, keepdims=True)
+            out.append(e)
+            radial.append(np.sum(e * u, axis=1))
+    return np.concatenate(out), np.concatenate(radial)
+
+
+def rendered_zscores(seeds: int = SEEDS, models: tuple[str, ...] = MODELS) -> list[dict[str, Any]]:
+    """The z-score study on corners detected in rendered frames (see the module text)."""
+    rows = []
+    for kind in models:
+        for stereo in (False, True):
+            z, zmax_name, rms, rms_ratio, noise, bias, views, angle, failed = [], ("", 0.0), [], [], [], [], [], [], []
+            off: list[int] = []
+            for seed in range(seeds):
+                with tempfile.TemporaryDirectory() as tmp:
+                    truth, dets, sizes = rendered_session(kind, stereo, seed, Path(tmp))
+                try:
+                    cal = calibrate_rig(dets, sizes, CalibrationOptions(model=kind, outliers="reject"))
+                except Exception as e:  # a seed that fails is counted and named, not hidden
+                    failed.append(f"{seed}: {type(e).__name__}: {str(e)[:60]}")
+                    continue
+                err, radial = _detector_errors(truth, dets)
+                # the detector's noise on the corners it places well: a few corners at the rim
+                # (their window reaching into the dark beyond the field stop) are off by pixels
+                # and the bundle rejects them; they are counted apart
+                good = np.linalg.norm(err, axis=1) < OFF_PX
+                sigma_det = float(np.sqrt(np.mean(err[good] ** 2)))
+                noise.append(sigma_det)
+                bias.append(float(np.mean(radial[good])))
+                off.append(int((~good).sum()))
+                for c, r in cal.cameras.items():
+                    for n, s in r.sigma.items():
+                        zi = (r.model.param(n) - truth.models[c].param(n)) / s
+                        z.append(zi)
+                        if abs(zi) > abs(zmax_name[1]):
+                            zmax_name = (f"{c} {n} seed {seed}", zi)
+                    m = truth.models[c]
+                    for d in dets[c].values():
+                        _, rays = m.unproject(np.asarray(d.q))
+                        angle.append(float(np.degrees(np.arccos(np.clip(rays[:, 2], -1, 1))).max()))
+                n = cal.residuals.points
+                p = (sum(len(r.sigma) for r in cal.cameras.values()) + 6 * cal.residuals.views
+                     + 6 * (len(cal.cameras) - 1))
+                rms.append(cal.residuals.rms_px)
+                rms_ratio.append(cal.residuals.rms_px / _dof_rms(sigma_det, n, p))
+                views.append(cal.residuals.views)
+            za = np.abs(np.array(z))
+            spread = float(np.std(z)) if z else float("nan")
+            rows.append({
+                "model": kind, "rig": "stereo" if stereo else "mono", "seeds": seeds - len(failed),
+                "views_min": min(views) if views else 0, "corner_angle_max_deg": max(angle) if angle else float("nan"),
+                "z_mean": float(np.mean(z)) if z else float("nan"), "z_std": spread,
+                "z_std_in_0.7_1.4": bool(0.7 <= spread <= 1.4),
+                "share_abs_z_over_3": float(np.mean(za > 3)) if z else 0.0,
+                "max_abs_z": float(za.max()) if z else float("nan"), "max_abs_z_at": zmax_name[0],
+                "rms_px_max": max(rms) if rms else float("nan"),
+                "detector_sigma_px": float(np.median(noise)) if noise else float("nan"),
+                "detector_radial_bias_px": float(np.median(bias)) if bias else float("nan"),
+                "corners_off_over_0.2px": sum(off),
+                "rms_over_noise_median": float(np.median(rms_ratio)) if rms_ratio else float("nan"),
+                "failed_seeds": "; ".join(failed) or "none",
+            })
+    return rows
 
 
 def zscores(seeds: int = SEEDS) -> list[dict[str, Any]]:
@@ -109,12 +218,17 @@ def omnidir(seeds: int = 5) -> list[dict[str, Any]]:
 
 
 def run() -> dict[str, list[dict[str, Any]]]:
-    return {"z-scores against the truth (20 seeds)": zscores(), "omnidir against cv2.omnidir.calibrate": omnidir()}
+    return {"z-scores against the truth (20 seeds, exact corners)": zscores(),
+            "z-scores against the truth (20 seeds, corners detected in rendered frames)": rendered_zscores(),
+            "omnidir against cv2.omnidir.calibrate": omnidir()}
 
 
 if __name__ == "__main__":
     which = sys.argv[1] if len(sys.argv) > 1 else ""
     if which in ("", "zscores"):
         print(markdown_table(zscores()))
+    if which in ("", "rendered"):
+        wanted = tuple(a for a in sys.argv[2:] if a in MODELS) or MODELS
+        print(markdown_table(rendered_zscores(int(next((a for a in sys.argv[2:] if a.isdigit()), SEEDS)), wanted)))
     if which in ("", "omnidir"):
         print(markdown_table(omnidir()))

@@ -19,7 +19,11 @@ Two solvers reach the same optimum by the same Levenberg–Marquardt step contro
   kept to check the structured one against it.
 
 Outlier rejection (``outliers="reject"``) re-solves after removing every corner whose residual
-norm exceeds ``k`` robust standard deviations, until the set of outliers no longer changes.
+norm exceeds ``k`` robust standard deviations, until the set of outliers no longer changes. A
+view left with fewer than :data:`MIN_VIEW_CORNERS` corners by a rejection round no longer fixes
+its pose: it is left out (its observations' residuals NaN, no corner of it an inlier), named with
+the reason in :attr:`BundleResult.skipped_views`, and the rest solved again from where the
+solve stood, never fatal to the run.
 """
 
 from __future__ import annotations
@@ -142,6 +146,13 @@ class BundleResult:
     outliers: list[tuple[str, int, int, float]]
     lsq: LeastSquaresResult
     rounds: int
+    #: views left out by outlier rejection (fewer than MIN_VIEW_CORNERS corners kept): view -> reason
+    skipped_views: dict[int, str] = field(default_factory=dict)
+
+
+#: the fewest corners a view must keep for its six pose unknowns to be fixed (4 board points in
+#: general position, 8 equations)
+MIN_VIEW_CORNERS = 4
 
 
 class _Layout:
@@ -399,7 +410,8 @@ def bundle_adjust(
     ``models`` / ``T_rig_cam`` (4, 4) per camera name, the first camera being the rig frame;
     ``T_rig_board`` (4, 4) per view; ``free[cam]`` the parameters that move (default all);
     ``ties[cam]`` parameters tied to others (see :class:`IntrinsicsParameterization`);
-    ``outliers``: ``keep`` (plain least squares, as OpenCV) or ``reject``; ``solver``:
+    ``outliers``: ``keep`` (plain least squares, as OpenCV) or ``reject`` (a view that keeps
+    fewer than :data:`MIN_VIEW_CORNERS` corners is left out and named in ``skipped_views``); ``solver``:
     ``schur`` (poses eliminated block by block) or ``sparse`` (the general sparse solver, slower,
     same optimum; see the module text); ``ftol``: the relative cost drop below which an iteration
     ends the solve (the default iterates to rounding; a start for a later joint bundle needs
@@ -539,6 +551,17 @@ def bundle_adjust(
 
     while True:
         rounds += 1
+        if rounds > 1:
+            kept = np.bincount(obs_view, [int(m.sum()) for m in masks], minlength=len(views)).astype(int)
+            seen = np.bincount(obs_view, [m.size for m in masks], minlength=len(views)).astype(int)
+            low = {views[i]: (int(kept[i]), int(seen[i])) for i in np.flatnonzero(kept < MIN_VIEW_CORNERS)}
+            if low and len(low) < len(views):
+                return _without_views(low, x, unpack_models, layout, cams, T_rig_cam, view_cols, view_pos,
+                                      observations, rounds - 1, trace, dict(
+                                          free=free, ties=ties, optimize_rig=optimize_rig, outliers=outliers,
+                                          outlier_k=outlier_k, loss=loss, loss_scale_px=loss_scale_px,
+                                          max_iterations=max_iterations, solver=solver, ftol=ftol,
+                                          covariance=covariance))
         check_views(masks)
         if boxes is None:
             result = solve_least_squares(
@@ -624,3 +647,42 @@ def bundle_adjust(
         view_points=view_points,
         rms_total_px=total, outliers=outlier_list, lsq=result, rounds=rounds,
     )
+
+
+def _without_views(low: dict[int, tuple[int, int]], x: np.ndarray, unpack_models, layout: _Layout, cams: list[str],
+                   T_rig_cam: dict[str, np.ndarray], view_cols: np.ndarray, view_pos: dict[int, int],
+                   observations: list[BoardObservation], rounds_done: int, trace: Trace,
+                   options: dict) -> BundleResult:
+    """The bundle solved again without the views of ``low`` (view -> (corners kept, corners
+    seen)), started from the solution ``x`` of the rounds so far; the result keeps one entry
+    of ``residuals`` / ``inlier_masks`` per observation given (NaN / none for the views left out)."""
+    models = unpack_models(x)
+    T_out = {cams[0]: np.eye(4)}
+    for c in cams[1:]:
+        if c in layout.rig:
+            s = layout.rig[c]
+            T_out[c] = invert_T(T_from_rvec_tvec(x[s][:3], x[s][3:]))
+        else:
+            T_out[c] = np.asarray(T_rig_cam[c], dtype=float)
+    poses = {v: T_from_rvec_tvec(x[view_cols[i]:view_cols[i] + 3], x[view_cols[i] + 3:view_cols[i] + 6])
+             for v, i in view_pos.items() if v not in low}
+    keep = [i for i, o in enumerate(observations) if o.view not in low]
+    trace.stage("bundle/skipped_views", views=sorted(low))
+    sub = bundle_adjust(models, T_out, poses, [observations[i] for i in keep], trace=trace, **options)
+    residuals: list[np.ndarray] = []
+    masks: list[np.ndarray] = []
+    it = iter(zip(sub.residuals, sub.inlier_masks))
+    for o in observations:
+        if o.view in low:
+            residuals.append(np.full((o.ids.shape[0], 2), np.nan))
+            masks.append(np.zeros(o.ids.shape[0], dtype=bool))
+        else:
+            r, m = next(it)
+            residuals.append(r)
+            masks.append(m)
+    why = {v: f"{k} of its {n} corners left after outlier rejection, fewer than {MIN_VIEW_CORNERS}"
+           for v, (k, n) in low.items()}
+    sub.residuals, sub.inlier_masks = residuals, masks
+    sub.skipped_views = {**why, **sub.skipped_views}
+    sub.rounds += rounds_done
+    return sub

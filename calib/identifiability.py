@@ -80,6 +80,10 @@ def unsupported_terms(
                 continue
             if frozenset({names[i], names[j]}) in _BENIGN_PAIRS:
                 continue
+            # two parameters every fit needs (double sphere's f and α, the unified model's f and ξ:
+            # both scale the image near the axis): no term to drop, their covariance is the σ
+            if names[i] in _ALWAYS_NEEDED and names[j] in _ALWAYS_NEEDED:
+                continue
             # name the term a model can drop: the later (higher-order) one of the pair
             term, partner = (names[j], names[i]) if names[j] not in _ALWAYS_NEEDED else (names[i], names[j])
             if term in flagged or negligible(term):

@@ -245,6 +245,8 @@ def calibrate_rig(
             **({"ftol": RIG_START_FTOL, "covariance": False} if start_only else {}),
         )
         trace.stage(f"mono/{c}", camera=c, params=mono[c].models[c].params_dict(), rms_px=mono[c].rms_px[c])
+        # a view the outlier rejection left with too few corners is left out of the rig too
+        usable[c] = {v: d for v, d in dets.items() if index[v] not in mono[c].skipped_views}
 
     if len(cams) == 1:
         result = mono[cams[0]]
@@ -266,7 +268,7 @@ def calibrate_rig(
             i = index[v]
             if i in mono[ref].T_rig_board:
                 T_rig_board[i] = mono[ref].T_rig_board[i]
-            else:
+            elif any(i in mono[c].T_rig_board for c in cams[1:]):
                 c = next(c for c in cams[1:] if i in mono[c].T_rig_board)
                 T_rig_board[i] = T_rig_cam[c] @ mono[c].T_rig_board[i]
         models = {c: mono[c].models[c] for c in cams}
@@ -285,6 +287,10 @@ def calibrate_rig(
         )
     trace.progress(1, 1, "done")
     cal = _to_calibration(result, cams, view_keys, options)
+    for c in cams:
+        skipped += [{"camera": c, "view": str(view_keys[i]), "reason": why} for i, why in mono[c].skipped_views.items()]
+    skipped += [{"camera": ", ".join(cams), "view": str(view_keys[i]), "reason": why}
+                for i, why in result.skipped_views.items() if len(cams) > 1]
     if skipped:
         cal.extra["skipped_views"] = skipped
     if options.model in WIDE_MODELS:
