@@ -29,8 +29,7 @@ THREE_TERMS = {"k4": 0.0}
 SIZE = (480, 480)
 #: full-frame lenses whose image corners see 110° off axis: the chessboard detector needs the
 #: whole board in the frame, and in the frame's corners the board's corners then reach past 90°
-#: (a circular lens's boards would too, but the verdict's whole-image uncertainty then counts
-#: the dark surround, which no calibration covers)
+#: (circular lenses: tests/app/cli/test_calibrate_circular_fisheye.py)
 FOV_DEG = 220.0
 
 
