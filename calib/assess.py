@@ -18,9 +18,15 @@
   working distance (the median board distance), propagated from the bundle's covariance of the
   intrinsics with the board poses marginalised, after the rotation that any use of the camera
   absorbs (``calib/uncertainty.py``, mode ``camera``, as mrcal); for the other cameras of a rig
-  also mode ``rig`` (intrinsics and camera-to-rig transform). The worst value and the value at
-  the image corners against :attr:`AssessOptions.uncertainty_limit_px`; the action names the
-  image regions where no corner was seen.
+  also mode ``rig`` (intrinsics and camera-to-rig transform). A lean model's σ is over-optimistic
+  where no corner constrains it (it cannot contain its own bias there), so, as mrcal argues, the
+  σ is also taken from a model rich enough to hold the lens: the family's richest
+  (:func:`richest_model`: OpenCV's five terms for a pinhole, every Kannala–Brandt or unified-model
+  term free) refitted on the same corners (:func:`uncertainty_reference`), at the rays the
+  calibrated model assigns to the pixels; the check takes the larger of the two σ at each pixel
+  and states both. The worst value and the value at the image corners against
+  :attr:`AssessOptions.uncertainty_limit_px`; the action names the image regions where no corner
+  was seen.
 - ``identifiability`` (per camera): a term whose σ exceeds its value or that is correlated
   beyond 0.99 with another (``calib/identifiability.py``).
 - ``cross_validation`` (per camera): the two halves of the views the full fit kept (a view it
@@ -49,8 +55,17 @@ from .compare import PixelGrid, focus_mask, projection_difference, scene_points
 from .errors import RigcalError
 from .identifiability import CORRELATION_LIMIT, SIGMA_RATIO_LIMIT, unsupported_terms
 from .image_circle import inside_image_circle
+from .models.base import CameraModel, model_class
+from .models.pinhole import OPENCV_TERMS, PinholeOpenCV
 from .noise import detector_noise
-from .uncertainty import camera_covariance, intrinsics_jacobian, projection_uncertainty
+from .uncertainty import (
+    ParameterCovariance,
+    ProjectionUncertainty,
+    camera_covariance,
+    covariance_block,
+    intrinsics_jacobian,
+    projection_uncertainty,
+)
 from .validate import split_views
 from .verdict import Verdict, VerdictCheck
 
@@ -99,6 +114,10 @@ def assess_calibration(
         cov = covariance_at_solution(cal, detections)
         if cov is not None:
             cal.extra["covariance"] = cov
+    if detections is not None and REFERENCE_KEY not in cal.extra:
+        ref = uncertainty_reference(cal, detections)
+        if ref is not None:
+            cal.extra[REFERENCE_KEY] = ref
     checks: list[VerdictCheck] = []
     distance = options.distance_m if options.distance_m is not None else working_distance_m(cal)
     for cam in cal.cameras:
@@ -245,7 +264,9 @@ def coverage_check(cal: Calibration, cam: str, dets: Mapping[Any, Any] | None) -
 def uncertainty_checks(cal: Calibration, cam: str, dets: Mapping[Any, Any] | None, distance_m: float,
                        options: AssessOptions) -> list[VerdictCheck]:
     """``uncertainty`` of one camera (mode ``camera``; and mode ``rig`` for a camera whose
-    transform into the rig was estimated)."""
+    transform into the rig was estimated): the larger of the calibrated model's σ and the σ of
+    its family's richest model refitted on the same corners (:func:`whole_image_uncertainty`),
+    both stated."""
     limit = options.uncertainty_limit_px
     try:
         cov = camera_covariance(cal, cam)
@@ -258,32 +279,36 @@ def uncertainty_checks(cal: Calibration, cam: str, dets: Mapping[Any, Any] | Non
     modes = ["camera"] + (["rig"] if any(n.startswith("rig/") for n in cov.names) else [])
     missing = uncovered_regions(cal, cam, dets)
     for mode in modes:
+        name = "uncertainty" if mode == "camera" else "rig_uncertainty"
         try:
-            u = projection_uncertainty(model, cov, mode=mode, distance_m=distance_m,
-                                       T_rig_cam=cal.cameras[cam].T_rig_cam, grid_step_px=options.grid_step_px)
+            maps = whole_image_uncertainty(cal, cam, mode=mode, distance_m=distance_m,
+                                           grid_step_px=options.grid_step_px)
         except RigcalError as e:
-            out.append(VerdictCheck("uncertainty", float("nan"), limit, "px", False,
+            out.append(VerdictCheck(name, float("nan"), limit, "px", False,
                                     f"the projection uncertainty could not be computed: {e}",
                                     "calibrate again", camera=cam))
             continue
+        grid = maps[0][1].grid
         # a circular fisheye's dark surround holds no ray of the scene: judged inside its circle
-        s = np.where(inside_image_circle(cal, cam, u.grid), u.sigma_px, np.nan)
-        finite = np.isfinite(s)
-        if not finite.any():
-            out.append(VerdictCheck("uncertainty", float("nan"), limit, "px", False,
+        inside = inside_image_circle(cal, cam, grid)
+        s = np.where(inside, combined_sigma(maps), np.nan)
+        if not np.isfinite(s).any():
+            out.append(VerdictCheck(name, float("nan"), limit, "px", False,
                                     "the model maps no pixel of the image to a ray", "calibrate again", camera=cam))
             continue
         worst = float(np.nanmax(s))
         iy, ix = np.unravel_index(int(np.nanargmax(s)), s.shape)
-        where = _region_of(u.grid, ix, iy, model.image_size)
-        corners = [s[0, 0], s[0, -1], s[-1, 0], s[-1, -1]]
-        corners = [float(c) for c in corners if np.isfinite(c)]
+        where = _region_of(grid, ix, iy, model.image_size)
+        corners = [float(c) for c in corner_values(s) if np.isfinite(c)]
         corner_text = f", image corners up to {max(corners):.3g} px" if corners else ""
-        centre = float(np.nanmedian(s[focus_mask(u.grid, model.image_size)]))
+        centre = float(np.nanmedian(s[focus_mask(grid, model.image_size)]))
         ok = worst <= limit
         what = "of the camera" if mode == "camera" else "of rig points in this camera"
         detail = (f"projection σ {what} at {distance_m:.2g} m: worst {worst:.3g} px ({where}){corner_text}, "
                   f"centre {centre:.3g} px")
+        if len(maps) > 1:
+            detail += "; " + ", ".join(f"{label} {_nanmax(np.where(inside, u.sigma_px, np.nan)):.3g} px"
+                                       for label, u in maps)
         if ok:
             action = ""
         elif missing:
@@ -291,9 +316,162 @@ def uncertainty_checks(cal: Calibration, cam: str, dets: Mapping[Any, Any] | Non
         else:
             action = (f"capture more views with the board near the {where} of {cam}'s image, tilted, at "
                       "several distances")
-        out.append(VerdictCheck("uncertainty" if mode == "camera" else "rig_uncertainty", worst, limit, "px",
-                                ok, detail, action, camera=cam))
+        out.append(VerdictCheck(name, worst, limit, "px", ok, detail, action, camera=cam))
     return out
+
+
+def _nanmax(a: np.ndarray) -> float:
+    return float(np.nanmax(a)) if np.isfinite(a).any() else float("nan")
+
+
+def corner_values(a: np.ndarray) -> np.ndarray:
+    """The values of a grid map (H', W') at the four image corners: top-left, top-right,
+    bottom-left, bottom-right."""
+    return np.array([a[0, 0], a[0, -1], a[-1, 0], a[-1, -1]], dtype=float)
+
+
+def combined_sigma(maps: list[tuple[str, ProjectionUncertainty]]) -> np.ndarray:
+    """The larger σ of ``maps`` at each grid node (H', W'); where one has none, the others'."""
+    stack = np.stack([u.sigma_px for _, u in maps])
+    out = np.full(stack.shape[1:], np.nan)
+    known = np.isfinite(stack).any(axis=0)
+    out[known] = np.nanmax(stack[:, known], axis=0)
+    return out
+
+
+# --- the reference model of the whole-image σ ------------------------------------------------
+#: where :func:`assess_calibration` keeps the refit of :func:`uncertainty_reference`
+REFERENCE_KEY = "uncertainty_reference"
+#: the pinhole family's richest model the σ is also taken from: OpenCV's five terms (the
+#: rational k4 k5 k6 fold the image of a board that stays in the centre)
+RICH_PINHOLE_TERMS: tuple[str, ...] = ("k1", "k2", "p1", "p2", "k3")
+#: the terms of each family the reference frees even where the calibration held them at zero
+FAMILY_TERMS: dict[str, tuple[str, ...]] = {
+    "pinhole-opencv": OPENCV_TERMS, "kannala-brandt": ("k1", "k2", "k3", "k4"), "omnidir": ("k1", "k2", "p1", "p2"),
+}
+
+
+def richest_model(model: CameraModel) -> CameraModel:
+    """The richest model of ``model``'s family, started at ``model`` (terms it adds at zero):
+    pinhole-opencv with :data:`RICH_PINHOLE_TERMS` (and any further term ``model`` has); every
+    other model is its own family's richest (its held terms are freed by the refit)."""
+    if not isinstance(model, PinholeOpenCV):
+        return model
+    have = set(model.options()["distortion"])
+    if set(RICH_PINHOLE_TERMS) <= have:
+        return model
+    terms = [t for t in OPENCV_TERMS if t in have | set(RICH_PINHOLE_TERMS)]
+    values = model.params_dict()
+    return PinholeOpenCV.from_values(model.image_size, {n: values.get(n, 0.0) for n in ("fx", "fy", "cx", "cy",
+                                                                                       *terms)}, distortion=terms)
+
+
+def _label(model: CameraModel, free: list[str]) -> str:
+    terms = [n for n in free if n in FAMILY_TERMS.get(model.name, ())]
+    return " ".join((model.name, *terms)) if terms else model.name
+
+
+def uncertainty_reference(cal: Calibration, detections: Detections) -> dict[str, Any] | None:
+    """The calibration's cameras refitted with their family's richest model (:func:`richest_model`,
+    the family's terms all free, the caller's other fixes kept) on the same corners — the inliers
+    of the views the full fit kept, from its solution — for the whole-image σ (mrcal's argument:
+    a lean model's σ is over-optimistic where no corner constrains it; an honest σ comes from a
+    model rich enough to hold the lens). As stored under ``extra["uncertainty_reference"]``:
+    ``label``, per camera ``cameras[cam]`` (``model``, ``image_size``, ``values``, ``options``,
+    ``rms_px``) and ``covariance`` (``cam/param`` names, matrix). None when every camera's model
+    already is its family's richest with every term free, when the family is not one of
+    :data:`FAMILY_TERMS`, or when the refit cannot be made (then the calibrated model's σ stands
+    alone)."""
+    from .bundle import BoardObservation, bundle_adjust  # noqa: PLC0415 (a second bundle, only here)
+
+    cams = list(cal.cameras)
+    views = [v for v in cal.views if v.T_rig_board is not None]
+    if not views or any(cal.cameras[c].model.name not in FAMILY_TERMS for c in cams):
+        return None
+    fix = [str(n) for n in (cal.solve.get("fix") or [])]
+    models, free, ties = {}, {}, {}
+    for c in cams:
+        m = cal.cameras[c].model
+        rich = richest_model(m)
+        family = FAMILY_TERMS[m.name]
+        free[c] = [n for n in rich.param_names if n in family or n not in fix]
+        if cal.solve.get("fix_aspect_ratio"):
+            ties[c] = {"fy": ("fx", 1.0 / float(cal.solve.get("aspect_ratio", 1.0)))}
+        models[c] = rich
+    if all(models[c] is cal.cameras[c].model and set(free[c]) >= set(cal.cameras[c].model.param_names)
+           for c in cams):
+        return None
+    names = [v.name for v in views]
+    outliers = {(o.camera, o.view, int(o.corner_id)) for o in cal.outliers}
+    obs = []
+    for c in cams:
+        dets = _by_view_name(detections.get(c) or {}, names)
+        for i, v in enumerate(names):
+            d = dets.get(v)
+            if d is None:
+                continue
+            ids = np.asarray(getattr(d, "ids", np.arange(len(d.q))), dtype=np.int64)
+            keep = np.array([(c, v, int(k)) not in outliers for k in ids], dtype=bool)
+            if keep.sum() >= 4:
+                obs.append(BoardObservation(c, i, ids[keep], np.asarray(d.q, dtype=float).reshape(-1, 2)[keep],
+                                            np.asarray(d.p_board, dtype=float)[keep]))
+    if not obs:
+        return None
+    try:
+        r = bundle_adjust(models, {c: cal.cameras[c].T_rig_cam for c in cams},
+                          {i: np.asarray(v.T_rig_board, dtype=float) for i, v in enumerate(views)}, obs,
+                          free=free, ties=ties, optimize_rig=len(cams) > 1, ftol=REFERENCE_FTOL)
+    except RigcalError:
+        return None
+    cov = r.lsq.covariance
+    cov_names = [f"{c}/{n}" for c in cams for n in r.sigma[c] if not (c in ties and n == "fy")]
+    cov_names += [f"{c}/rig/{n}" for c in r.sigma_rig for n in ("rx", "ry", "rz", "tx", "ty", "tz")]
+    if cov is None or cov.shape != (len(cov_names), len(cov_names)) or not np.all(np.isfinite(cov)):
+        return None
+    labels = sorted({_label(models[c], free[c]) for c in cams})
+    return {
+        "label": " / ".join(labels),
+        "cameras": {c: {"model": r.models[c].name, "image_size": list(r.models[c].image_size),
+                        "values": r.models[c].params_dict(), "options": r.models[c].options(),
+                        "rms_px": float(r.rms_px[c])} for c in cams},
+        "covariance": {"names": cov_names, "matrix": np.array(cov, dtype=float)},
+    }
+
+
+#: the reference refit starts at the calibration's optimum and needs its σ, not the last digits
+REFERENCE_FTOL = 1e-10
+
+
+def reference_model(cal: Calibration, cam: str) -> tuple[CameraModel, ParameterCovariance] | None:
+    """The stored reference model of ``cam`` and its covariance block (None when there is none)."""
+    ref = cal.extra.get(REFERENCE_KEY) if isinstance(cal.extra, dict) else None
+    if not ref or cam not in (ref.get("cameras") or {}):
+        return None
+    e = ref["cameras"][cam]
+    model = model_class(e["model"]).from_values(tuple(e["image_size"]), dict(e["values"]), **(e.get("options") or {}))
+    ties = {"fy": ("fx", 1.0 / float(cal.solve.get("aspect_ratio", 1.0)))} if cal.solve.get("fix_aspect_ratio") else {}
+    return model, covariance_block(ref["covariance"], cam, ties, f"extra.{REFERENCE_KEY}.covariance")
+
+
+def whole_image_uncertainty(cal: Calibration, cam: str, *, mode: str = "camera", distance_m: float | None,
+                            grid_step_px: float) -> list[tuple[str, ProjectionUncertainty]]:
+    """The projection σ maps of ``cam`` over the image (``calib/uncertainty.py``): the calibrated
+    model's own, labelled ``"the calibrated <model>"``, then — when the calibration carries its
+    :func:`uncertainty_reference` — the reference model's, at the scene points the calibrated
+    model assigns to the pixels (so that a reference that folds inside the image, or whose own
+    rays there are far off, still gives a σ at every pixel the calibration maps)."""
+    cr = cal.cameras[cam]
+    maps = [(f"the calibrated {_label(cr.model, list(cr.model.param_names))}",
+             projection_uncertainty(cr.model, camera_covariance(cal, cam), mode=mode, distance_m=distance_m,
+                                    T_rig_cam=cr.T_rig_cam, grid_step_px=grid_step_px))]
+    ref = reference_model(cal, cam)
+    if ref is not None:
+        model, cov = ref
+        label = f"the {_label(model, cov.intrinsic_names)} refitted on the same corners"
+        maps.append((label, projection_uncertainty(model, cov, mode=mode, distance_m=distance_m,
+                                                   T_rig_cam=cr.T_rig_cam, grid_step_px=grid_step_px,
+                                                   rays_from=cr.model)))
+    return maps
 
 
 def _region_of(grid: PixelGrid, ix: int, iy: int, image_size: tuple[int, int]) -> str:

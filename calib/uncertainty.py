@@ -64,16 +64,22 @@ def camera_covariance(cal: Calibration, camera: str) -> ParameterCovariance:
         )
     if camera not in cal.cameras:
         raise InputError(f"no camera {camera!r} in the calibration; it has {', '.join(cal.cameras)}")
-    names = [str(n) for n in cov["names"]]
-    M = np.asarray(cov["matrix"], dtype=float)
-    if M.shape != (len(names), len(names)):
-        raise InputError(f"extra.covariance: matrix {M.shape} does not match its {len(names)} names")
-    prefix = f"{camera}/"
-    idx = [i for i, n in enumerate(names) if n.startswith(prefix)]
     ties: dict[str, tuple[str, float]] = {}
     if cal.solve.get("fix_aspect_ratio"):
         ties["fy"] = ("fx", 1.0 / float(cal.solve.get("aspect_ratio", 1.0)))
-    return ParameterCovariance([names[i][len(prefix):] for i in idx], M[np.ix_(idx, idx)], ties)
+    return covariance_block(cov, camera, ties)
+
+
+def covariance_block(cov: dict[str, Any], camera: str, ties: dict[str, tuple[str, float]] | None = None,
+                     where: str = "extra.covariance") -> ParameterCovariance:
+    """The block of ``camera`` of a stored covariance ``{"names": ["cam/param", …], "matrix": (P, P)}``."""
+    names = [str(n) for n in cov["names"]]
+    M = np.asarray(cov["matrix"], dtype=float)
+    if M.shape != (len(names), len(names)):
+        raise InputError(f"{where}: matrix {M.shape} does not match its {len(names)} names")
+    prefix = f"{camera}/"
+    idx = [i for i, n in enumerate(names) if n.startswith(prefix)]
+    return ParameterCovariance([names[i][len(prefix):] for i in idx], M[np.ix_(idx, idx)], dict(ties or {}))
 
 
 @dataclass
@@ -122,6 +128,7 @@ def projection_uncertainty(
     T_rig_cam: np.ndarray | None = None,
     grid_step_px: float = 16.0,
     region: np.ndarray | None = None,
+    rays_from: CameraModel | None = None,
 ) -> ProjectionUncertainty:
     """Projection uncertainty of ``model`` over its image (see the module text for the modes).
 
@@ -129,7 +136,11 @@ def projection_uncertainty(
     mode ``camera`` only); ``T_rig_cam`` (4, 4) the camera's pose in the rig (mode ``rig``, needed
     when the covariance has ``rig/…`` terms); ``region`` (H', W') bool over
     ``PixelGrid.over(model.image_size, grid_step_px)``: where the compensating rotation is fitted
-    (default mrcal's focus circle, radius min(W, H)/6).
+    (default mrcal's focus circle, radius min(W, H)/6); ``rays_from``: the model whose
+    back-projection gives each pixel's scene point (default ``model``): another calibration of
+    the same camera, for a model whose own rays are poorly known where the data end (a rich
+    model refitted beside a lean one, :func:`rigcal.calib.assess.uncertainty_reference`), so that
+    its σ is taken at the rays the calibration in use assigns to the pixels.
     """
     if mode not in ("camera", "rig"):
         raise InputError(f"mode must be 'camera' or 'rig'; got {mode!r}")
@@ -142,7 +153,7 @@ def projection_uncertainty(
     if region.shape != grid.shape:
         raise InputError(f"region has shape {region.shape}; the grid is {grid.shape}")
     q = grid.points()
-    p = scene_points(model, q, 1.0 if distance_m is None else distance_m)
+    p = scene_points(model if rays_from is None else rays_from, q, 1.0 if distance_m is None else distance_m)
     ok = np.all(np.isfinite(p), axis=1)
     n_intr = len(cov.intrinsic_names)
     J = np.full((q.shape[0], 2, len(cov.names) if mode == "rig" else n_intr), np.nan)

@@ -192,12 +192,14 @@ def truth_errors(cal: Calibration, truth: dict[str, Any], grid_step_px: float = 
     focus circle (radius min(W, H)/6 about the centre; ``rigcal.calib.compare``), which any use of
     a camera absorbs; ``focus_max_px`` the largest within that circle; ``corner_error_px`` the
     largest at the four image corners; ``predicted_corner_sigma_px`` the projection σ the
-    calibration predicts for itself at the same corners (``calib/uncertainty.py``, mode camera:
-    its covariance with the same rotation removed), the largest of the four, None when the
-    calibration gives no σ at any of them (its model maps no ray to them); ``corners_without_sigma``
-    how many of the four have none."""
+    calibration's verdict predicts at the same corners (``calib/assess.py``
+    ``whole_image_uncertainty``, mode camera, the same rotation removed: the larger of the
+    calibrated model's σ and that of its family's richest model refitted on the same corners,
+    taken at the rays the calibrated model assigns to the pixels), the largest of the four, None
+    when no σ is known at any of them; ``corner_sigma_by_model_px`` each of those σ (label ->
+    px, None where unknown); ``corners_without_sigma`` how many of the four have none."""
+    from rigcal.calib.assess import combined_sigma, corner_values, whole_image_uncertainty
     from rigcal.calib.compare import projection_difference
-    from rigcal.calib.uncertainty import calibration_uncertainty
 
     out: dict[str, dict[str, Any]] = {}
     for name, cam in cal.cameras.items():
@@ -205,14 +207,18 @@ def truth_errors(cal: Calibration, truth: dict[str, Any], grid_step_px: float = 
             continue
         diff = projection_difference(truth_model(truth["cameras"][name]), cam.model, distance_m=None,
                                      grid_step_px=grid_step_px)
-        d = diff.diff_px
-        corners = np.array([d[0, 0], d[0, -1], d[-1, 0], d[-1, -1]])
-        sigma = calibration_uncertainty(cal, name, mode="camera", distance_m=None, grid_step_px=grid_step_px).sigma_px
-        s = np.array([sigma[0, 0], sigma[0, -1], sigma[-1, 0], sigma[-1, -1]])
+        corners = corner_values(diff.diff_px)
+        maps = whole_image_uncertainty(cal, name, mode="camera", distance_m=None, grid_step_px=grid_step_px)
+        s = corner_values(combined_sigma(maps))
         finite = s[np.isfinite(s)]
-        out[name] = {"max_px": float(np.nanmax(d)), "focus_max_px": diff.max_px,
+        by_model = {}
+        for label, u in maps:
+            c = corner_values(u.sigma_px)
+            by_model[label] = float(np.nanmax(c)) if np.isfinite(c).any() else None
+        out[name] = {"max_px": float(np.nanmax(diff.diff_px)), "focus_max_px": diff.max_px,
                      "corner_error_px": float(np.nanmax(corners)),
                      "predicted_corner_sigma_px": float(finite.max()) if finite.size else None,
+                     "corner_sigma_by_model_px": by_model,
                      "corners_without_sigma": int(4 - finite.size)}
     return out
 
@@ -244,6 +250,10 @@ def demo_lines(result: dict[str, Any]) -> list[str]:
             f"{c} {_px(e['predicted_corner_sigma_px'])} against {e['corner_error_px']:.2f} px"
             + (f" ({e['corners_without_sigma']} of 4 corners without a σ: the calibrated model maps no ray there)"
                if e["corners_without_sigma"] else "") for c, e in errs.items()))
+        if any(len(e.get("corner_sigma_by_model_px") or {}) > 1 for e in errs.values()):
+            for c, e in errs.items():
+                lines.append(f"  σ at {c}'s corners: " + ", ".join(
+                    f"{label} {_px(v)}" for label, v in e["corner_sigma_by_model_px"].items()))
     if result.get("note"):
         lines.append(f"note: {result['note']}")
     return lines

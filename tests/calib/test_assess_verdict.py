@@ -9,7 +9,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rigcal.calib.assess import AssessOptions, assess_calibration, uncovered_regions
+from rigcal.calib.assess import (
+    REFERENCE_KEY,
+    AssessOptions,
+    assess_calibration,
+    combined_sigma,
+    uncertainty_reference,
+    uncovered_regions,
+    whole_image_uncertainty,
+)
 from rigcal.calib.compare import PixelGrid, projection_difference
 from rigcal.calib.detect import Detection
 from rigcal.calib.geometry import T_from_rvec_tvec
@@ -195,22 +203,29 @@ def test_the_verdict_survives_calibration_yaml(covered, tmp_path):
 
 # --- the predicted uncertainty against the truth ------------------------------------------------
 def test_the_predicted_worst_sigma_matches_the_actual_worst_error_over_20_sessions():
-    """The whole image's worst predicted σ against its worst actual error (the truth against the
-    calibration, after the same compensating rotation), over 20 sessions whose views reach half,
-    three quarters or all of the image. One session's worst error is one draw of an error of few
-    degrees of freedom (the parameters' errors), so its ratio to σ scatters: 18 of these 20 fall
-    in [0.5, 2] (median 0.85); a σ off by a factor 2 moves the median out of [0.6, 1.5]."""
+    """The whole image's worst σ the verdict predicts (the larger of the calibrated k1 k2 k3 model's
+    and the five-term reference's refitted on the same corners, at the calibrated model's rays)
+    against its worst actual error (the truth against the calibration, after the same
+    compensating rotation), over 20 sessions whose views reach half, three quarters or all of the
+    image. One session's worst error is one draw of an error of few degrees of freedom (the
+    parameters' errors), so its ratio to σ scatters: 18 of these 20 fall in [0.5, 2] (median
+    0.85; the two outside, 0.11 and 0.17, on the safe side), the issue's ≥ 90 %; a σ off by a
+    factor 2 moves the median out of [0.6, 1.5]."""
     ratios = []
     for seed in range(20):
         spread = (0.5, 0.75, 1.0)[seed % 3]
         dets = views(TRUTH, n=16, spread=spread, noise_px=0.15, seed=300 + seed)
         cal, _ = solve(dets, distortion=("k1", "k2", "k3"))
-        u = calibration_uncertainty(cal, "cam0", distance_m=0.55, grid_step_px=24)
+        cal.extra[REFERENCE_KEY] = uncertainty_reference(cal, dets)
+        maps = whole_image_uncertainty(cal, "cam0", distance_m=0.55, grid_step_px=24)
+        assert [label for label, _ in maps] == ["the calibrated pinhole-opencv k1 k2 k3",
+                                                "the pinhole-opencv k1 k2 p1 p2 k3 refitted on the same corners"]
+        sigma = combined_sigma(maps)
         diff = projection_difference(TRUTH, cal.cameras["cam0"].model, distance_m=0.55, grid_step_px=24)
-        assert diff.diff_px.shape == u.sigma_px.shape == PixelGrid.over(SIZE, 24).shape
-        ratios.append(np.nanmax(diff.diff_px) / np.nanmax(u.sigma_px))
+        assert diff.diff_px.shape == sigma.shape == PixelGrid.over(SIZE, 24).shape
+        ratios.append(np.nanmax(diff.diff_px) / np.nanmax(sigma))
     ratios = np.array(ratios)
-    assert np.mean((ratios > 0.5) & (ratios < 2.0)) >= 0.85, np.round(ratios, 2)
+    assert np.mean((ratios > 0.5) & (ratios < 2.0)) >= 0.9, np.round(ratios, 2)
     assert 0.6 <= np.median(ratios) <= 1.5
     # never far on the optimistic side: the actual worst error within 3 × the predicted
     assert ratios.max() < 3.0
@@ -259,3 +274,47 @@ def test_the_cross_validation_halves_refit_only_the_views_the_full_fit_kept(cove
     assert len(seen) == 2 and seen[0] | seen[1] == kept and not seen[0] & seen[1]
     assert abs(len(seen[0]) - len(seen[1])) <= 1
     assert np.isfinite(cv.value)
+
+
+# --- the whole-image σ of a lean model: its family's richest model refitted beside it -------------
+def test_a_lean_models_uncertainty_takes_the_five_term_refit_and_is_not_optimistic():
+    """k1 alone on views of the image centre: its own σ is some 11 × below its worst error over
+    the image (2.5 px against 29 px); the five-term model refitted on the same corners, at k1's
+    rays, gives thousands of px: the data say nothing of the corners, and the check says so."""
+    dets = views(TRUTH, n=16, spread=0.15, noise_px=0.1, seed=4, distance_m=0.9)
+    cal, _ = solve(dets, distortion=("k1",))
+    u = by_name(assess_calibration(cal, dets, AssessOptions(cross_validation=False)), "uncertainty")
+    ref = cal.extra[REFERENCE_KEY]
+    assert ref["label"] == "pinhole-opencv k1 k2 p1 p2 k3"
+    # the same corners: the reference fits them as well as the calibration (it holds k1 alone too)
+    assert ref["cameras"]["cam0"]["rms_px"] <= cal.cameras["cam0"].rms_px * (1 + 1e-9)
+    maps = whole_image_uncertainty(cal, "cam0", distance_m=0.9, grid_step_px=24)
+    diff = projection_difference(TRUTH, cal.cameras["cam0"].model, distance_m=0.9, grid_step_px=24)
+    actual = float(np.nanmax(diff.diff_px))
+    own = float(np.nanmax(maps[0][1].sigma_px))
+    assert actual > 5 * own
+    assert not u.passed and u.value == pytest.approx(float(np.nanmax(combined_sigma(maps))))
+    assert u.value >= actual / 2
+    assert "the calibrated pinhole-opencv k1 " in u.detail and "k1 k2 p1 p2 k3 refitted on the same corners" in u.detail
+
+
+def test_a_five_term_calibration_is_its_own_reference(covered):
+    dets, _, _ = covered
+    cal, _ = solve(dets)
+    assert uncertainty_reference(cal, dets) is None
+    assert [label for label, _ in whole_image_uncertainty(cal, "cam0", distance_m=0.55, grid_step_px=48)] == [
+        "the calibrated pinhole-opencv k1 k2 p1 p2 k3"]
+
+
+def test_the_reference_survives_calibration_yaml(covered, tmp_path):
+    from rigcal.calib.io.calibration_yaml import read_calibration, write_calibration
+
+    _, cal, _ = covered
+    assert REFERENCE_KEY in cal.extra  # the k1 k2 calibration's verdict refitted the five terms
+    write_calibration(cal, tmp_path / "c.yaml")
+    back = read_calibration(tmp_path / "c.yaml")
+    a = whole_image_uncertainty(cal, "cam0", distance_m=0.55, grid_step_px=48)
+    b = whole_image_uncertainty(back, "cam0", distance_m=0.55, grid_step_px=48)
+    assert [x for x, _ in a] == [x for x, _ in b] and len(a) == 2
+    for (_, ua), (_, ub) in zip(a, b):
+        np.testing.assert_allclose(ub.sigma_px, ua.sigma_px, rtol=1e-9)

@@ -103,3 +103,28 @@ def test_rig_frame_uncertainty_of_the_reference_camera_equals_opencvs_jacobian_p
     C = np.einsum("nai,ij,nbj->nab", J, cov.matrix, J)
     ours = u.cov_px.reshape(-1, 2, 2)[ok]
     np.testing.assert_allclose(ours, C, rtol=1e-6, atol=1e-9 * np.abs(C).max())
+
+
+def test_sigma_at_another_models_rays_is_defined_where_the_model_folds():
+    """A five-term model whose k3 folds it inside the image maps no ray to the image corners; at
+    the rays a lean calibration of the same camera gives them, its σ is defined there, and at its
+    own rays (``rays_from`` the model itself) it is what it always was."""
+    from rigcal.calib.models.pinhole import PinholeOpenCV
+    from rigcal.calib.uncertainty import ParameterCovariance, projection_uncertainty
+
+    size = (1280, 800)
+    base = dict(fx=1050.0, fy=1049.0, cx=642.0, cy=398.0, k1=-0.12, p1=0.0, p2=0.0)
+    lean = PinholeOpenCV.from_values(size, base, distortion=["k1", "p1", "p2"])
+    rich = PinholeOpenCV.from_values(size, {**base, "k2": 0.10, "k3": -0.67}, distortion=["k1", "k2", "p1", "p2", "k3"])
+    names = list(rich.param_names)
+    cov = ParameterCovariance(names, np.diag(np.r_[np.full(4, 0.2), np.full(5, 1e-4)] ** 2), {})
+    own = projection_uncertainty(rich, cov, grid_step_px=STEP)
+    at_lean = projection_uncertainty(rich, cov, grid_step_px=STEP, rays_from=lean)
+    same = projection_uncertainty(rich, cov, grid_step_px=STEP, rays_from=rich)
+    corners = [(0, 0), (0, -1), (-1, 0), (-1, -1)]
+    assert all(np.isnan(own.sigma_px[c]) for c in corners)
+    assert all(np.isfinite(at_lean.sigma_px[c]) and at_lean.sigma_px[c] > 0 for c in corners)
+    np.testing.assert_array_equal(same.sigma_px, own.sigma_px)
+    # in the centre both models give the pixel nearly the same ray, and the same σ
+    c = own.sigma_px.shape[0] // 2, own.sigma_px.shape[1] // 2
+    assert at_lean.sigma_px[c] == pytest.approx(own.sigma_px[c], rel=0.02)

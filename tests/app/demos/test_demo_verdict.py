@@ -76,10 +76,12 @@ def test_turntable_only_is_not_trustworthy_and_names_what_to_capture(turntable_o
         actual = s["actual_corner_error_px"][cam]
         assert actual == pytest.approx(s["truth_error"][cam]["corner_error_px"])
         assert actual > 5.0, s["truth_error"]
-        # the model the centre supports is lean (no k3) and its σ at the corners stays under a pixel,
-        # blind to what it leaves out: the coverage check is what refuses to vouch for the corners
-        predicted = s["predicted_corner_sigma_px"][cam]
-        assert predicted is not None and predicted < actual / 5, s["truth_error"]
+        # the model the centre supports is lean (no k3) and its own σ at the corners stays under a
+        # pixel, blind to what it leaves out: the coverage check, and the σ of the five-term model
+        # refitted beside it (tests/app/demos/test_turntable_only_sigma.py), refuse to vouch for them
+        own = next(v for k, v in s["truth_error"][cam]["corner_sigma_by_model_px"].items()
+                   if k.startswith("the calibrated "))
+        assert own is not None and own < actual / 5, s["truth_error"]
     failed = {(c["name"], c["camera"]) for c in s["verdict"]["checks"] if not c["pass"]}
     assert {("coverage", "cam0"), ("coverage", "cam1")} <= failed
     coverage = next(c for c in s["verdict"]["checks"] if c["name"] == "coverage" and c["camera"] == "cam0")
