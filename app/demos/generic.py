@@ -9,7 +9,10 @@ the result is checked against the simulated truth, and every grid left unposed i
 demo fails with one). The output folder holds ``truth.yaml``, ``recording.rrd`` (every stage) and
 ``results/`` (calibration.yaml, the ray table, validation). ``generic-multicam``'s folder is also
 a session of rendered ChArUco frames of its three cameras (:func:`write_rig_session`), for
-``rigcal calibrate OUT --method generic-noncentral`` from images.
+``rigcal calibrate OUT --method generic-noncentral`` from images. ``generic-fisheye-images`` and
+``generic-spherical-images`` take the matches from rendered images instead (:func:`rendered_matches`),
+and their ``validation.yaml`` states the matches' error against the exact maps and, for a
+non-central camera, its departure from a centre on the same pixels (:func:`match_evidence`).
 """
 
 from __future__ import annotations
@@ -33,6 +36,13 @@ SETUPS: dict[str, tuple[int, dict[str, Any], float, str]] = {
     "multicam": (3, {}, 32.0, "non-central"),
 }
 NOISE_PX = 0.1
+#: kind -> the largest radial compression (:meth:`SphericalMirrorCamera.radial_compression`) at a
+#: grid's centre. The mirror squeezes its view across the rim (2x at 0.77 of the rim radius, 3.5x
+#: at 0.9): grids spread evenly over its image put half of them wholly in that band, where a 12 x 9
+#: ChArUco board's squares are a few pixels across the rim and hardly a marker is read (11 of 24
+#: grids lost, 0-8 lattice pixels matched; at twice the pixels the same 11 were lost). Grids are
+#: centred where the squeeze is at most 1.6 (0.69 of the rim radius) and reach into the band from there.
+MAX_COMPRESSION = {"spherical": 1.6}
 #: the three-camera rig's image size: its session's ChArUco markers need some 5 px per cell
 RIG_IMAGE_SIZE = (640, 480)
 #: the rig's target, as large as the grids of ``rig_scene`` (1.2 m x 0.9 m)
@@ -56,6 +66,23 @@ def simulated_camera(kind: str) -> Any:
     }[kind]()
 
 
+class _ResolvedPart:
+    """The pixels of a mirror camera where its radial compression is at most ``max_compression``
+    (the others give no ray): where :func:`simulate` centres its grids."""
+
+    def __init__(self, camera: Any, max_compression: float) -> None:
+        self.camera, self.max_compression = camera, float(max_compression)
+        self.image_size, self.name = camera.image_size, camera.name
+
+    def unproject(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        o, d = self.camera.unproject(q)
+        with np.errstate(invalid="ignore"):
+            squeezed = ~(self.camera.radial_compression(q) <= self.max_compression)
+        o, d = o.copy(), d.copy()
+        o[squeezed], d[squeezed] = np.nan, np.nan
+        return o, d
+
+
 def simulate(kind: str, seed: int, grids: int | None = None, noise_px: float = NOISE_PX) -> tuple[Any, Any, Any]:
     """(camera, scene, matches) of a demo kind."""
     from rigcal.calib.generic.matches import Lattice
@@ -70,7 +97,8 @@ def simulate(kind: str, seed: int, grids: int | None = None, noise_px: float = N
     if kind == "multicam":
         scene = rig_scene(cam, n, rng)
     else:
-        scene = grids_around(cam, covering_targets(cam, n, rng, initial=min(5, n)), rng, **opts)
+        where = _ResolvedPart(cam, MAX_COMPRESSION[kind]) if kind in MAX_COMPRESSION else cam
+        scene = grids_around(cam, covering_targets(where, n, rng, initial=min(5, n)), rng, **opts)
     m = exact_matches(cam, Lattice.covering(cam.image_size, step), scene, noise_px=noise_px,
                       rng=np.random.default_rng(10_000 + seed), min_pixels=10)
     return cam, scene, m
@@ -79,17 +107,24 @@ def simulate(kind: str, seed: int, grids: int | None = None, noise_px: float = N
 #: a rendered grid: a ChArUco board of this many squares, sized to the grid (seed 002 §4: dense
 #: matches from the detected corners by local homographies)
 RENDERED_SQUARES = (12, 9)
+#: its markers' side over the square's, and their dictionary: 4 x 4 codes (6 cells across with the
+#: border, not 7) on 0.8 of the square, as the mirror shows a board small (squares of 10-20 px, their
+#: markers bent): on the spherical demo's 24 grids 24 used and posed, against 22 with 5 x 5 codes
+#: on 0.75
+RENDERED_MARKER, RENDERED_DICTIONARY = 0.8, "DICT_4X4_100"
 
 
 def rendered_matches(cam: Any, scene: Any, lattice: Any, seed: int) -> tuple[Any, dict[str, str]]:
     """The grid matches of ``scene`` from rendered images: each grid printed as a ChArUco board of
     :data:`RENDERED_SQUARES` squares over its width, rendered through ``cam`` (blur 0.6 px, read
     noise 2 grey levels), detected, and matched densely to ``lattice`` (``calib/generic/dense.py``).
-    Returns the matches and every grid left out with the reason. The board faces the rays that see
-    it (its print is on its -z side; a grid whose +z faces them is the board turned half a turn)."""
+    Returns the matches, in each grid's own frame (as ``scene`` and ``truth.yaml`` give it), and
+    every grid left out with the reason. The board faces the rays that see it (its print is on its
+    -z side; a grid whose +z faces them is the board turned half a turn, board (x, y) = grid
+    (x, H - y))."""
     from rigcal.calib.detect import detect
     from rigcal.calib.generic.dense import dense_matches
-    from rigcal.calib.generic.matches import GridMatches
+    from rigcal.calib.generic.matches import GridMatches, GridView
     from rigcal.calib.targets import load_target
     from rigcal.drivers.sim.generic_scenes import exact_matches
     from rigcal.drivers.sim.render import RayTable, render
@@ -107,12 +142,13 @@ def rendered_matches(cam: Any, scene: Any, lattice: Any, seed: int) -> tuple[Any
             continue
         _, d = cam.unproject(lattice.pixels()[hits[name].pixel[:1]])
         T_board = T
-        if float(T[:3, 2] @ d[0]) < 0:
+        turned = float(T[:3, 2] @ d[0]) < 0
+        if turned:
             F = np.diag([1.0, -1.0, -1.0, 1.0])
             F[1, 3] = H
             T_board = T @ F
         sq = W / nx
-        target = load_target(f"charuco:{nx}x{ny}:{sq:.6g}:{0.75 * sq:.6g}:DICT_5X5_100")
+        target = load_target(f"charuco:{nx}x{ny}:{sq:.6g}:{RENDERED_MARKER * sq:.6g}:{RENDERED_DICTIONARY}")
         img = render(rays, T_board, target.texture(px_per_m=100 * nx / W), blur_sigma_px=RIG_BLUR_PX,
                      noise_sigma=RIG_READ_NOISE, rng=rng)
         det = detect(target, img)
@@ -129,8 +165,41 @@ def rendered_matches(cam: Any, scene: Any, lattice: Any, seed: int) -> tuple[Any
         if g.pixel.size < 10:
             left_out[name] = f"{g.pixel.size} lattice pixels matched"
             continue
-        grids.append(g)
+        grids.append(GridView(name, g.pixel, g.points * [1.0, -1.0] + [0.0, H]) if turned else g)
     return GridMatches(tuple(int(v) for v in cam.image_size), lattice, grids), left_out
+
+
+def match_evidence(cam: Any, scene: Any, matches: Any, expected: str) -> dict[str, Any]:
+    """What the truth says about matches from images: their error against the exact map of the
+    same pixels (RMS, metres), and the camera's own departure from a centre there (the RMS a
+    noise-free central calibration of the exact maps leaves, metres). The expected model is
+    ``expected``, but central when that departure is below the matches' error: then no model
+    selection can see it (the spherical mirror: some 0.06 mm against 2 mm)."""
+    from rigcal.calib.generic.calibrate import calibrate_central
+    from rigcal.calib.generic.matches import GridMatches, GridView
+    from rigcal.drivers.sim.generic_scenes import exact_matches
+
+    exact = {g.name: g for g in exact_matches(cam, matches.lattice, scene).grids}
+    views, d2 = [], []
+    for g in matches.grids:
+        e = exact[g.name]
+        where = {int(p): i for i, p in enumerate(e.pixel)}
+        # a pixel matched from the image whose exact ray misses the grid sits on its edge: left out here
+        keep = np.array([int(p) in where for p in g.pixel], bool)
+        pts = e.points[[where[int(p)] for p in g.pixel[keep]]]
+        d2.append(np.sum((g.points[keep] - pts) ** 2, axis=1))
+        views.append(GridView(g.name, g.pixel[keep], pts))
+    error = float(np.sqrt(np.mean(np.concatenate(d2))))
+    out: dict[str, Any] = {"match_error_rms_m": error}
+    if expected == "non-central":
+        departure = calibrate_central(GridMatches(matches.image_size, matches.lattice, views)).rms_m
+        out["departure_from_central_rms_m"] = float(departure)
+        if departure < error:
+            out["expected_model"] = "central"
+            out["expected_model_reason"] = (
+                f"the camera departs from a centre by {departure * 1e3:.3f} mm RMS on these pixels, below the "
+                f"{error * 1e3:.2f} mm error of the matches from images: no model selection can see it")
+    return out
 
 
 def rig_board_poses(scene: Any) -> list[np.ndarray]:
@@ -176,7 +245,9 @@ def write_rig_session(out: Path, rig: Any, scene: Any, seed: int) -> Path:
 
 def ray_errors(cam: Any, cal: Any) -> dict[str, float]:
     """Calibrated rays of a central calibration against the true ones after the best rotation
-    (degrees); empty for a non-central one (the rig is checked by its centres)."""
+    (degrees); empty for a non-central one (the rig is checked by its centres). A camera that
+    images through a mirror (``mirrored``) is compared after the best rotation and reflection:
+    the data fix the rays up to a mirror image and the calibration keeps the right-handed one."""
     o, d = cal.rays_in_camera()
     ok = np.all(np.isfinite(d), axis=1)
     _, td_all = cam.unproject(cal.lattice.pixels())
@@ -185,7 +256,7 @@ def ray_errors(cam: Any, cal: Any) -> dict[str, float]:
     td = td_all[ok]
     if cal.central:
         U, _, Vt = np.linalg.svd(td.T @ d[ok])
-        R = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+        R = U @ Vt if getattr(cam, "mirrored", False) else U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
         ang = np.degrees(np.arccos(np.clip(np.sum((d[ok] @ R.T) * td, axis=1), -1, 1)))
         return {"ray_angle_rms_deg": float(np.sqrt(np.mean(ang**2))), "ray_angle_max_deg": float(ang.max())}
     return {}
@@ -266,6 +337,8 @@ def run_generic_demo(req: DemoRequest, kind: str, from_images: bool = False) -> 
     if auto.noncentral is not None:
         rows["non-central"] = auto.noncentral.table_row()
     validation: dict[str, Any] = {"expected_model": SETUPS[kind][3], "chosen_model": auto.choice.model}
+    if from_images:
+        validation.update(match_evidence(cam, scene, m, SETUPS[kind][3]))
     validation.update(ray_errors(cam, cal))
     if kind == "multicam":
         o, d = cal.rays_in_camera()

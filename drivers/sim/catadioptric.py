@@ -76,6 +76,8 @@ class SphericalMirrorCamera:
     min_back_angle_rad: float = np.radians(20.0)
     name: str = "spherical-mirror"
     central: bool = False
+    #: its image is the mirror image of the scene (what a calibration keeps right-handed is reflected)
+    mirrored: bool = True
 
     def unproject(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         q = as_points(q, 2, "pixels")
@@ -94,3 +96,27 @@ class SphericalMirrorCamera:
         S[bad] = np.nan
         r[bad] = np.nan
         return S, r / np.linalg.norm(r, axis=1, keepdims=True)
+
+    def rim_radius_px(self) -> float:
+        """Radius (px) of the mirror's image about (cx, cy): where the pixel's ray grazes the sphere."""
+        return float(self.f * np.tan(np.arcsin(self.radius_m / self.distance_m)))
+
+    def radial_compression(self, q: np.ndarray, step_px: float = 0.5) -> np.ndarray:
+        """How much more the mirror squeezes the view across its rim than along it, at pixels
+        ``q`` (N, 2): the angle the ray turns per pixel radially (away from (cx, cy)) over the
+        angle it turns per pixel tangentially (N,); NaN where a pixel has no ray. 1 near the
+        centre of the mirror's image, 2 at 0.77 of its rim radius, 3.5 at 0.9, 18 at 0.99: a board seen
+        near the rim is a sliver, its squares (and a marker's bits) compressed radially by
+        this factor."""
+        q = as_points(q, 2, "pixels")
+        rel = q - [self.cx, self.cy]
+        r = np.linalg.norm(rel, axis=1)
+        # the radial direction; at (cx, cy) itself any direction is radial
+        u = np.where(r[:, None] > 0, rel / np.where(r > 0, r, 1.0)[:, None], [1.0, 0.0])
+        _, d0 = self.unproject(q)
+        _, d_rad = self.unproject(q + step_px * u)
+        _, d_tan = self.unproject(q + step_px * u[:, ::-1] * [-1.0, 1.0])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            a_rad = np.arccos(np.clip(np.einsum("ij,ij->i", d0, d_rad), -1, 1))
+            a_tan = np.arccos(np.clip(np.einsum("ij,ij->i", d0, d_tan), -1, 1))
+            return a_rad / a_tan
