@@ -7,14 +7,16 @@ Methods per target type:
 
 * ChArUco: ``cv2.aruco.CharucoDetector.detectBoard`` (markers, then corners interpolated and
   refined by OpenCV with ``cornerSubPix``); partial boards count, ids are OpenCV's corner ids.
-* chessboard: ``method="auto"`` finds the grid with ``cv2.findChessboardCornersSB`` (falling back to
-  ``cv2.findChessboardCorners`` when it finds nothing) and refines every corner with
-  ``cv2.cornerSubPix``, the window scaled to the square size in pixels (half-size at most 11, as in
-  OpenCV's samples); ``"classic"`` finds with ``findChessboardCorners`` only; ``"sb"`` returns the
-  SB finder's own sub-pixel estimate unrefined (on synthetic views it is several times less
-  accurate than ``cornerSubPix``: median 0.27 px against 0.022 px); ``"opencv-sample"`` is
-  exactly OpenCV's ``samples/cpp/calibration.cpp`` (fixed 11x11 half-window), to reproduce
-  results published with it.
+* chessboard: ``method="auto"`` finds the grid with the classic ``cv2.findChessboardCorners`` (its
+  fast check on) and refines every corner with ``cv2.cornerSubPix``, the window scaled to the
+  square size in pixels (half-size at most 11, as in OpenCV's samples); where that finds nothing
+  or a corner off the grid (the grid check, :func:`_grid_outliers`), the SB finder
+  ``cv2.findChessboardCornersSB``, refined alike, and then the classic finder without its fast
+  check decide; the :class:`Detection` names the finder kept (``finder``). ``"classic"`` finds
+  with ``findChessboardCorners`` only; ``"sb"`` returns the SB finder's own sub-pixel estimate
+  unrefined (on synthetic views it is several times less accurate than ``cornerSubPix``: median
+  0.27 px against 0.022 px); ``"opencv-sample"`` is exactly OpenCV's
+  ``samples/cpp/calibration.cpp`` (fixed 11x11 half-window), to reproduce results published with it.
 * circle grids: ``cv2.findCirclesGrid`` (blob centroids) with a blob detector sized to the image.
 * aprilgrid: ``cv2.aruco.ArucoDetector`` with the 36h11 family and Kalibr's two-bit tag border,
   then ``cornerSubPix`` on the tag corners (where the corner squares make X-junctions).
@@ -36,6 +38,7 @@ So one physical corner always gets the same id whenever the board's print can te
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 from dataclasses import dataclass, field
@@ -55,6 +58,9 @@ from .targets import (
 )
 
 METHODS = ("auto", "sb", "classic", "opencv-sample")
+#: the chessboard finders a Detection names: ``classic`` (``cv2.findChessboardCorners``), ``sb``
+#: (``cv2.findChessboardCornersSB``)
+FINDERS = ("classic", "sb")
 
 #: aprilgrid corners that cornerSubPix moves further than this (pixels) are dropped
 MAX_SUBPIX_SHIFT_PX = 2.0
@@ -68,12 +74,15 @@ class Detection:
     (pixel (0, 0) = centre of the top-left pixel), ``p_board`` (N, 3) float64 metres.
     ``rejected`` (K,) int64: ids of the corners the finder reported but the grid check dropped
     (not where their neighbours put them, :func:`_grid_outliers`), sorted; not in ``ids``.
+    ``finder``: which chessboard finder gave the corners (:data:`FINDERS`), "" for other targets
+    and for an empty detection.
     """
 
     ids: np.ndarray
     q: np.ndarray
     p_board: np.ndarray
     rejected: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    finder: str = ""
 
     def __len__(self) -> int:
         return int(self.ids.shape[0])
@@ -99,7 +108,7 @@ def detect(target: Target, image: np.ndarray, *, method: str = "auto") -> Detect
     if isinstance(target, CharucoTarget):
         return _sorted(_detect_charuco(target, gray))
     if isinstance(target, ChessboardTarget):
-        found = _detect_chessboard(target, gray, method=method)
+        found, finder = _detect_chessboard(target, gray, method=method)
         if found is None:
             return Detection.empty()
         bad = np.isnan(found[:, 0])
@@ -108,8 +117,9 @@ def detect(target: Target, image: np.ndarray, *, method: str = "auto") -> Detect
             fill = found.copy()
             fill[bad] = _apply_h(_homography(target.corners()[1][~bad, :2], found[~bad]), target.corners()[1][bad, :2])
             d = _canonical(target, gray, fill)
-            return _sorted(Detection(d.ids[~bad], d.q[~bad], d.p_board[~bad], np.sort(d.ids[bad])))
-        return _sorted(_canonical(target, gray, found))
+            return _sorted(Detection(d.ids[~bad], d.q[~bad], d.p_board[~bad], np.sort(d.ids[bad]), finder))
+        d = _canonical(target, gray, found)
+        return _sorted(Detection(d.ids, d.q, d.p_board, d.rejected, finder if len(d) else ""))
     if isinstance(target, CirclesTarget):
         found = _detect_circles(target, gray)
         return Detection.empty() if found is None else _sorted(_canonical(target, gray, found))
@@ -159,7 +169,7 @@ def as_gray(image: np.ndarray) -> np.ndarray:
 
 def _sorted(d: Detection) -> Detection:
     order = np.argsort(d.ids, kind="stable")
-    return Detection(d.ids[order], d.q[order], d.p_board[order], d.rejected)
+    return Detection(d.ids[order], d.q[order], d.p_board[order], d.rejected, d.finder)
 
 
 def _make(target: Target, ids: np.ndarray, q: np.ndarray) -> Detection:
@@ -197,45 +207,69 @@ def _detect_charuco(target: CharucoTarget, gray: np.ndarray) -> Detection:
     return _make(target, np.asarray(ids).ravel(), np.asarray(corners, dtype=np.float64).reshape(-1, 2))
 
 
-def _detect_chessboard(target: ChessboardTarget, gray: np.ndarray, *, method: str) -> np.ndarray | None:
-    """Grid points (M, 2) in OpenCV's order, or None; a point that does not fit its neighbours
-    (see :func:`_grid_outliers`) is NaN."""
+def _detect_chessboard(target: ChessboardTarget, gray: np.ndarray, *, method: str) -> tuple[np.ndarray | None, str]:
+    """Grid points (M, 2) in OpenCV's order, or None, and the finder that gave them (:data:`FINDERS`);
+    a point that does not fit its neighbours (see :func:`_grid_outliers`) is NaN.
+
+    ``auto`` tries the classic finder first (with its fast check, which turns down a view without
+    a board in a millisecond), refines its corners and keeps them when the grid check finds no
+    corner off the grid; otherwise the SB finder (refined alike) decides, and when it too finds
+    nothing or a corner off the grid, the classic finder without the fast check is tried; of what
+    was found, the grid with the fewest corners off it is kept (the SB finder's on a tie).
+    """
     import cv2
 
     pattern = target.inner
-    results = []
-    if method in ("auto", "sb"):
-        # SB's ACCURACY mode only sharpens its own estimate, which "auto" replaces by cornerSubPix;
-        # its EXHAUSTIVE mode costs 3x and found fewer of the OpenCV stereo images (25 of 26)
-        flags = cv2.CALIB_CB_NORMALIZE_IMAGE | (cv2.CALIB_CB_ACCURACY if method == "sb" else 0)
-        ok, found = cv2.findChessboardCornersSB(gray, pattern, flags=flags)
-        if ok:
-            q = np.asarray(found, dtype=np.float64).reshape(-1, 2)
-            results.append(q if method == "sb" else _refine_corners(gray, q, pattern))
-    # the classic finder also takes boards that the SB finder misses (strong blur, low contrast),
-    # and stands in when the SB finder put a corner off the grid (it does, rarely, at the border)
-    if method == "classic" or (method == "auto" and (not results or _grid_outliers(results[0], pattern).any())):
-        flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
-        ok, found = cv2.findChessboardCorners(gray, pattern, flags=flags)
-        if ok:
-            results.append(_refine_corners(gray, np.asarray(found, dtype=np.float64).reshape(-1, 2), pattern))
+    classic_flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
     if method == "opencv-sample":
         # exactly OpenCV's samples/cpp/calibration.cpp: its 11x11 half-window reaches past the
         # neighbouring corners on small squares, which is why its RMS is about 0.4 px on the
         # OpenCV stereo images where "auto" reaches 0.25; kept to reproduce published results
-        flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_FAST_CHECK | cv2.CALIB_CB_NORMALIZE_IMAGE
-        ok, found = cv2.findChessboardCorners(gray, pattern, flags=flags)
+        ok, found = cv2.findChessboardCorners(gray, pattern, flags=classic_flags | cv2.CALIB_CB_FAST_CHECK)
         if not ok:
-            return None
+            return None, ""
         criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 1e-4)
-        return np.asarray(cv2.cornerSubPix(gray, found, (11, 11), (-1, -1), criteria), np.float64).reshape(-1, 2)
+        q = cv2.cornerSubPix(gray, found, (11, 11), (-1, -1), criteria)
+        return np.asarray(q, np.float64).reshape(-1, 2), "classic"
+
+    def classic(flags: int) -> np.ndarray | None:
+        ok, found = cv2.findChessboardCorners(gray, pattern, flags=flags)
+        return _refine_corners(gray, np.asarray(found, dtype=np.float64).reshape(-1, 2), pattern) if ok else None
+
+    results: list[tuple[np.ndarray, str, np.ndarray]] = []  # (points, finder, outlier mask)
+
+    def keep(q: np.ndarray | None, finder: str) -> bool:
+        """Add a finder's grid; True when no corner of it is off the grid."""
+        if q is None:
+            return False
+        results.append((q, finder, _grid_outliers(q, pattern)))
+        return not results[-1][2].any()
+
+    if method == "classic":
+        keep(classic(classic_flags), "classic")
+    elif method == "sb":
+        # the SB finder's own sub-pixel estimate, sharpened by its ACCURACY mode, unrefined
+        sb_flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_ACCURACY
+        ok, found = cv2.findChessboardCornersSB(gray, pattern, flags=sb_flags)
+        keep(np.asarray(found, dtype=np.float64).reshape(-1, 2) if ok else None, "sb")
+    else:
+        first = classic(classic_flags | cv2.CALIB_CB_FAST_CHECK)
+        if not keep(first, "classic"):
+            # SB's ACCURACY mode only sharpens its own estimate, which cornerSubPix replaces; its
+            # EXHAUSTIVE mode costs 3x and found fewer of the OpenCV stereo images (25 of 26)
+            ok, found = cv2.findChessboardCornersSB(gray, pattern, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+            sb = _refine_corners(gray, np.asarray(found, dtype=np.float64).reshape(-1, 2), pattern) if ok else None
+            # the classic finder also takes boards that the SB finder misses (strong blur, low
+            # contrast) where its fast check turned them down
+            if not keep(sb, "sb") and first is None:
+                keep(classic(classic_flags), "classic")
+            results.sort(key=lambda r: r[1] != "sb")  # the SB finder's grid first: it wins a tie
     if not results:
-        return None
-    masks = [_grid_outliers(q, pattern) for q in results]
-    best = int(np.argmin([m.sum() for m in masks]))
-    q = results[best].copy()
-    q[masks[best]] = np.nan
-    return q
+        return None, ""
+    q, finder, mask = min(results, key=lambda r: int(r[2].sum()))
+    q = q.copy()
+    q[mask] = np.nan
+    return q, finder
 
 
 def _refine_corners(gray: np.ndarray, q: np.ndarray, pattern: tuple[int, int]) -> np.ndarray:
@@ -263,32 +297,83 @@ def _grid_outliers(q: np.ndarray, pattern: tuple[int, int]) -> np.ndarray:
     perspective) and by their least-squares quadratic map of the grid indices (which follows the
     curvature of a fisheye: on rendered views of a 200° Kannala–Brandt lens, boards 55-80° off axis
     fit the homography to 0.30 of a step, the quadratic to 0.09). A point is an outlier when it is
-    further than GRID_OUTLIER_STEP local steps from both predictions.
+    further than GRID_OUTLIER_STEP local steps from both predictions. The homographies of all
+    points are fitted at once (:func:`_block_homographies`); the quadratic is fitted only for the
+    points the homography does not predict.
     """
-    import cv2
-
     cols, rows = pattern
     g = q.reshape(rows, cols, 2)
-    out = np.zeros((rows, cols), dtype=bool)
-    for r in range(rows):
-        for c in range(cols):
-            r0, r1 = max(0, min(r - 2, rows - 5)), min(rows, max(r + 3, 5))
-            c0, c1 = max(0, min(c - 2, cols - 5)), min(cols, max(c + 3, 5))
-            jj, ii = np.mgrid[r0:r1, c0:c1]
-            others = ~((jj == r) & (ii == c))
-            if others.sum() < 6 or min(r1 - r0, c1 - c0) < 2:
-                continue
-            src = np.column_stack([ii[others], jj[others]]).astype(np.float64)
-            dst = g[jj[others], ii[others]]
-            h, _ = cv2.findHomography(src, dst, 0)
-            if h is None:
-                continue
-            pred = _apply_h(h, np.array([[c, r]], dtype=np.float64))[0]
-            steps = np.linalg.norm(_apply_h(h, np.array([[c + 1.0, r], [c, r + 1.0]])) - pred, axis=1)
-            if np.linalg.norm(g[r, c] - pred) <= GRID_OUTLIER_STEP * steps.min():
-                continue
-            out[r, c] = _quadratic_miss(src - [c, r], dst, g[r, c])
-    return out.ravel()
+    bh, bw = min(rows, 5), min(cols, 5)
+    if bh * bw - 1 < 6 or min(bh, bw) < 2:
+        return np.zeros(rows * cols, dtype=bool)
+    r, c = np.mgrid[0:rows, 0:cols]
+    r, c = r.ravel(), c.ravel()
+    r0 = np.clip(r - 2, 0, rows - bh)  # the block's first row and column, inside the grid
+    c0 = np.clip(c - 2, 0, cols - bw)
+    jj, ii = np.mgrid[0:bh, 0:bw]
+    jj, ii = r0[:, None] + jj.ravel(), c0[:, None] + ii.ravel()  # (M, bh * bw) grid indices
+    others = ~((jj == r[:, None]) & (ii == c[:, None]))
+    k = bh * bw - 1
+    jj, ii = jj[others].reshape(-1, k), ii[others].reshape(-1, k)
+    src = np.stack([ii, jj], axis=-1).astype(np.float64)  # (M, K, 2)
+    dst = g[jj, ii]  # (M, K, 2)
+    h = _block_homographies(src, dst)
+    at = np.stack([np.stack([c, r], -1), np.stack([c + 1, r], -1), np.stack([c, r + 1], -1)], 1).astype(np.float64)
+    x = at @ h[:, :, :2].transpose(0, 2, 1) + h[:, None, :, 2]
+    pred = x[..., :2] / x[..., 2:3]  # (M, 3, 2): the point and its two neighbours, predicted
+    steps = np.linalg.norm(pred[:, 1:] - pred[:, :1], axis=-1).min(axis=1)
+    miss = np.linalg.norm(q - pred[:, 0], axis=1) > GRID_OUTLIER_STEP * steps
+    miss &= np.all(np.isfinite(h.reshape(len(h), -1)), axis=1)  # no homography: no verdict
+    out = np.zeros(rows * cols, dtype=bool)
+    for m in np.flatnonzero(miss):
+        out[m] = _quadratic_miss(src[m] - [c[m], r[m]], dst[m], q[m])
+    return out
+
+
+def _block_homographies(src: np.ndarray, dst: np.ndarray, iterations: int = 2) -> np.ndarray:
+    """Homographies (M, 3, 3), h33 = 1, each mapping grid points src[m] (K, 2) to pixels dst[m]
+    (K, 2), all M at once: as ``cv2.findHomography(src, dst, 0)`` fits them, the normalised DLT
+    (Hartley and Zisserman, alg. 4.2) refined by Gauss-Newton on the pixel distances (OpenCV
+    refines by Levenberg-Marquardt to the same least-squares optimum: their predictions agree to
+    1e-4 px on the OpenCV stereo images). A block whose fit is degenerate gives NaN."""
+
+    def normaliser(p: np.ndarray) -> np.ndarray:
+        mean = p.mean(axis=1)
+        scale = np.sqrt(2.0) / np.maximum(np.linalg.norm(p - mean[:, None], axis=-1).mean(axis=1), 1e-12)
+        t = np.zeros((len(p), 3, 3))
+        t[:, 0, 0] = t[:, 1, 1] = scale
+        t[:, :2, 2] = -scale[:, None] * mean
+        t[:, 2, 2] = 1.0
+        return t
+
+    ts, td = normaliser(src), normaliser(dst)
+    a = src * ts[:, None, 0, 0, None] + ts[:, None, :2, 2]  # the normalisers only scale and shift
+    b = dst * td[:, None, 0, 0, None] + td[:, None, :2, 2]
+    m, k = src.shape[:2]
+    x, y, u, v = a[..., 0], a[..., 1], b[..., 0], b[..., 1]
+    one, zero = np.ones((m, k)), np.zeros((m, k))
+    rows_u = np.stack([x, y, one, zero, zero, zero, -u * x, -u * y, -u], -1)
+    rows_v = np.stack([zero, zero, zero, x, y, one, -v * x, -v * y, -v], -1)
+    design = np.concatenate([rows_u, rows_v], axis=1)  # (M, 2K, 9)
+    _, vecs = np.linalg.eigh(design.transpose(0, 2, 1) @ design)
+    hn = vecs[:, :, 0].reshape(m, 3, 3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        h = np.linalg.inv(td) @ hn @ ts
+        h = h / h[:, 2:3, 2:3]
+        for _ in range(iterations):
+            w = h[:, None, 2, 0] * src[..., 0] + h[:, None, 2, 1] * src[..., 1] + 1.0  # (M, K)
+            pu = (h[:, None, 0, 0] * src[..., 0] + h[:, None, 0, 1] * src[..., 1] + h[:, None, 0, 2]) / w
+            pv = (h[:, None, 1, 0] * src[..., 0] + h[:, None, 1, 1] * src[..., 1] + h[:, None, 1, 2]) / w
+            sx, sy = src[..., 0] / w, src[..., 1] / w
+            ju = np.stack([sx, sy, 1.0 / w, zero, zero, zero, -pu * sx, -pu * sy], -1)
+            jv = np.stack([zero, zero, zero, sx, sy, 1.0 / w, -pv * sx, -pv * sy], -1)
+            jac = np.concatenate([ju, jv], axis=1)  # (M, 2K, 8)
+            res = np.concatenate([pu - dst[..., 0], pv - dst[..., 1]], axis=1)  # (M, 2K)
+            jt = jac.transpose(0, 2, 1)
+            step = np.linalg.solve(jt @ jac + 1e-12 * np.eye(8), jt @ res[..., None])[..., 0]
+            h = h - np.concatenate([step, np.zeros((m, 1))], axis=1).reshape(m, 3, 3)
+    h[~np.all(np.isfinite(h.reshape(m, -1)), axis=1)] = np.nan
+    return h
 
 
 def _quadratic_miss(x: np.ndarray, dst: np.ndarray, point: np.ndarray) -> bool:
@@ -453,6 +538,15 @@ def _grid_symmetries(p: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
     return out
 
 
+@functools.lru_cache(maxsize=64)
+def _target_symmetries(target: Target) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """:func:`_grid_symmetries` of the target's points, found once per target (read-only arrays)."""
+    found = tuple(_grid_symmetries(target.corners()[1][:, :2]))
+    for a, perm in found:
+        a.flags.writeable = perm.flags.writeable = False
+    return found
+
+
 def _homography(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Least-squares homography (3x3) mapping board points p (N, 2) to pixels q (N, 2)."""
     import cv2
@@ -495,7 +589,7 @@ def _canonical(target: Target, gray: np.ndarray, q_naive: np.ndarray) -> Detecti
     p = p3[:, :2]
     centre = 0.5 * (p.min(axis=0) + p.max(axis=0))
     candidates = []
-    for a, perm in _grid_symmetries(p):
+    for a, perm in _target_symmetries(target):
         h = _homography(p[perm], q_naive)
         jac = _jacobian(h, centre)
         if np.linalg.det(jac) <= 0:
