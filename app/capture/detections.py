@@ -83,13 +83,16 @@ def detector_info(target: Target, method: str = "auto") -> DetectorInfo:
 
 # ---- counting detections ------------------------------------------------------------------------
 class DetectionCounter:
-    """How many target detections this process has run (``count``); tests reset and read it."""
+    """How many target detections this process has run (``count``), and how many of them a pool's
+    workers ran for it (``pooled``); tests reset and read it."""
 
     def __init__(self) -> None:
         self.count = 0
+        self.pooled = 0
 
     def reset(self) -> None:
         self.count = 0
+        self.pooled = 0
 
 
 DETECTION_COUNTER = DetectionCounter()
@@ -240,13 +243,19 @@ def image_size(path: Path) -> tuple[int, int]:
 
 
 #: a batch goes to a process pool only when detecting the rest of it in this process would take
-#: longer than this (seconds, estimated from the first images): a pool's workers take about half
-#: a second to start (a fresh interpreter importing OpenCV), which a smaller batch does not repay
+#: longer than this (seconds, estimated from the first images): the pool's first start costs a
+#: fresh interpreter importing OpenCV and rigcal (about 0.6 s of CPU), which a smaller batch does
+#: not repay
 POOL_MIN_SERIAL_S = 2.0
-#: images detected in this process before the estimate (and again whenever no pool is started)
+#: images detected in this process before the estimate (while the pool's interpreter starts)
 _SERIAL_PROBE = 2
-
-
+#: the fork server is started before the estimate only for a batch that could outlast
+#: POOL_MIN_SERIAL_S at this many seconds per image (1280×800 ChArUco frames take 0.02 s)
+_SLOWEST_IMAGE_S = 0.1
+#: images per unit of work sent to a worker: large enough that a worker's round trip (a few
+#: hundred microseconds) is lost in its detections, small enough that the batch's last unit does
+#: not leave a core idle for long
+POOL_CHUNK = 4
 @dataclass(frozen=True)
 class ImageDetection:
     """One image's detection and the image's size (width, height) in pixels."""
@@ -270,37 +279,86 @@ def _detect_file(target: Target, path: Path, method: str) -> ImageDetection:
     return ImageDetection(run_detection(target, image, method), (image.shape[1], image.shape[0]))
 
 
-# the worker side of the pool: the target is sent once, as its spec, when a worker starts
-_WORKER_TARGET: Target | None = None
+def _expand(target: Target, compact: list[Any]) -> list[ImageDetection]:
+    from rigcal.app.capture.detection_worker import expand
+
+    return [ImageDetection(d, size) for d, size in expand(target, compact)]
 
 
-def _worker_start(target_spec: dict[str, Any]) -> None:
-    import cv2
+def _pool_context() -> Any:
+    """``forkserver`` where the platform has it: workers forked from one fresh interpreter that
+    imported the worker's modules (a plain fork would copy this process's Qt, rerun and OpenCV threads
+    mid-state; the fork server has none), started once and kept until this program exits; else
+    ``spawn`` (each worker a fresh interpreter)."""
+    import multiprocessing
 
-    from rigcal.calib.targets import Target as TargetClass
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        from rigcal.app.capture.detection_worker import PRELOAD
 
-    global _WORKER_TARGET
-    _WORKER_TARGET = TargetClass.from_dict(target_spec)
-    cv2.setNumThreads(1)  # one worker per core: OpenCV's own threads would only contend
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(list(PRELOAD))
+        return ctx
+    return multiprocessing.get_context("spawn")
 
 
-def _worker_detect(path: str, method: str) -> ImageDetection:
-    assert _WORKER_TARGET is not None, "the pool's initializer sets the target"
-    from rigcal.calib.detect import detect
+def _start_fork_server(ctx: Any) -> None:
+    """Start the fork server now (it imports its modules while this process detects), if ``ctx``
+    forks from one; it is not waited for."""
+    if ctx.get_start_method() == "forkserver":
+        from multiprocessing import forkserver
 
-    image = read_image(Path(path))
-    return ImageDetection(detect(_WORKER_TARGET, image, method=method), (image.shape[1], image.shape[0]))
+        forkserver.ensure_running()
 
 
 def _start_pool(target: Target, workers: int) -> Any:
-    """A pool of ``workers`` fresh interpreters (``spawn``: safe beside the threads of Qt, rerun and
-    OpenCV, which a fork would copy mid-state; a frozen build starts them through
-    ``multiprocessing.freeze_support``)."""
-    import multiprocessing
+    """A pool of ``workers`` processes (:func:`_pool_context`; a frozen build starts them through
+    ``multiprocessing.freeze_support``), each knowing the target; its processes start on demand."""
     from concurrent.futures import ProcessPoolExecutor
 
-    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_worker_start, initargs=(target.to_dict(),))
+    from rigcal.app.capture import detection_worker
+
+    return ProcessPoolExecutor(max_workers=workers, mp_context=_pool_context(),
+                               initializer=detection_worker.start, initargs=(target.to_dict(),))
+
+
+class _SharedBatch:
+    """The chunks of one batch, shared by this process and a pool: this process takes them from
+    the front (:meth:`take_front`) until the pool, once up, takes the rest (:meth:`hand_to_pool`),
+    then takes back from the end those no worker has started (:meth:`take_back`). Results are
+    delivered in the order of the chunks."""
+
+    def __init__(self, chunks: list[list[Path]]) -> None:
+        import threading
+
+        self.chunks = chunks
+        self.lock = threading.Lock()
+        self.next_free = 0  # the first chunk nobody has taken
+        self.futures: dict[int, Any] = {}  # chunk -> the pool's future
+        self.local: dict[int, list[ImageDetection]] = {}  # chunk -> this process's results
+
+    def take_front(self) -> int | None:
+        with self.lock:
+            if self.next_free >= len(self.chunks):
+                return None
+            self.next_free += 1
+            return self.next_free - 1
+
+    def hand_to_pool(self, pool: Any, method: str) -> None:
+        from rigcal.app.capture import detection_worker
+
+        with self.lock:
+            first, self.next_free = self.next_free, len(self.chunks)
+            for k in range(first, len(self.chunks)):
+                self.futures[k] = pool.submit(detection_worker.detect_files, [str(p) for p in self.chunks[k]], method)
+
+    def take_back(self) -> int | None:
+        """The last chunk handed to the pool that no worker has started, now this process's."""
+        with self.lock:
+            for k in sorted(self.futures, reverse=True):
+                if self.futures[k].cancel():
+                    del self.futures[k]
+                    return k
+        return None
 
 
 def detect_images(
@@ -314,16 +372,16 @@ def detect_images(
 ) -> list[ImageDetection]:
     """Detect ``target`` in every image of ``paths``; the results in the order of ``paths``.
 
-    The first images are detected in this process; when the rest would take longer than
-    ``min_serial_s`` (None: :data:`POOL_MIN_SERIAL_S`) at that rate and there are ``workers`` ≥ 2
-    (None: the usable cores), the rest go to a process pool of that many workers, which is shut
-    down (its processes joined)
-    before this returns, also on an error. A pool that cannot start or breaks leaves the
-    remaining images to this process. Each result is the one the serial path gives, and
+    The first images are detected in this process while the pool's fork server starts; when the
+    rest would take longer than ``min_serial_s`` (None: :data:`POOL_MIN_SERIAL_S`) at that rate
+    and there are ``workers`` ≥ 2 (None: the usable cores), a pool of that many workers is started
+    beside this process, which goes on detecting from the front of the batch until the pool is up;
+    the pool then takes the rest in chunks of :data:`POOL_CHUNK` images, and this process takes
+    back from the end those no worker has started. The pool is shut down (its processes joined)
+    before this returns, also on an error. A pool that cannot start or breaks leaves the remaining
+    images to this process. Each result is the one the serial path gives, and
     ``on_done(i, result)`` is called for each in order of ``paths``.
     """
-    from concurrent.futures.process import BrokenProcessPool
-
     workers = usable_cores() if workers is None else workers
     min_serial_s = POOL_MIN_SERIAL_S if min_serial_s is None else min_serial_s
     out: list[ImageDetection] = []
@@ -334,27 +392,96 @@ def detect_images(
             on_done(len(out) - 1, r)
 
     t0 = time.perf_counter()
+    if workers >= 2 and len(paths) * _SLOWEST_IMAGE_S > min_serial_s:
+        try:
+            _start_fork_server(_pool_context())
+        except OSError as e:
+            log.warning("detection pool's fork server not started (%s)", e)
     for path in paths[:_SERIAL_PROBE]:
         done(_detect_file(target, path, method))
     rest = paths[len(out):]
     per_image = (time.perf_counter() - t0) / max(len(out), 1)
     if rest and workers >= 2 and per_image * len(rest) > min_serial_s:
-        try:
-            pool = _start_pool(target, workers)
-        except OSError as e:  # no processes to be had: this process does the work
-            log.warning("detection pool not started (%s); detecting in this process", e)
-        else:
-            try:
-                for r in pool.map(_worker_detect, [str(p) for p in rest], [method] * len(rest)):
-                    DETECTION_COUNTER.count += 1
-                    done(r)
-            except BrokenProcessPool as e:
-                log.warning("detection pool broke (%s); detecting the rest in this process", e)
-            finally:
-                pool.shutdown(wait=True, cancel_futures=True)
+        _detect_beside_pool(target, rest, method, workers, done)
     for path in paths[len(out):]:
         done(_detect_file(target, path, method))
     return out
+
+
+def _detect_beside_pool(target: Target, paths: list[Path], method: str, workers: int,
+                        done: Callable[[ImageDetection], None]) -> None:
+    """Detect ``paths`` in this process and a pool of ``workers`` at once (see :func:`detect_images`),
+    calling ``done`` in order; whatever a failed pool leaves undone is left to the caller."""
+    import threading
+    from concurrent.futures.process import BrokenProcessPool
+
+    batch = _SharedBatch([paths[i:i + POOL_CHUNK] for i in range(0, len(paths), POOL_CHUNK)])
+    pool_box: list[Any] = []
+
+    from rigcal.app.capture import detection_worker
+
+    def start() -> None:  # in a thread: a first worker blocks until the fork server has imported
+        try:
+            pool = _start_pool(target, workers)
+            pool_box.append(pool)
+            pool.submit(detection_worker.ready).result()
+            batch.hand_to_pool(pool, method)
+        except Exception as e:  # noqa: BLE001 - whatever stops the pool, this process does the work
+            log.warning("detection pool not started (%s: %s); detecting in this process", type(e).__name__, e)
+
+    starter = threading.Thread(target=start, name="rigcal-detection-pool", daemon=True)
+    starter.start()
+    delivered = 0
+
+    def deliver(block: bool) -> bool:
+        """Deliver the chunks that are ready, in order; False when the pool broke."""
+        nonlocal delivered
+        while delivered < len(batch.chunks):
+            if delivered in batch.local:
+                results = batch.local.pop(delivered)
+            else:
+                future = batch.futures.get(delivered)
+                if future is None or not (block or future.done()):
+                    return True
+                try:
+                    results = _expand(target, future.result())
+                except BrokenProcessPool as e:
+                    log.warning("detection pool broke (%s); detecting the rest in this process", e)
+                    return False
+                DETECTION_COUNTER.count += len(results)
+                DETECTION_COUNTER.pooled += len(results)
+            for r in results:
+                done(r)
+            delivered += 1
+        return True
+
+    def detect_here(k: int) -> None:
+        batch.local[k] = [_detect_file(target, p, method) for p in batch.chunks[k]]
+
+    import cv2
+
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # beside a worker on every core, OpenCV's threads here would only contend
+    try:
+        while (k := batch.take_front()) is not None:
+            detect_here(k)
+            deliver(block=False)
+        starter.join()
+        ok = True
+        while ok and (k := batch.take_back()) is not None:
+            detect_here(k)
+            ok = deliver(block=False)
+        if ok:
+            deliver(block=True)
+    finally:
+        cv2.setNumThreads(threads)
+        starter.join()
+        for pool in pool_box:
+            pool.shutdown(wait=True, cancel_futures=True)
+    # a broken pool: this process detects what it had not delivered, in order
+    for k in range(delivered, len(batch.chunks)):
+        for r in batch.local.pop(k, None) or [_detect_file(target, p, method) for p in batch.chunks[k]]:
+            done(r)
 
 
 def detect_views(

@@ -9,12 +9,14 @@ import json
 import multiprocessing
 import os
 import shutil
+import threading
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+import rigcal.app.capture.detection_worker as W
 import rigcal.app.capture.detections as D
 from rigcal.app.cli import main
 
@@ -39,12 +41,15 @@ def _same(a: list[D.ImageDetection], b: list[D.ImageDetection]) -> bool:
 
 
 def test_pool_gives_the_serial_detections_in_order_and_leaves_no_process(small, monkeypatch):
+    """This process detects from the front until the pool is up (held here until it has done two
+    chunks), the workers the rest; the detections are the serial ones, delivered in order."""
     s, frames = small
+    frames = frames * 4  # 64 images: 16 chunks, more than the pool's queue holds
     target = s["world"].target
     serial = D.detect_images(target, frames, workers=1)
     assert all(len(r.detection) > 20 for r in serial)
 
-    started, children = [], set()
+    started, children, front = [], set(), []
     real_start = D._start_pool
 
     def start(target, workers):
@@ -52,7 +57,23 @@ def test_pool_gives_the_serial_detections_in_order_and_leaves_no_process(small, 
         started.append(workers)
         return pool
 
+    handed = threading.Event()
+    real_front, real_hand = D._SharedBatch.take_front, D._SharedBatch.hand_to_pool
+
+    def take_front(batch):
+        if len(front) == 2:
+            handed.wait(60)
+        k = real_front(batch)
+        front.append(k)
+        return k
+
+    def hand_to_pool(batch, pool, method):
+        real_hand(batch, pool, method)
+        handed.set()
+
     monkeypatch.setattr(D, "_start_pool", start)
+    monkeypatch.setattr(D._SharedBatch, "take_front", take_front)
+    monkeypatch.setattr(D._SharedBatch, "hand_to_pool", hand_to_pool)
     seen: list[int] = []
 
     def on_done(i, r):
@@ -62,8 +83,11 @@ def test_pool_gives_the_serial_detections_in_order_and_leaves_no_process(small, 
     D.DETECTION_COUNTER.reset()
     pooled = D.detect_images(target, frames, workers=2, min_serial_s=0.0, on_done=on_done)
     assert started == [2] and len(children) == 2  # the pool ran, with two workers
+    assert front[:3] == [0, 1, None]  # this process took the first two chunks, the pool the rest
     assert _same(serial, pooled) and seen == list(range(len(frames)))
     assert D.DETECTION_COUNTER.count == len(frames)
+    # the pool detected at least the chunks its queue took at once (two workers, one spare)
+    assert 3 * D.POOL_CHUNK <= D.DETECTION_COUNTER.pooled <= len(frames) - D._SERIAL_PROBE - 2 * D.POOL_CHUNK
     assert multiprocessing.active_children() == []
     for pid in children:  # joined, not only told to stop
         with pytest.raises(ProcessLookupError):
@@ -81,16 +105,22 @@ def test_a_small_batch_is_detected_without_a_pool(small, monkeypatch):
 
 
 class _BreakingPool:
-    """A pool whose workers die after ``good`` results."""
+    """A pool whose workers die after ``good`` chunks (its futures done at once, in this process)."""
 
     def __init__(self, good: int) -> None:
-        self.good, self.shut = good, False
+        self.good, self.shut, self.chunks = good, False, 0
 
-    def map(self, fn, paths, methods):
-        for k, (p, m) in enumerate(zip(paths, methods)):
-            if k == self.good:
-                raise BrokenProcessPool("a worker died")
-            yield D._detect_file(D._WORKER_TARGET, Path(p), m)
+    def submit(self, fn, *args):
+        from concurrent.futures import Future
+
+        f = Future()
+        if fn is W.detect_files:
+            self.chunks += 1
+            if self.chunks > self.good:
+                f.set_exception(BrokenProcessPool("a worker died"))
+                return f
+        f.set_result(fn(*args))
+        return f
 
     def shutdown(self, wait, cancel_futures):
         self.shut = True
@@ -101,7 +131,7 @@ def test_a_broken_or_unstartable_pool_leaves_the_rest_to_this_process(small, mon
     target = s["world"].target
     serial = D.detect_images(target, frames[:6], workers=1)
     pool = _BreakingPool(good=2)
-    monkeypatch.setattr(D, "_WORKER_TARGET", target)
+    monkeypatch.setattr(W, "_TARGET", target)
     monkeypatch.setattr(D, "_start_pool", lambda t, w: pool)
     assert _same(serial, D.detect_images(target, frames[:6], workers=2, min_serial_s=0.0)) and pool.shut
 
@@ -136,3 +166,98 @@ def test_calibrate_on_a_simulated_session_with_the_pool(small, tmp_path, capsys,
             assert np.array_equal(a.ids, b.ids) and np.array_equal(a.q, b.q)
             n += len(a)
     assert out["points"] + out["outliers"] == n
+
+
+def test_the_fork_server_starts_before_the_first_detection(small, monkeypatch):
+    """A batch that could outlast the serial limit starts the pool's fork server at once (it imports
+    while this process detects the first images); a small one does not start it."""
+    s, frames = small
+    events: list[str] = []
+    real_detect = D._detect_file
+    monkeypatch.setattr(D, "_start_fork_server", lambda ctx: events.append("fork server"))
+    monkeypatch.setattr(D, "_detect_file", lambda *a: events.append("detect") or real_detect(*a))
+    monkeypatch.setattr(D, "_detect_beside_pool", lambda *a: None)  # the rest in this process
+    D.detect_images(s["world"].target, frames * 2, workers=2)  # 32 images: 3.2 s at 0.1 s each
+    assert events[:2] == ["fork server", "detect"] and events.count("fork server") == 1
+    events.clear()
+    D.detect_images(s["world"].target, frames, workers=2)  # 16 images: 1.6 s at most
+    assert events == ["detect"] * len(frames)
+
+
+class _IdlePool:
+    """A pool whose workers never start a chunk: every one stays pending (cancellable)."""
+
+    def __init__(self) -> None:
+        self.futures, self.shut = [], False
+
+    def submit(self, fn, *args):
+        from concurrent.futures import Future
+
+        f = Future()
+        if fn is W.ready:
+            f.set_result(0)
+        self.futures.append(f)
+        return f
+
+    def shutdown(self, wait, cancel_futures):
+        self.shut = True
+
+
+def test_this_process_takes_back_the_chunks_no_worker_started(small, monkeypatch):
+    s, frames = small
+    target = s["world"].target
+    serial = D.detect_images(target, frames, workers=1)
+    pool = _IdlePool()
+    monkeypatch.setattr(D, "_start_pool", lambda t, w: pool)
+    D.DETECTION_COUNTER.reset()
+    assert _same(serial, D.detect_images(target, frames, workers=2, min_serial_s=0.0)) and pool.shut
+    handed = pool.futures[1:]
+    assert len(handed) >= 1 and all(f.cancelled() for f in handed)  # every chunk it had, taken back
+    assert D.DETECTION_COUNTER.count == len(frames) and D.DETECTION_COUNTER.pooled == 0
+
+
+_EXIT_SCRIPT = """
+import json, multiprocessing, sys
+from pathlib import Path
+from multiprocessing import forkserver
+import rigcal.app.capture.detections as D
+from rigcal.calib.targets import load_target
+if __name__ == "__main__":
+    frames = [Path(p) for p in json.loads(sys.argv[1])]
+    D._SharedBatch.take_front = lambda batch: None  # the pool's chunks from the start: its workers run
+    kids = set()
+    D.detect_images(load_target(json.loads(sys.argv[2])), frames, workers=2, min_serial_s=0.0,
+                    on_done=lambda i, r: kids.update(p.pid for p in multiprocessing.active_children()))
+    print(json.dumps({"server": forkserver._forkserver._forkserver_pid, "workers": sorted(kids),
+                      "pooled": D.DETECTION_COUNTER.pooled}))
+"""
+
+
+def test_no_process_outlives_the_program(small, tmp_path):
+    """The fork server stays for the program's next batches, and ends with it, as do the workers."""
+    import subprocess
+    import sys
+    import time
+
+    s, frames = small
+    script = tmp_path / "batch.py"
+    script.write_text(_EXIT_SCRIPT)
+    spec = json.dumps(s["world"].target.to_dict())
+    done = subprocess.run([sys.executable, str(script), json.dumps([str(p) for p in frames * 4]), spec],
+                          capture_output=True, text=True, timeout=120, check=True)
+    pids = json.loads(done.stdout.strip().splitlines()[-1])
+    assert pids["server"] and len(pids["workers"]) == 2 and pids["pooled"] >= 3 * D.POOL_CHUNK
+    deadline = time.monotonic() + 10
+    alive = [pids["server"], *pids["workers"]]
+    while alive and time.monotonic() < deadline:
+        alive = [p for p in alive if _alive(p)]
+        time.sleep(0.05)
+    assert alive == []
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return not Path(f"/proc/{pid}/stat").read_text().split(") ")[-1].startswith("Z")
