@@ -304,6 +304,9 @@ def uncertainty_checks(cal: Calibration, cam: str, dets: Mapping[Any, Any] | Non
         centre = float(np.nanmedian(s[focus_mask(grid, model.image_size)]))
         ok = worst <= limit
         what = "of the camera" if mode == "camera" else "of rig points in this camera"
+        if len(maps) > 1:  # which model's σ the worst value is
+            at = [u.sigma_px[iy, ix] for _, u in maps]
+            where += ", from " + maps[int(np.nanargmax(np.where(np.isfinite(at), at, -np.inf)))][0]
         detail = (f"projection σ {what} at {distance_m:.2g} m: worst {worst:.3g} px ({where}){corner_text}, "
                   f"centre {centre:.3g} px")
         if len(maps) > 1:

@@ -296,6 +296,7 @@ def test_a_lean_models_uncertainty_takes_the_five_term_refit_and_is_not_optimist
     assert not u.passed and u.value == pytest.approx(float(np.nanmax(combined_sigma(maps))))
     assert u.value >= actual / 2
     assert "the calibrated pinhole-opencv k1 " in u.detail and "k1 k2 p1 p2 k3 refitted on the same corners" in u.detail
+    assert ", from the pinhole-opencv k1 k2 p1 p2 k3 refitted on the same corners)" in u.detail  # the worst's
 
 
 def test_a_five_term_calibration_is_its_own_reference(covered):
