@@ -244,8 +244,8 @@ def image_size(path: Path) -> tuple[int, int]:
 
 #: a batch goes to a process pool only when detecting the rest of it in this process would take
 #: longer than this (seconds, estimated from the first images): the pool's first start costs a
-#: fresh interpreter importing OpenCV and rigcal (about 0.6 s of CPU), which a smaller batch does
-#: not repay
+#: fresh interpreter importing OpenCV and the detector (about 0.2 s of CPU) and a fork per worker,
+#: which a smaller batch does not repay
 POOL_MIN_SERIAL_S = 2.0
 #: images detected in this process before the estimate (while the pool's interpreter starts)
 _SERIAL_PROBE = 2
@@ -256,6 +256,8 @@ _SLOWEST_IMAGE_S = 0.1
 #: hundred microseconds) is lost in its detections, small enough that the batch's last unit does
 #: not leave a core idle for long
 POOL_CHUNK = 4
+
+
 @dataclass(frozen=True)
 class ImageDetection:
     """One image's detection and the image's size (width, height) in pixels."""
@@ -280,6 +282,7 @@ def _detect_file(target: Target, path: Path, method: str) -> ImageDetection:
 
 
 def _expand(target: Target, compact: list[Any]) -> list[ImageDetection]:
+    """A worker's results (``detection_worker.Compact``) as ImageDetections."""
     from rigcal.app.capture.detection_worker import expand
 
     return [ImageDetection(d, size) for d, size in expand(target, compact)]
@@ -287,9 +290,9 @@ def _expand(target: Target, compact: list[Any]) -> list[ImageDetection]:
 
 def _pool_context() -> Any:
     """``forkserver`` where the platform has it: workers forked from one fresh interpreter that
-    imported the worker's modules (a plain fork would copy this process's Qt, rerun and OpenCV threads
-    mid-state; the fork server has none), started once and kept until this program exits; else
-    ``spawn`` (each worker a fresh interpreter)."""
+    imported the worker's modules (a plain fork would copy this process's Qt, rerun and OpenCV
+    threads mid-state; the fork server has none), started once and kept until this program exits;
+    else ``spawn`` (each worker a fresh interpreter)."""
     import multiprocessing
 
     if "forkserver" in multiprocessing.get_all_start_methods():

@@ -40,6 +40,31 @@ def _same(a: list[D.ImageDetection], b: list[D.ImageDetection]) -> bool:
         for x, y in zip(a, b))
 
 
+def _front_then_pool(monkeypatch, chunks: int) -> list:
+    """Make the order of the batch's two sides fixed: this process takes ``chunks`` chunks from
+    the front, then the pool (once up) takes the rest; returns the list of what take_front gave."""
+    front: list = []
+    taken, handed = threading.Event(), threading.Event()
+    real_front, real_hand = D._SharedBatch.take_front, D._SharedBatch.hand_to_pool
+
+    def take_front(batch):
+        if len(front) == chunks:
+            taken.set()
+            assert handed.wait(60), "the pool was not handed its chunks"
+        k = real_front(batch)
+        front.append(k)
+        return k
+
+    def hand_to_pool(batch, pool, method):
+        assert taken.wait(60), "this process did not take its chunks"
+        real_hand(batch, pool, method)
+        handed.set()
+
+    monkeypatch.setattr(D._SharedBatch, "take_front", take_front)
+    monkeypatch.setattr(D._SharedBatch, "hand_to_pool", hand_to_pool)
+    return front
+
+
 def test_pool_gives_the_serial_detections_in_order_and_leaves_no_process(small, monkeypatch):
     """This process detects from the front until the pool is up (held here until it has done two
     chunks), the workers the rest; the detections are the serial ones, delivered in order."""
@@ -49,7 +74,7 @@ def test_pool_gives_the_serial_detections_in_order_and_leaves_no_process(small, 
     serial = D.detect_images(target, frames, workers=1)
     assert all(len(r.detection) > 20 for r in serial)
 
-    started, children, front = [], set(), []
+    started, children = [], set()
     real_start = D._start_pool
 
     def start(target, workers):
@@ -57,23 +82,8 @@ def test_pool_gives_the_serial_detections_in_order_and_leaves_no_process(small, 
         started.append(workers)
         return pool
 
-    handed = threading.Event()
-    real_front, real_hand = D._SharedBatch.take_front, D._SharedBatch.hand_to_pool
-
-    def take_front(batch):
-        if len(front) == 2:
-            handed.wait(60)
-        k = real_front(batch)
-        front.append(k)
-        return k
-
-    def hand_to_pool(batch, pool, method):
-        real_hand(batch, pool, method)
-        handed.set()
-
+    front = _front_then_pool(monkeypatch, 2)
     monkeypatch.setattr(D, "_start_pool", start)
-    monkeypatch.setattr(D._SharedBatch, "take_front", take_front)
-    monkeypatch.setattr(D._SharedBatch, "hand_to_pool", hand_to_pool)
     seen: list[int] = []
 
     def on_done(i, r):
@@ -209,10 +219,11 @@ def test_this_process_takes_back_the_chunks_no_worker_started(small, monkeypatch
     serial = D.detect_images(target, frames, workers=1)
     pool = _IdlePool()
     monkeypatch.setattr(D, "_start_pool", lambda t, w: pool)
+    front = _front_then_pool(monkeypatch, 1)
     D.DETECTION_COUNTER.reset()
     assert _same(serial, D.detect_images(target, frames, workers=2, min_serial_s=0.0)) and pool.shut
-    handed = pool.futures[1:]
-    assert len(handed) >= 1 and all(f.cancelled() for f in handed)  # every chunk it had, taken back
+    handed = pool.futures[1:]  # after the readiness task: 14 images, 4 chunks, the first this process's
+    assert front == [0, None] and len(handed) == 3 and all(f.cancelled() for f in handed)  # all taken back
     assert D.DETECTION_COUNTER.count == len(frames) and D.DETECTION_COUNTER.pooled == 0
 
 
