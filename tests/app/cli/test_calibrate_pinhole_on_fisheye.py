@@ -95,3 +95,38 @@ def test_no_focal_length_from_any_view_is_still_an_input_error():
     V[:, 4] = 1.0
     with pytest.raises(DegenerateInputError, match="--model auto"):
         _intrinsics_with_centre_fixed(V)
+
+
+def _normalised_rows(H: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    w, h = size
+    s = 2.0 / (w + h)
+    N = np.array([[s, 0, -s * (w - 1) / 2], [0, s, -s * (h - 1) / 2], [0, 0, 1.0]])
+    Hn = N @ H
+    Hn /= np.linalg.norm(Hn[:, :, :2], axis=(1, 2))[:, None, None]
+    return _v_rows(Hn), N
+
+
+def test_the_centre_fixed_start_recovers_a_centred_pinholes_focal_lengths():
+    """Homographies of a pinhole whose principal point is the image centre: the centre-fixed form
+    gives its fx and fy exactly; with every other view replaced by a fisheye-like one whose rows
+    ask for a negative 1/f², the median of the views' own focal lengths still lands on the truth."""
+    from rigcal.calib.geometry import T_from_rvec_tvec
+
+    size = (640, 480)
+    K = np.array([[500.0, 0, 319.5], [0, 480.0, 239.5], [0, 0, 1]])
+    rng = np.random.default_rng(0)
+    H = []
+    for _ in range(6):
+        T = T_from_rvec_tvec(np.radians(rng.uniform(-40, 40, 3)) * [1, 1, 0.3], [-0.1, -0.08, 0.6])
+        H.append(K @ T[:3, [0, 1, 3]])
+    V, N = _normalised_rows(np.array(H), size)
+    Kn = _intrinsics_with_centre_fixed(V)
+    np.testing.assert_allclose(np.linalg.solve(N, Kn), K, rtol=1e-9, atol=1e-9)
+    # 5 of 9 views asking for a negative 1/f² (the least squares then fails); the 4 good ones, f = fx = fy
+    K2 = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
+    V2, N2 = _normalised_rows(np.array([K2 @ np.linalg.solve(K, h) for h in H[:4]]), size)
+    bad = np.tile(np.array([[1.0, 1.0, 0, 0, 50.0], [0.5, -0.5, 0, 0, 0.0]]), (5, 1))
+    rows = np.concatenate([V2, bad])
+    assert not np.all(np.linalg.lstsq(rows[:, :2], -rows[:, 4], rcond=None)[0] > 0)
+    K_start = np.linalg.solve(N2, _intrinsics_with_centre_fixed(rows))
+    assert K_start[0, 0] == pytest.approx(500.0, rel=1e-6) and K_start[1, 1] == pytest.approx(500.0, rel=1e-6)
