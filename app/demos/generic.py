@@ -202,6 +202,99 @@ def match_evidence(cam: Any, scene: Any, matches: Any, expected: str) -> dict[st
     return out
 
 
+#: kind -> the turntable sequence of Table 4 (seed 002 §5): positions (the report's 14 for the
+#: fisheye, 19 for the spherical mirror), step (deg), and the options of ``turntable_scene``
+#: (a board large and near enough for its 12 x 9 squares to be read through the lens or mirror)
+TURNTABLES: dict[str, tuple[int, float, dict[str, Any]]] = {
+    "fisheye": (14, 8.0, {"distance_m": 0.5, "size_m": (0.6, 0.45), "radius_m": 0.15}),
+    "spherical": (19, 6.0, {"distance_m": 0.6, "size_m": (0.9, 0.675), "radius_m": 0.15}),
+}
+
+
+def _right_handed(scene: Any) -> Any:
+    """The scene with every left-handed grid frame made right-handed (its x reversed: the same
+    plane and rectangle, grid (x, y) = (W - x, y)), as the renderer needs a rotation."""
+    from rigcal.drivers.sim.generic_scenes import GridScene
+
+    Ts = []
+    for T, (W, _) in zip(scene.T_cam_grid, scene.sizes):
+        if np.linalg.det(T[:3, :3]) < 0:
+            F = np.diag([-1.0, 1.0, 1.0, 1.0])
+            F[0, 3] = W
+            T = T @ F
+        Ts.append(T)
+    return GridScene(Ts, list(scene.sizes))
+
+
+def turntable_table4(kind: str, cam: Any, lattice: Any, calibrations: dict[str, Any], seed: int) -> dict[str, Any]:
+    """Seed 002 Table 4 from rendered images: a grid on a turntable (:data:`TURNTABLES`) rendered
+    at every position, detected and matched densely as the calibration grids were, posed with each
+    calibration's rays, and the RMS of circle fits to 12 of its points in % of the scene size.
+
+    Beside each what the truth gives, for the bound: ``truth_rays`` (the true rays of the pixels
+    the calibration has rays for, on the same matches: the turntable images' own error) and
+    ``calibration_only`` (its rays on the exact maps of the turntable: its own error);
+    independent, a calibration's figure is about sqrt(truth_rays² + calibration_only²)."""
+    from dataclasses import replace
+
+    from rigcal.calib.generic.matches import GridView
+    from rigcal.calib.generic.validation import turntable_circles
+    from rigcal.drivers.sim.generic_scenes import exact_matches, turntable_scene
+
+    n, step, opts = TURNTABLES[kind]
+    look = None
+    if hasattr(cam, "rim_radius_px"):  # the mirror's image centre is the camera's own: look above it
+        look = np.array([cam.cx, cam.cy - 0.4 * cam.rim_radius_px()])
+    scene, angles = turntable_scene(cam, n, step, start_deg=-step * (n - 1) / 2, look_px=look, **opts)
+    scene = _right_handed(scene)
+    m, left_out = rendered_matches(cam, scene, lattice, 50_000 + seed)
+    exact = {g.name: g for g in exact_matches(cam, lattice, scene).grids}
+    seen = [int(g.name[4:]) for g in m.grids]
+    W, H = opts["size_m"]
+    p_grid = np.array([(x, y, 0.0) for x in np.linspace(0.1 * W, 0.9 * W, 4) for y in np.linspace(0.1 * H, 0.9 * H, 3)])
+    out: dict[str, Any] = {"positions": n, "step_deg": step, "grids_left_out": left_out}
+    if len(seen) < 3:
+        out["error"] = f"{len(seen)} turntable images matched; circle fits need 3"
+        return out
+    ang = angles[seen]
+    # the exact maps of the pixels matched from the images: the same pixels, their true points
+    same_pixels = []
+    for g in m.grids:
+        e = exact[g.name]
+        where = {int(p): i for i, p in enumerate(e.pixel)}
+        keep = np.array([int(p) in where for p in g.pixel], bool)
+        same_pixels.append(GridView(g.name, g.pixel[keep], e.points[[where[int(p)] for p in g.pixel[keep]]]))
+    o, d = cam.unproject(lattice.pixels())
+    for name, cal in calibrations.items():
+        try:
+            out[name] = turntable_circles(cal, m.grids, ang, p_grid, rng=seed).rms_percent
+            has = np.all(np.isfinite(cal.directions), axis=1, keepdims=True) & np.isfinite(d)
+            truth = replace(cal, centre=None, origins=np.where(has, o, np.nan), directions=np.where(has, d, np.nan))
+            out[f"{name}_truth_rays_percent"] = turntable_circles(truth, m.grids, ang, p_grid, rng=seed).rms_percent
+            out[f"{name}_calibration_only_percent"] = turntable_circles(cal, same_pixels, ang, p_grid,
+                                                                        rng=seed).rms_percent
+        except InputError as e:  # a turntable image on pixels the calibration has no rays for
+            out[f"{name}_error"] = str(e)
+    return out
+
+
+def _table4_lines(t4: dict[str, Any] | None) -> list[str]:
+    """The demo's lines of :func:`turntable_table4`'s figures (none without a turntable)."""
+    if not t4:
+        return []
+    if "error" in t4:
+        return [f"Table 4: {t4['error']}"]
+    lines = [f"Table 4 turntable grid {n} left out: {why}" for n, why in t4["grids_left_out"].items()]
+    for k in ("central", "non-central"):
+        if k in t4:
+            lines.append(f"Table 4 {k}: {t4['positions'] - len(t4['grids_left_out'])} positions, circle-fit RMS "
+                         f"{t4[k]:.3f} % (true rays on the same images {t4[k + '_truth_rays_percent']:.3f} %, "
+                         f"the calibration on exact maps {t4[k + '_calibration_only_percent']:.3f} %)")
+        elif f"{k}_error" in t4:
+            lines.append(f"Table 4 {k}: {t4[k + '_error']}")
+    return lines
+
+
 def rig_board_poses(scene: Any) -> list[np.ndarray]:
     """T_rig_board (4, 4) of the printed board on each grid of ``rig_scene``: the grids face the
     rig with their +z, a board shows its print towards its -z, so the board is the grid turned
@@ -339,6 +432,10 @@ def run_generic_demo(req: DemoRequest, kind: str, from_images: bool = False) -> 
     validation: dict[str, Any] = {"expected_model": SETUPS[kind][3], "chosen_model": auto.choice.model}
     if from_images:
         validation.update(match_evidence(cam, scene, m, SETUPS[kind][3]))
+        if kind in TURNTABLES:
+            cals = {"central": auto.central, "non-central": auto.noncentral}
+            validation["table4"] = turntable_table4(kind, cam, m.lattice,
+                                                    {k: c for k, c in cals.items() if c is not None}, req.seed)
     validation.update(ray_errors(cam, cal))
     if kind == "multicam":
         o, d = cal.rays_in_camera()
@@ -371,6 +468,7 @@ def run_generic_demo(req: DemoRequest, kind: str, from_images: bool = False) -> 
         + [f"{c.name}: {'pass' if c.passed else 'FAIL'}: {c.detail}" for c in calib.checks]
         + [f"grid {n} left out: {why}" for n, why in left_out.items()]
         + [f"Table 3 {k}: {r['images']} images, {r['rays']} rays, {r['points']} points, RMS {r['rms_percent']:.4f} %"
-           for k, r in rows.items()],
+           for k, r in rows.items()]
+        + _table4_lines(validation.get("table4")),
         "validation": validation,
     }

@@ -1,6 +1,6 @@
 """``rigcal demo --scenario generic-spherical-images`` through the command line: a spherical-mirror
 camera's grids rendered as ChArUco boards, detected, matched densely (seed 002 §4) and calibrated
-(``generic-auto``), its Table 3 figures bounded by the error of the matches themselves.
+(``generic-auto``), its Table 3 and Table 4 figures bounded by the errors of the matches themselves.
 
 The scene is the demo's shape at 14 grids (seed 2; the full demo has 24): every grid centred where
 the mirror squeezes its view across the rim by at most 1.6 (``MAX_COMPRESSION``), reaching into
@@ -112,3 +112,24 @@ def _generic_extra(demo) -> dict:
     from rigcal.calib.io.calibration_yaml import read_calibration
 
     return read_calibration(demo[1]["calibration"]).extra["generic"]
+
+
+def test_spherical_table4_circle_fits_are_what_the_two_errors_give(spherical_demo):
+    """Table 4 from rendered images: a 0.9 m grid on a turntable 0.6 m before the mirror, 19
+    positions 6° apart (the report's 19), rendered, detected, matched and posed with each
+    calibration's rays. Two errors make the circle fits' RMS: the turntable images' own (the true
+    rays of the same pixels on the same matches: 0.211 %) and the calibration's (its rays on the
+    exact maps of the same pixels: 0.237 %); about independent, the central figure is their sum in
+    quadrature (0.283 % against 0.318 %, 0.89 of it; the full fisheye demo 0.93). Both come from the
+    rays of the same pixels, so they are not wholly independent: 20 % either way.
+
+    The order is the exact-map test's (``tests/calib/generic/test_dense_and_validation.py``), not
+    the report's: the mirror's departure from a centre is below the matches' error, and each
+    non-central line, fitted to the few points of its pixel, poses new grids worse (0.858 %)."""
+    _, s, out = spherical_demo
+    t4 = yaml.safe_load((out / "results" / "validation.yaml").read_text())["table4"]
+    assert t4["positions"] == 19 and t4["grids_left_out"] == {}
+    expected = np.hypot(t4["central_truth_rays_percent"], t4["central_calibration_only_percent"])
+    assert abs(t4["central"] / expected - 1) < 0.2
+    assert t4["central"] < t4["non-central"]
+    assert any(line.startswith("Table 4 central: 19 positions") for line in s["demo_lines"])
