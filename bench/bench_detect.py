@@ -42,7 +42,8 @@ def chessboard_rows() -> list[dict]:
     def raw_classic():
         out = []
         for im in images:
-            ok, c = cv2.findChessboardCorners(im, (9, 6), cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+            flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+            ok, c = cv2.findChessboardCorners(im, (9, 6), flags=flags)
             out.append(cv2.cornerSubPix(im, c, (11, 11), (-1, -1),
                                         (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 1e-4)))
         return out
@@ -96,7 +97,7 @@ def simulated_chessboard_rows() -> list[dict]:
     classic_flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
 
     def raw_classic(im):
-        ok, c = cv2.findChessboardCorners(im, pattern, classic_flags)
+        ok, c = cv2.findChessboardCorners(im, pattern, flags=classic_flags)
         if not ok:
             return None
         return cv2.cornerSubPix(im, c, (11, 11), (-1, -1), (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 1e-4))

@@ -576,10 +576,13 @@ def _sample(gray: np.ndarray, q: np.ndarray) -> np.ndarray:
     v = np.clip(q[:, 1], 0, h - 1.000001)
     u0, v0 = np.floor(u).astype(int), np.floor(v).astype(int)
     fu, fv = u - u0, v - v0
-    g = gray.astype(np.float64)
+
+    def g(r: np.ndarray, c: np.ndarray) -> np.ndarray:  # the few pixels read, not the whole image, as float
+        return gray[r, c].astype(np.float64)
+
     return (
-        g[v0, u0] * (1 - fu) * (1 - fv) + g[v0, u0 + 1] * fu * (1 - fv)
-        + g[v0 + 1, u0] * (1 - fu) * fv + g[v0 + 1, u0 + 1] * fu * fv
+        g(v0, u0) * (1 - fu) * (1 - fv) + g(v0, u0 + 1) * fu * (1 - fv)
+        + g(v0 + 1, u0) * (1 - fu) * fv + g(v0 + 1, u0 + 1) * fu * fv
     )
 
 
