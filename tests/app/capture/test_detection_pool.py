@@ -230,7 +230,7 @@ def test_this_process_takes_back_the_chunks_no_worker_started(small, monkeypatch
 _EXIT_SCRIPT = """
 import json, multiprocessing, sys
 from pathlib import Path
-from multiprocessing import forkserver
+from multiprocessing import forkserver, resource_tracker
 import rigcal.app.capture.detections as D
 from rigcal.calib.targets import load_target
 if __name__ == "__main__":
@@ -240,12 +240,13 @@ if __name__ == "__main__":
     D.detect_images(load_target(json.loads(sys.argv[2])), frames, workers=2, min_serial_s=0.0,
                     on_done=lambda i, r: kids.update(p.pid for p in multiprocessing.active_children()))
     print(json.dumps({"server": forkserver._forkserver._forkserver_pid, "workers": sorted(kids),
-                      "pooled": D.DETECTION_COUNTER.pooled}))
+                      "tracker": resource_tracker._resource_tracker._pid, "pooled": D.DETECTION_COUNTER.pooled}))
 """
 
 
 def test_no_process_outlives_the_program(small, tmp_path):
-    """The fork server stays for the program's next batches, and ends with it, as do the workers."""
+    """The fork server stays for the program's next batches, and ends with it, as do the workers
+    and the standard library's resource tracker, where the pool started one."""
     import subprocess
     import sys
     import time
@@ -259,7 +260,7 @@ def test_no_process_outlives_the_program(small, tmp_path):
     pids = json.loads(done.stdout.strip().splitlines()[-1])
     assert pids["server"] and len(pids["workers"]) == 2 and pids["pooled"] >= 3 * D.POOL_CHUNK
     deadline = time.monotonic() + 10
-    alive = [pids["server"], *pids["workers"]]
+    alive = [pids["server"], *pids["workers"], *([pids["tracker"]] if pids["tracker"] else [])]
     while alive and time.monotonic() < deadline:
         alive = [p for p in alive if _alive(p)]
         time.sleep(0.05)
