@@ -2,7 +2,8 @@
 
 The store is one file per pose, ``<session>/detections/<pose:06d>.npz``, holding every camera's
 points (``<camera>/ids`` (N,) int64, ``<camera>/q`` (N, 2) float64 pixels, ``<camera>/p_board``
-(N, 3) float64 metres) and what found them (:class:`DetectorInfo`, as JSON). The capture engine
+(N, 3) float64 metres, ``<camera>/rejected`` (K,) int64 ids, ``<camera>/finder`` the chessboard
+finder that gave them, a string) and what found them (:class:`DetectorInfo`, as JSON). The capture engine
 writes it as poses land; ``calibrate``, ``report`` and a resumed capture read it back instead of
 detecting again, but only when the stored points were found with the same target and detector
 method as asked for now: anything else (absent, damaged, another target or method) reads as None
@@ -123,6 +124,7 @@ def store_detections(session: Session, index: int, detections: dict[str, Detecti
         arrays[f"{cam}/q"] = np.asarray(det.q, np.float64).reshape(-1, 2)
         arrays[f"{cam}/p_board"] = np.asarray(det.p_board, np.float64).reshape(-1, 3)
         arrays[f"{cam}/rejected"] = np.asarray(det.rejected, np.int64).reshape(-1)
+        arrays[f"{cam}/finder"] = np.array(det.finder)
     buf = io.BytesIO()
     np.savez(buf, allow_pickle=False, **arrays)
     path = detections_path(session, index)
@@ -153,8 +155,10 @@ def load_detections(session: Session, index: int, info: DetectorInfo | None = No
                     return None
                 # stores written before the grid check named its rejected corners have none
                 rejected = z[f"{cam}/rejected"] if f"{cam}/rejected" in z.files else np.zeros(0, np.int64)
+                # and before detections named their chessboard finder, none
+                finder = str(z[f"{cam}/finder"]) if f"{cam}/finder" in z.files else ""
                 out[cam] = Detection(ids.astype(np.int64), q.astype(np.float64), p.astype(np.float64),
-                                     rejected.astype(np.int64).reshape(-1))
+                                     rejected.astype(np.int64).reshape(-1), finder)
             return out
     except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile, json.JSONDecodeError):
         return None

@@ -37,3 +37,25 @@ def test_stored_corners_read_back_bit_for_bit_and_only_when_they_fit(tmp_path):
     detections_path(s, 12).write_bytes(detections_path(s, 12).read_bytes()[:100])  # torn
     assert load_detections(s, 12, info) is None
     assert not [p for p in (s.path / "detections").iterdir() if p.name.startswith(".tmp-")]
+
+
+def test_the_chessboard_finder_is_stored_and_an_older_store_reads_without_it(tmp_path):
+    import dataclasses
+    import io
+    import json
+
+    s = Session.create(tmp_path / "s", meta={"target": "chessboard:10x7:0.03"})
+    info = DetectorInfo(BOARD, "auto", "0.1.0")
+    found = dataclasses.replace(_detection(54, 1), finder="sb")
+    store_detections(s, 3, {"cam0": found, "cam1": Detection.empty()}, info)
+    back = load_detections(s, 3, info)
+    assert back["cam0"].finder == "sb" and back["cam1"].finder == ""
+    # a store written before the finder was kept: the same corners, no finder
+    with np.load(detections_path(s, 3)) as z:
+        older = {k: z[k] for k in z.files if not k.endswith("/finder")}
+    buf = io.BytesIO()
+    np.savez(buf, **older)
+    detections_path(s, 3).write_bytes(buf.getvalue())
+    back = load_detections(s, 3, info)
+    assert back["cam0"].finder == "" and back["cam0"].q.tobytes() == found.q.tobytes()
+    assert json.loads(str(older["detector_info"]))["method"] == "auto"
