@@ -34,26 +34,32 @@ from rigcal.app.demos.generic import rendered_matches, simulate
 from rigcal.drivers.sim.generic_scenes import exact_matches
 
 SEED, GRIDS = 2, 14
+#: kind -> (seed, grids) of the scenes through ``rigcal demo``
+CASES = {"spherical": (SEED, GRIDS), "fisheye": (0, 12)}
+_RUNS: dict[str, tuple] = {}
 
 
-@pytest.fixture(scope="module")
-def spherical_demo(tmp_path_factory):
-    out = tmp_path_factory.mktemp("generic-spherical-images") / "demo"
-    import contextlib
-    import io
+def _run(kind: str, tmp_path_factory) -> tuple[int, dict, object]:
+    """``rigcal demo --scenario generic-KIND-images --json`` on the kind's scene, run once."""
+    if kind not in _RUNS:
+        import contextlib
+        import io
 
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        code = main(["demo", "--scenario", "generic-spherical-images", "--poses", str(GRIDS),
-                     "--seed", str(SEED), "--out", str(out), "--json"])
-    return code, json.loads(buf.getvalue()), out
+        seed, grids = CASES[kind]
+        out = tmp_path_factory.mktemp(f"generic-{kind}-images") / "demo"
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            code = main(["demo", "--scenario", f"generic-{kind}-images", "--poses", str(grids),
+                         "--seed", str(seed), "--out", str(out), "--json"])
+        _RUNS[kind] = (code, json.loads(buf.getvalue()), out)
+    return _RUNS[kind]
 
 
-@pytest.fixture(scope="module")
-def match_errors():
+def _match_errors(kind: str) -> dict:
     """(grid, lattice pixel) -> squared distance (m²) of the match from images to the exact map."""
-    cam, scene, exact = simulate("spherical", SEED, GRIDS)
-    m, _ = rendered_matches(cam, scene, exact.lattice, SEED)
+    seed, grids = CASES[kind]
+    cam, scene, exact = simulate(kind, seed, grids)
+    m, _ = rendered_matches(cam, scene, exact.lattice, seed)
     truth = {g.name: g for g in exact_matches(cam, exact.lattice, scene).grids}
     out = {}
     for g in m.grids:
@@ -62,6 +68,16 @@ def match_errors():
             if int(p) in where:
                 out[(g.name, int(p))] = float(np.sum((x - truth[g.name].points[where[int(p)]]) ** 2))
     return out
+
+
+@pytest.fixture(scope="module")
+def spherical_demo(tmp_path_factory):
+    return _run("spherical", tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def match_errors():
+    return _match_errors("spherical")
 
 
 def test_spherical_demo_from_rendered_images_poses_every_grid(spherical_demo):
@@ -120,8 +136,10 @@ def test_spherical_table4_circle_fits_are_what_the_two_errors_give(spherical_dem
     calibration's rays. Two errors make the circle fits' RMS: the turntable images' own (the true
     rays of the same pixels on the same matches: 0.211 %) and the calibration's (its rays on the
     exact maps of the same pixels: 0.237 %); about independent, the central figure is their sum in
-    quadrature (0.283 % against 0.318 %, 0.89 of it; the full fisheye demo 0.93). Both come from the
-    rays of the same pixels, so they are not wholly independent: 20 % either way.
+    quadrature. Both come from the rays of the same pixels, so they are not wholly independent and
+    partly cancel: measured 0.89 of the sum here (0.283 % against 0.318 %), 0.80 and 0.93 on the
+    fisheye's 12- and 23-grid scenes; below 0.75 or above 1.2 of it, something else is at work
+    (a pose lost, a calibration's rays wrong where the turntable is seen).
 
     The order is the exact-map test's (``tests/calib/generic/test_dense_and_validation.py``), not
     the report's: the mirror's departure from a centre is below the matches' error, and each
@@ -130,6 +148,33 @@ def test_spherical_table4_circle_fits_are_what_the_two_errors_give(spherical_dem
     t4 = yaml.safe_load((out / "results" / "validation.yaml").read_text())["table4"]
     assert t4["positions"] == 19 and t4["grids_left_out"] == {}
     expected = np.hypot(t4["central_truth_rays_percent"], t4["central_calibration_only_percent"])
-    assert abs(t4["central"] / expected - 1) < 0.2
+    assert 0.75 < t4["central"] / expected < 1.2
     assert t4["central"] < t4["non-central"]
     assert any(line.startswith("Table 4 central: 19 positions") for line in s["demo_lines"])
+
+
+def test_fisheye_demo_from_rendered_images(tmp_path_factory):
+    """The fisheye's demo from rendered images at 12 grids (seed 0): 11 used (grid11 is seen at the
+    image circle's edge, 3 lattice pixels inside cells of four detected corners: named), all posed,
+    central chosen; Table 3's central RMS is what the matches' error leaves (0.78 of it; 0.70-0.78
+    over four scenes, so the spherical bounds hold), and Table 4 the two errors in quadrature
+    (0.109 % against 0.137 %)."""
+    code, s, out = _run("fisheye", tmp_path_factory)
+    assert code == 1 and s["ok"] is False  # no covariance: the verdict cannot vouch for the image
+    v = yaml.safe_load((out / "results" / "validation.yaml").read_text())
+    assert set(v["grids_left_out"]) == {"grid11"} and "lattice pixels matched" in v["grids_left_out"]["grid11"]
+    assert any(line.startswith("grid grid11 left out:") for line in s["demo_lines"])
+    assert v["unposed_grids"] == [] and s["views"] == 11 and s["model"] == "central"
+    assert s["truth_comparison_pass"] is True
+    row = s["table3"]["central"]
+    # every grid posed, so the matches' RMS error against the exact maps is the bundle's observations'
+    # (the demo's figure; recomputed independently in the spherical test above)
+    n, k = row["points"], 2 * row["rays"] + 3 + 6 * (row["images"] - 1)
+    expected = v["match_error_rms_m"] * np.sqrt((2 * n - k) / (2 * n))
+    assert 0.5 < _generic_extra((code, s, out))["rms_m"] / expected < 0.85
+    t4 = v["table4"]
+    assert t4["positions"] == 14 and t4["grids_left_out"] == {}
+    both = np.hypot(t4["central_truth_rays_percent"], t4["central_calibration_only_percent"])
+    assert 0.75 < t4["central"] / both < 1.2 and t4["central"] < t4["non-central"]  # 0.80
+    # the rays against the truth: a few matching errors (some 2 mm at 0.3-0.9 m)
+    assert v["ray_angle_rms_deg"] < 1.0
