@@ -26,7 +26,8 @@
   calibrated model assigns to the pixels; the check takes the larger of the two σ at each pixel
   and states both. The worst value and the value at the image corners against
   :attr:`AssessOptions.uncertainty_limit_px`; the action names the image regions where no corner
-  was seen.
+  was seen. :func:`verdict_sigma` gives the map it judged again (its grid and distance are kept
+  in ``extra["uncertainty_map"]``), for the report and the recording to show that σ.
 - ``identifiability`` (per camera): a term whose σ exceeds its value or that is correlated
   beyond 0.99 with another (``calib/identifiability.py``).
 - ``cross_validation`` (per camera): the two halves of the views the full fit kept (a view it
@@ -120,6 +121,8 @@ def assess_calibration(
             cal.extra[REFERENCE_KEY] = ref
     checks: list[VerdictCheck] = []
     distance = options.distance_m if options.distance_m is not None else working_distance_m(cal)
+    # where the uncertainty checks took their σ, for whoever shows the map they judged
+    cal.extra[SIGMA_MAP_KEY] = {"distance_m": float(distance), "grid_step_px": float(options.grid_step_px)}
     for cam in cal.cameras:
         dets = None if detections is None else detections.get(cam)
         checks.extend(fit_checks(cal, cam, dets, options))
@@ -288,10 +291,8 @@ def uncertainty_checks(cal: Calibration, cam: str, dets: Mapping[Any, Any] | Non
                                     f"the projection uncertainty could not be computed: {e}",
                                     "calibrate again", camera=cam))
             continue
-        grid = maps[0][1].grid
-        # a circular fisheye's dark surround holds no ray of the scene: judged inside its circle
-        inside = inside_image_circle(cal, cam, grid)
-        s = np.where(inside, combined_sigma(maps), np.nan)
+        judged = judged_sigma(cal, cam, maps)
+        grid, inside, s = judged.grid, judged.inside, judged.sigma_px
         if not np.isfinite(s).any():
             out.append(VerdictCheck(name, float("nan"), limit, "px", False,
                                     "the model maps no pixel of the image to a ray", "calibrate again", camera=cam))
@@ -475,6 +476,68 @@ def whole_image_uncertainty(cal: Calibration, cam: str, *, mode: str = "camera",
                                                    T_rig_cam=cr.T_rig_cam, grid_step_px=grid_step_px,
                                                    rays_from=cr.model)))
     return maps
+
+
+#: where :func:`assess_calibration` records the distance and grid of the σ it judged
+SIGMA_MAP_KEY = "uncertainty_map"
+
+
+@dataclass(frozen=True)
+class JudgedSigma:
+    """The σ map the ``uncertainty`` check judges, as the report and the recording show it.
+
+    ``grid`` the pixel grid (H', W'); ``sigma_px`` (H', W') px: at each node the larger σ of
+    ``maps`` (the calibrated model's own, then its family's richest refitted beside it, when the
+    calibration carries it), NaN outside the image circle and where no model maps a ray;
+    ``source`` (H', W') int: the index into ``maps`` of the model that gives ``sigma_px`` there
+    (-1 where NaN); ``inside`` (H', W') bool: the image circle's nodes; ``maps`` the labelled maps
+    (:func:`whole_image_uncertainty`)."""
+
+    grid: PixelGrid
+    sigma_px: np.ndarray
+    source: np.ndarray
+    inside: np.ndarray
+    maps: list[tuple[str, ProjectionUncertainty]]
+
+    @property
+    def labels(self) -> list[str]:
+        return [label for label, _ in self.maps]
+
+    def worst(self) -> tuple[float, str | None]:
+        """The largest σ (px; NaN when none is known) and the label of the model that gives it."""
+        if not np.isfinite(self.sigma_px).any():
+            return float("nan"), None
+        iy, ix = np.unravel_index(int(np.nanargmax(self.sigma_px)), self.sigma_px.shape)
+        return float(self.sigma_px[iy, ix]), self.maps[int(self.source[iy, ix])][0]
+
+    def largest_by_model(self) -> dict[str, float]:
+        """Each model's largest σ inside the image circle (px; NaN when it has none)."""
+        return {label: _nanmax(np.where(self.inside, u.sigma_px, np.nan)) for label, u in self.maps}
+
+
+def judged_sigma(cal: Calibration, cam: str, maps: list[tuple[str, ProjectionUncertainty]]) -> JudgedSigma:
+    """The σ the ``uncertainty`` check judges from ``maps`` (:func:`whole_image_uncertainty`)."""
+    grid = maps[0][1].grid
+    # a circular fisheye's dark surround holds no ray of the scene: judged inside its circle
+    inside = inside_image_circle(cal, cam, grid)
+    s = np.where(inside, combined_sigma(maps), np.nan)
+    stack = np.stack([np.where(np.isfinite(u.sigma_px), u.sigma_px, -np.inf) for _, u in maps])
+    source = np.where(np.isfinite(s), np.argmax(stack, axis=0), -1)
+    return JudgedSigma(grid, s, source, inside, maps)
+
+
+def verdict_sigma(cal: Calibration, cam: str, *, mode: str = "camera",
+                  distance_m: float | None = None) -> JudgedSigma:
+    """The σ map the verdict judged for ``cam`` in ``mode``, on the grid and (by default) at the
+    distance it used (``extra["uncertainty_map"]``; for a calibration assessed before it was
+    recorded, the defaults of :class:`AssessOptions` and the median board distance)."""
+    rec = cal.extra.get(SIGMA_MAP_KEY) if isinstance(cal.extra, dict) else None
+    rec = rec if isinstance(rec, dict) else {}
+    if distance_m is None:
+        distance_m = float(rec.get("distance_m") or working_distance_m(cal))
+    step = float(rec.get("grid_step_px") or AssessOptions().grid_step_px)
+    return judged_sigma(cal, cam, whole_image_uncertainty(cal, cam, mode=mode, distance_m=distance_m,
+                                                          grid_step_px=step))
 
 
 def _region_of(grid: PixelGrid, ix: int, iy: int, image_size: tuple[int, int]) -> str:

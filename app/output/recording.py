@@ -11,8 +11,9 @@ capture engine's recorder hooks. Entity layout (what ``rerun recording.rrd`` sho
   ``residuals/<cam>/rms`` per view;
 - ``solver/<stage>/cost`` the cost per iteration on the ``solver_iteration`` timeline,
   ``solver/log`` the stages as text;
-- ``report/<figure>`` the report's figures, ``report/turntable/step_error_deg`` on the ``step``
-  timeline, ``report/residuals/<cam>/view_rms_px`` on the ``view`` timeline, ``report/summary``
+- ``report/<figure>`` the report's figures (``report/<figure>/caption`` their captions),
+  ``report/turntable/step_error_deg`` on the ``step`` timeline,
+  ``report/residuals/<cam>/view_rms_px`` on the ``view`` timeline, ``report/summary``
   (:func:`log_report`).
 """
 
@@ -244,6 +245,8 @@ def log_report(path: Path | str, figures: Sequence[Any], inp: Any) -> None:
         r = rec.rec
         for f in figures:
             r.log(f"report/{f.name}", rr.Image(np.ascontiguousarray(f.image[..., ::-1])), static=True)  # BGR->RGB
+            # what the image shows and its scale (the uncertainty map: the model whose σ it is)
+            r.log(f"report/{f.name}/caption", rr.TextDocument(f.caption), static=True)
         v = inp.validation
         if v is not None and v.turntable is not None:
             for i, e in enumerate(np.degrees(v.turntable.step_error_rad)):  # degrees, as people read it

@@ -136,9 +136,9 @@ def gather_report(options: ReportOptions, trace: Trace | None = None,
     """Everything the report shows, as plain data. ``detections`` (camera -> view -> Detection)
     replace the session's stored ones (tests, callers that hold them)."""
     from rigcal.app import __version__
+    from rigcal.calib.assess import verdict_sigma
     from rigcal.calib.compare import PixelGrid, coverage_mask, projection_difference
     from rigcal.calib.io.calibration_yaml import read_calibration
-    from rigcal.calib.uncertainty import calibration_uncertainty
     from rigcal.calib.validate import cross_validate, observed_pixels
 
     tr = trace if trace is not None else NULL_TRACE
@@ -168,12 +168,14 @@ def gather_report(options: ReportOptions, trace: Trace | None = None,
         if detections and cam in detections and len(observed_pixels(detections[cam])) >= 3:
             regions[cam] = coverage_mask(observed_pixels(detections[cam]), grid)
     tr.progress(2, 4, "projection uncertainty")
-    try:
-        inp.uncertainty = {c: calibration_uncertainty(cal, c, grid_step_px=step, region=regions.get(c))
-                           for c in cal.cameras}
-        inp.uncertainty_rig = {c: calibration_uncertainty(cal, c, mode="rig", distance_m=options.distance_m,
-                                                          grid_step_px=step, region=regions.get(c))
+    try:  # the σ the verdict judged: on its grid, at its distance, the reference model's beside
+        inp.uncertainty = {c: verdict_sigma(cal, c) for c in cal.cameras}
+        inp.uncertainty_rig = {c: verdict_sigma(cal, c, mode="rig", distance_m=options.distance_m)
                                for c in cal.cameras}
+        inp.uncertainty_seen = {}
+        for c, u in inp.uncertainty.items():
+            if detections and c in detections and len(observed_pixels(detections[c])) >= 3:
+                inp.uncertainty_seen[c] = coverage_mask(observed_pixels(detections[c]), u.grid)
     except InputError as e:
         inp.uncertainty, inp.uncertainty_error = None, str(e)
     tr.progress(3, 4, "cross-validation")

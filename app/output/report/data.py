@@ -9,9 +9,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from rigcal.calib.assess import JudgedSigma
 from rigcal.calib.calibration import Calibration
-from rigcal.calib.compare import ProjectionDifference
-from rigcal.calib.uncertainty import ProjectionUncertainty
+from rigcal.calib.compare import ProjectionDifference, focus_mask
 from rigcal.calib.validate import CrossValidation, ValidationReport
 
 #: seed 002 Table 4: RMS of circle fits to grid points of turntable sequences, % of scene size
@@ -35,8 +37,11 @@ class ReportInputs:
     cross_error: str | None = None
     comparison: dict[str, ProjectionDifference] | None = None
     comparison_path: Path | None = None
-    uncertainty: dict[str, ProjectionUncertainty] | None = None
-    uncertainty_rig: dict[str, ProjectionUncertainty] | None = None
+    #: the σ the verdict judged (``calib.assess.verdict_sigma``): per camera, mode camera, and a
+    #: rig-frame point at ``distance_m`` (mode rig); ``uncertainty_seen`` where corners were seen
+    uncertainty: dict[str, JudgedSigma] | None = None
+    uncertainty_rig: dict[str, JudgedSigma] | None = None
+    uncertainty_seen: dict[str, np.ndarray] | None = None
     uncertainty_error: str | None = None
     stage_fit: dict[str, Any] | None = None
     distance_m: float = 1.0
@@ -61,5 +66,16 @@ class ReportInputs:
         if self.stage_fit:
             out["stage_fit"] = self.stage_fit
         if self.uncertainty:
-            out["uncertainty_median_px"] = {c: u.stats()["median_px"] for c, u in self.uncertainty.items()}
+            out["uncertainty_median_px"] = {c: centre_sigma(u, self.calibration.cameras[c].model.image_size)
+                                            for c, u in self.uncertainty.items()}
+            worst = {c: u.worst() for c, u in self.uncertainty.items()}
+            out["uncertainty_worst_px"] = {c: w[0] for c, w in worst.items()}
+            out["uncertainty_model"] = {c: w[1] for c, w in worst.items()}
         return out
+
+
+def centre_sigma(u: JudgedSigma, image_size: tuple[int, int]) -> float:
+    """The median σ (px) in mrcal's focus circle (radius min(W, H)/6 about the centre), where the
+    verdict's rotation was fitted: what the camera's middle is known to."""
+    s = u.sigma_px[focus_mask(u.grid, image_size) & np.isfinite(u.sigma_px)]
+    return float(np.median(s)) if s.size else float("nan")

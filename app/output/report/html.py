@@ -14,11 +14,12 @@ from typing import Any
 import cv2
 import numpy as np
 
+from rigcal.calib.assess import JudgedSigma, corner_values
 from rigcal.calib.calibration import Calibration
 from rigcal.calib.io.atomic import atomic_write_text
 from rigcal.calib.verdict import VerdictCheck
 
-from .data import TABLE4, ReportInputs
+from .data import TABLE4, ReportInputs, centre_sigma
 from .figures import (
     ColourScale,
     Figure,
@@ -90,6 +91,18 @@ def _heatmap_figure(name: str, caption: str, values: np.ndarray, grid: Any, imag
     scale = ColourScale.spanning(values, "px")
     img = heatmap(values, grid, image_size, unit="px", region=region, title=title, scale=scale)
     return Figure(name, f"{caption}; {scale.describe()}", img, scale)
+
+
+def _sigma_source(u: JudgedSigma, worst_from: str | None) -> str:
+    """The caption's words for the model(s) a judged σ map comes from."""
+    if worst_from is None:
+        return "no model gives a σ"
+    if len(u.maps) == 1:
+        return f"from {worst_from}"
+    used = [u.maps[i][0] for i in sorted(set(int(i) for i in np.unique(u.source)) - {-1})]
+    if len(used) == 1:
+        return f"from {worst_from} (the larger σ at every pixel)"
+    return f"the larger of {' and '.join(used)} at each pixel; the worst from {worst_from}"
 
 
 def _largest(values: np.ndarray) -> float:
@@ -180,24 +193,38 @@ def render_html(inp: ReportInputs) -> tuple[str, list[Figure]]:
     parts.append(_section("validation", "Stage validation", body))
 
     if inp.uncertainty:
-        body = (f'<p class="note">1σ projection uncertainty (worst direction) from the bundle\'s covariance, '
-                f"after the rotation that best explains the error over the calibrated area (white): what two "
-                f"independent calibrations differ by. The last column: a rig-frame point {inp.distance_m:g} m "
-                f"away, projected with the camera-to-rig transform uncertain too and no rotation removed.</p>")
+        body = (f'<p class="note">The 1σ projection uncertainty the verdict judged (worst direction), from the '
+                f"bundle's covariance after the rotation that best explains the error in the image's middle "
+                f"(mrcal's focus circle): what two independent calibrations differ by. Where the calibrated "
+                f"model is leaner than its family's richest, the richest is refitted on the same corners and "
+                f"each pixel shows the larger of the two σ (a lean model's own σ cannot hold what it leaves "
+                f"out where no corner was seen; as mrcal argues); the caption names the model that gives the "
+                f"worst value. White: where corners were seen. The last column: a rig-frame point "
+                f"{inp.distance_m:g} m away, projected with the camera-to-rig transform uncertain too and no "
+                f"rotation removed.</p>")
         rows, figs = [], []
         for cam, u in inp.uncertainty.items():
-            st = u.stats()
             m = cal.cameras[cam].model
-            figs.append(fig(_heatmap_figure(f"uncertainty_{cam}", f"{cam}: 1σ projection uncertainty, px",
-                                            u.sigma_px, u.grid, m.image_size, region=u.region,
-                                            title=f"{cam}: 1-sigma projection uncertainty")))
+            worst, source = u.worst()
+            own = u.largest_by_model()
+            label = _sigma_source(u, source)
+            figs.append(fig(_heatmap_figure(
+                f"uncertainty_{cam}", f"{cam}: 1σ projection uncertainty the verdict judged, px, {label}",
+                u.sigma_px, u.grid, m.image_size, region=(inp.uncertainty_seen or {}).get(cam),
+                title=f"{cam}: 1-sigma projection uncertainty")))
             rig = (inp.uncertainty_rig or {}).get(cam)
-            rows.append([_e(cam), _num(st["median_px"], ".4f"), _num(st["max_px"], ".4f"),
-                         _num(_largest(u.sigma_px), ".4f"),
-                         _num(rig.stats()["median_px"], ".4f") if rig is not None else "–"])
-        body += _row(*figs) + _table(["camera", "median in area (px)", "largest in area (px)",
-                                      "largest over the image (px)",
-                                      f"rig point at {inp.distance_m:g} m, median (px)"], rows)
+            corners = [c for c in corner_values(u.sigma_px) if math.isfinite(c)]
+            seen = (inp.uncertainty_seen or {}).get(cam)
+            rows.append([_e(cam), _num(worst, ".4f"), _num(max(corners) if corners else float("nan"), ".4f"),
+                         _num(centre_sigma(u, m.image_size), ".4f"),
+                         _num(_largest(u.sigma_px[seen]) if seen is not None else float("nan"), ".4f"),
+                         _e(source or "–"),
+                         "<br>".join(f"{_e(k)}: {_num(v, '.4f')}" for k, v in own.items()),
+                         _num(centre_sigma(rig, m.image_size), ".4f") if rig is not None else "–"])
+        body += _row(*figs) + _table(["camera", "worst over the image (px)", "worst image corner (px)",
+                                      "middle, median (px)", "largest where corners were seen (px)",
+                                      "the worst from", "each model's largest (px)",
+                                      f"rig point at {inp.distance_m:g} m, middle median (px)"], rows)
     else:
         body = f'<p class="note">No uncertainty: {_e(inp.uncertainty_error or "no covariance")}.</p>'
     parts.append(_section("uncertainty", "Projection uncertainty", body))

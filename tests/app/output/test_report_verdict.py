@@ -81,16 +81,15 @@ def test_the_maps_colour_scales_reach_their_largest_value(failing):
     over the whole image (computed here by calib on its own), not a clip near 0.1 px."""
     from rigcal.app.output.report import render_html
     from rigcal.app.services.report import ReportOptions, gather_report
-    from rigcal.calib.compare import PixelGrid, coverage_mask
-    from rigcal.calib.uncertainty import calibration_uncertainty
+    from rigcal.calib.assess import verdict_sigma
+    from rigcal.calib.compare import coverage_mask
     from rigcal.calib.validate import observed_pixels
 
     s, cal_path, _, _, _, page = failing
     cal = read_calibration(cal_path)
     for cam in ("cam0", "cam1"):
-        grid = PixelGrid.over(cal.cameras[cam].model.image_size, 16.0)
-        region = coverage_mask(observed_pixels(s["detections"][cam]), grid)
-        u = calibration_uncertainty(cal, cam, grid_step_px=16.0, region=region)
+        u = verdict_sigma(cal, cam)  # the σ the verdict judges, on its grid
+        region = coverage_mask(observed_pixels(s["detections"][cam]), u.grid)
         worst, in_area = float(np.nanmax(u.sigma_px)), float(np.max(u.sigma_px[region]))
         assert worst > 10.0 and in_area < 0.2, (worst, in_area)
         caption = re.search(rf'<figure id="fig-uncertainty_{cam}">.*?<figcaption>(.*?)</figcaption>', page,
