@@ -10,8 +10,15 @@ says what the data know of the corners: 28.8 / 169 px, every corner with a σ al
 five-term fit folds inside the image. So the σ the verdict states is never below half the actual
 error; it is not within 2× of it from above (actual / predicted 0.31 and 0.06): the lean model
 is nearer the truth than anything the data constrain, because the truth's k2 and k3 are small,
-which no corner in the centre shows. (The five-term fit's own corner error, 56 / 88 px, is within
-2× of that σ: 1.95 and 0.52.)
+which no corner in the centre shows. (The five-term reference's own corner error, 57 / 92 px, is
+within 2× of that σ taken at the lean model's rays: 1.97 and 0.54.)
+
+Calibrated explicitly with the five terms (``--model pinhole``), the same session gives another
+fit (k3 0.54 / −0.62) whose corner σ, taken at its own rays, is 16.3 px against an actual 61.6 px
+(cam0: 3.8×) and at cam1's one corner its fit maps a ray to 3439 px against 85 px (the other three
+have none): no factor-2 agreement in pixels there, though its intrinsics' error under its
+covariance is an ordinary χ²₉ draw (tested below). The pixel σ depends on the rays it is taken
+at, and past the corners seen those are the fit's extrapolation.
 """
 
 from __future__ import annotations
