@@ -6,7 +6,8 @@ optimum, time ratio).
 Exact corners are projections plus N(0, 0.05²) px per coordinate (``testing/wide_sessions.py``).
 Rendered corners come from frames the simulator draws through a circular 200° lens
 (``drivers/sim/wide_lens.py``: blur 0.6 px, read noise 2 grey levels, 480 x 480, 24 views per
-seed) and are found by the command line's detector; their noise is measured against the truth
+seed, a stereo head whose first camera alone is the mono row) and are found by the command line's
+detector, calibrated with its outlier rejection; their noise is measured against the truth
 projection (σ per coordinate, and the mean radial error, which a detector biased by the lens's
 curvature would move off zero). Each lens is fitted with its own model, the one model of the
 four that represents it exactly. A calibration whose σ are right gives z = (estimate − truth) / σ
@@ -79,62 +80,99 @@ def _detector_errors(truth, dets) -> np.ndarray:
     return np.concatenate(out), np.concatenate(radial)
 
 
-def rendered_zscores(seeds: int = SEEDS, models: tuple[str, ...] = MODELS) -> list[dict[str, Any]]:
-    """The z-score study on corners detected in rendered frames (see the module text)."""
+class _Tally:
+    """The figures of one (model, rig) row of the rendered study, seed by seed."""
+
+    def __init__(self) -> None:
+        self.z: list[float] = []
+        self.z_of: dict[str, list[float]] = {}
+        self.worst = ("", 0.0)
+        self.rms: list[float] = []
+        self.rms_ratio: list[float] = []
+        self.noise: list[float] = []
+        self.bias: list[float] = []
+        self.off: list[int] = []
+        self.views: list[int] = []
+        self.angle: list[float] = []
+        self.failed: list[str] = []
+
+    def add(self, seed: int, truth, dets, cal) -> None:
+        err, radial = _detector_errors(truth, dets)
+        # the detector's noise on the corners it places well: a few corners at the rim (their
+        # window reaching into the dark beyond the field stop) are off by pixels and the bundle
+        # rejects them; they are counted apart
+        good = np.linalg.norm(err, axis=1) < OFF_PX
+        sigma_det = float(np.sqrt(np.mean(err[good] ** 2)))
+        self.noise.append(sigma_det)
+        self.bias.append(float(np.mean(radial[good])))
+        self.off.append(int((~good).sum()))
+        for c, r in cal.cameras.items():
+            for n, s in r.sigma.items():
+                zi = (r.model.param(n) - truth.models[c].param(n)) / s
+                self.z.append(zi)
+                self.z_of.setdefault(f"{c} {n}", []).append(zi)
+                if abs(zi) > abs(self.worst[1]):
+                    self.worst = (f"{c} {n} seed {seed}", zi)
+            for d in dets[c].values():
+                _, rays = truth.models[c].unproject(np.asarray(d.q))
+                self.angle.append(float(np.degrees(np.arccos(np.clip(rays[:, 2], -1, 1))).max()))
+        n = cal.residuals.points
+        p = sum(len(r.sigma) for r in cal.cameras.values()) + 6 * cal.residuals.views + 6 * (len(cal.cameras) - 1)
+        self.rms.append(cal.residuals.rms_px)
+        self.rms_ratio.append(cal.residuals.rms_px / _dof_rms(sigma_det, n, p))
+        self.views.append(cal.residuals.views)
+
+    def row(self, kind: str, rig: str, seeds: int) -> dict[str, Any]:
+        z = np.array(self.z)
+        za = np.abs(z)
+        spread = float(np.std(z)) if z.size else float("nan")
+        nan = float("nan")
+        # a bias shows as one parameter's z away from zero over the seeds (its mean's own σ is
+        # 1/√seeds): the parameter whose mean is furthest from zero
+        means = {k: float(np.mean(v)) for k, v in self.z_of.items()}
+        biased = max(means, key=lambda k: abs(means[k])) if means else ""
+        return {
+            "model": kind, "rig": rig, "seeds": seeds - len(self.failed),
+            "views_min": min(self.views) if self.views else 0,
+            "corner_angle_max_deg": max(self.angle) if self.angle else nan,
+            "z_mean": float(z.mean()) if z.size else nan, "z_std": spread,
+            "z_std_in_0.7_1.4": bool(0.7 <= spread <= 1.4),
+            "share_abs_z_over_3": float(np.mean(za > 3)) if z.size else 0.0,
+            "max_abs_z": float(za.max()) if z.size else nan, "max_abs_z_at": self.worst[0],
+            "param_mean_z_furthest": f"{biased} {means[biased]:+.2f}" if biased else "",
+            "rms_px_max": max(self.rms) if self.rms else nan,
+            "detector_sigma_px": float(np.median(self.noise)) if self.noise else nan,
+            "detector_radial_bias_px": float(np.median(self.bias)) if self.bias else nan,
+            "corners_off_over_0.2px": sum(self.off),
+            "rms_over_noise_median": float(np.median(self.rms_ratio)) if self.rms_ratio else nan,
+            "failed_seeds": "; ".join(self.failed) or "none",
+        }
+
+
+def rendered_zscores(seeds: int = SEEDS, models: tuple[str, ...] = MODELS, *, on_row=None) -> list[dict[str, Any]]:
+    """The z-score study on corners detected in rendered frames (see the module text). Each seed
+    renders one stereo head; the mono row calibrates its first camera's frames alone (the same
+    lens and views as a mono session of that seed), the stereo row both. ``on_row`` is called
+    with each row as it is done."""
     rows = []
     for kind in models:
-        for stereo in (False, True):
-            z, zmax_name, rms, rms_ratio, noise, bias, views, angle, failed = [], ("", 0.0), [], [], [], [], [], [], []
-            off: list[int] = []
-            for seed in range(seeds):
-                with tempfile.TemporaryDirectory() as tmp:
-                    truth, dets, sizes = rendered_session(kind, stereo, seed, Path(tmp))
+        tallies = {"mono": _Tally(), "stereo": _Tally()}
+        for seed in range(seeds):
+            with tempfile.TemporaryDirectory() as tmp:
+                truth, dets, sizes = rendered_session(kind, True, seed, Path(tmp))
+            for rig, cams in (("mono", ["cam0"]), ("stereo", ["cam0", "cam1"])):
+                d = {c: dets[c] for c in cams}
                 try:
-                    cal = calibrate_rig(dets, sizes, CalibrationOptions(model=kind, outliers="reject"))
+                    cal = calibrate_rig(d, {c: sizes[c] for c in cams},
+                                        CalibrationOptions(model=kind, outliers="reject"))
                 except Exception as e:  # a seed that fails is counted and named, not hidden
-                    failed.append(f"{seed}: {type(e).__name__}: {str(e)[:60]}")
+                    tallies[rig].failed.append(f"{seed}: {type(e).__name__}: {str(e)[:60]}")
                     continue
-                err, radial = _detector_errors(truth, dets)
-                # the detector's noise on the corners it places well: a few corners at the rim
-                # (their window reaching into the dark beyond the field stop) are off by pixels
-                # and the bundle rejects them; they are counted apart
-                good = np.linalg.norm(err, axis=1) < OFF_PX
-                sigma_det = float(np.sqrt(np.mean(err[good] ** 2)))
-                noise.append(sigma_det)
-                bias.append(float(np.mean(radial[good])))
-                off.append(int((~good).sum()))
-                for c, r in cal.cameras.items():
-                    for n, s in r.sigma.items():
-                        zi = (r.model.param(n) - truth.models[c].param(n)) / s
-                        z.append(zi)
-                        if abs(zi) > abs(zmax_name[1]):
-                            zmax_name = (f"{c} {n} seed {seed}", zi)
-                    m = truth.models[c]
-                    for d in dets[c].values():
-                        _, rays = m.unproject(np.asarray(d.q))
-                        angle.append(float(np.degrees(np.arccos(np.clip(rays[:, 2], -1, 1))).max()))
-                n = cal.residuals.points
-                p = (sum(len(r.sigma) for r in cal.cameras.values()) + 6 * cal.residuals.views
-                     + 6 * (len(cal.cameras) - 1))
-                rms.append(cal.residuals.rms_px)
-                rms_ratio.append(cal.residuals.rms_px / _dof_rms(sigma_det, n, p))
-                views.append(cal.residuals.views)
-            za = np.abs(np.array(z))
-            spread = float(np.std(z)) if z else float("nan")
-            rows.append({
-                "model": kind, "rig": "stereo" if stereo else "mono", "seeds": seeds - len(failed),
-                "views_min": min(views) if views else 0, "corner_angle_max_deg": max(angle) if angle else float("nan"),
-                "z_mean": float(np.mean(z)) if z else float("nan"), "z_std": spread,
-                "z_std_in_0.7_1.4": bool(0.7 <= spread <= 1.4),
-                "share_abs_z_over_3": float(np.mean(za > 3)) if z else 0.0,
-                "max_abs_z": float(za.max()) if z else float("nan"), "max_abs_z_at": zmax_name[0],
-                "rms_px_max": max(rms) if rms else float("nan"),
-                "detector_sigma_px": float(np.median(noise)) if noise else float("nan"),
-                "detector_radial_bias_px": float(np.median(bias)) if bias else float("nan"),
-                "corners_off_over_0.2px": sum(off),
-                "rms_over_noise_median": float(np.median(rms_ratio)) if rms_ratio else float("nan"),
-                "failed_seeds": "; ".join(failed) or "none",
-            })
+                tallies[rig].add(seed, truth, d, cal)
+        for rig, t in tallies.items():
+            rows.append(t.row(kind, rig, seeds))
+            if on_row is not None:
+                on_row(rows[-1])
     return rows
 
 
@@ -229,6 +267,7 @@ if __name__ == "__main__":
         print(markdown_table(zscores()))
     if which in ("", "rendered"):
         wanted = tuple(a for a in sys.argv[2:] if a in MODELS) or MODELS
-        print(markdown_table(rendered_zscores(int(next((a for a in sys.argv[2:] if a.isdigit()), SEEDS)), wanted)))
+        n_seeds = int(next((a for a in sys.argv[2:] if a.isdigit()), SEEDS))
+        print(markdown_table(rendered_zscores(n_seeds, wanted, on_row=lambda r: print(r, flush=True))))
     if which in ("", "omnidir"):
         print(markdown_table(omnidir()))
