@@ -386,10 +386,15 @@ def detect_images(
     the pool then takes the rest in chunks of :data:`POOL_CHUNK` images, and this process takes
     back from the end those no worker has started. The pool is shut down (its processes joined)
     before this returns, also on an error. A pool that cannot start or breaks leaves the remaining
-    images to this process. Each result is the one the serial path gives, and
-    ``on_done(i, result)`` is called for each in order of ``paths``.
+    images to this process, as does a daemonic process, which may not start any. Each result is
+    the one the serial path gives, and ``on_done(i, result)`` is called for each in order of
+    ``paths``.
     """
+    import multiprocessing
+
     workers = usable_cores() if workers is None else workers
+    if multiprocessing.current_process().daemon:
+        workers = 1  # a daemonic process may not start processes (the desktop program's device host is one)
     min_serial_s = POOL_MIN_SERIAL_S if min_serial_s is None else min_serial_s
     out: list[ImageDetection] = []
 

@@ -273,3 +273,20 @@ def _alive(pid: int) -> bool:
     except ProcessLookupError:
         return False
     return not Path(f"/proc/{pid}/stat").read_text().split(") ")[-1].startswith("Z")
+
+
+def test_a_daemonic_process_detects_alone(small, monkeypatch):
+    """A daemonic process (the desktop program's device host is one) may not start processes: its
+    batch is detected in it, no fork server started."""
+    s, frames = small
+
+    def no(*a):
+        raise AssertionError("a daemonic process started a pool or a fork server")
+
+    monkeypatch.setattr(D, "_start_fork_server", no)
+    monkeypatch.setattr(D, "_start_pool", no)
+    monkeypatch.setattr(multiprocessing.current_process(), "_config",
+                        {**multiprocessing.current_process()._config, "daemon": True})
+    D.DETECTION_COUNTER.reset()
+    assert len(D.detect_images(s["world"].target, frames * 2, workers=2, min_serial_s=0.0)) == 32
+    assert D.DETECTION_COUNTER.count == 32 and D.DETECTION_COUNTER.pooled == 0
