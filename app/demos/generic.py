@@ -36,13 +36,35 @@ SETUPS: dict[str, tuple[int, dict[str, Any], float, str]] = {
     "multicam": (3, {}, 32.0, "non-central"),
 }
 NOISE_PX = 0.1
-#: kind -> the largest radial compression (:meth:`SphericalMirrorCamera.radial_compression`) at a
-#: grid's centre. The mirror squeezes its view across the rim (2x at 0.77 of the rim radius, 3.5x
-#: at 0.9): grids spread evenly over its image put half of them wholly in that band, where a 12 x 9
-#: ChArUco board's squares are a few pixels across the rim and hardly a marker is read (11 of 24
-#: grids lost, 0-8 lattice pixels matched; at twice the pixels the same 11 were lost). Grids are
-#: centred where the squeeze is at most 1.6 (0.69 of the rim radius) and reach into the band from there.
-MAX_COMPRESSION = {"spherical": 1.6}
+#: kind -> the largest anisotropy (:func:`anisotropy`) at a grid's centre. The spherical mirror
+#: squeezes its view across the rim (2x at 0.77 of the rim radius, 3.5x at 0.9,
+#: ``SphericalMirrorCamera.radial_compression``): grids spread evenly over its image put half of
+#: them wholly in that band, where a 12 x 9 ChArUco board's squares are a few pixels across the rim
+#: and hardly a marker is read (11 of 24 grids lost, 0-8 lattice pixels matched; at twice the
+#: pixels the same 11 were lost). The 200° fisheye stretches its view along the image circle (1.5x
+#: at 200 px of its 230): its outermost grids gave strips of corners that no other grid overlapped
+#: (1 of 21 unposed). Grids are centred where the anisotropy is at most 1.6 (0.69 of the mirror's
+#: rim radius, 205 px on the fisheye) and reach into the band from there.
+MAX_COMPRESSION = {"spherical": 1.6, "fisheye": 1.6}
+
+
+def anisotropy(cam: Any, q: np.ndarray, step_px: float = 0.5) -> np.ndarray:
+    """How unequally the camera spreads its view at pixels ``q`` (N, 2): the angle its ray turns
+    per pixel radially (away from the image centre) over the angle per pixel tangentially, or the
+    inverse, whichever is larger (N,; 1 where a pixel's neighbourhood is seen at one scale; NaN
+    where a pixel has no ray)."""
+    q = np.asarray(q, float).reshape(-1, 2)
+    w, h = cam.image_size
+    rel = q - [(w - 1) / 2, (h - 1) / 2]
+    r = np.linalg.norm(rel, axis=1)
+    u = np.where(r[:, None] > 0, rel / np.where(r > 0, r, 1.0)[:, None], [1.0, 0.0])
+    _, d0 = cam.unproject(q)
+    _, d_rad = cam.unproject(q + step_px * u)
+    _, d_tan = cam.unproject(q + step_px * u[:, ::-1] * [-1.0, 1.0])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        a = np.arccos(np.clip(np.einsum("ij,ij->i", d0, d_rad), -1, 1))
+        b = np.arccos(np.clip(np.einsum("ij,ij->i", d0, d_tan), -1, 1))
+        return np.maximum(a / b, b / a)
 #: the three-camera rig's image size: its session's ChArUco markers need some 5 px per cell
 RIG_IMAGE_SIZE = (640, 480)
 #: the rig's target, as large as the grids of ``rig_scene`` (1.2 m x 0.9 m)
@@ -67,8 +89,8 @@ def simulated_camera(kind: str) -> Any:
 
 
 class _ResolvedPart:
-    """The pixels of a mirror camera where its radial compression is at most ``max_compression``
-    (the others give no ray): where :func:`simulate` centres its grids."""
+    """The pixels of a camera where its :func:`anisotropy` is at most ``max_compression`` (the
+    others give no ray): where :func:`simulate` centres its grids."""
 
     def __init__(self, camera: Any, max_compression: float) -> None:
         self.camera, self.max_compression = camera, float(max_compression)
@@ -77,7 +99,7 @@ class _ResolvedPart:
     def unproject(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         o, d = self.camera.unproject(q)
         with np.errstate(invalid="ignore"):
-            squeezed = ~(self.camera.radial_compression(q) <= self.max_compression)
+            squeezed = ~(anisotropy(self.camera, q) <= self.max_compression)
         o, d = o.copy(), d.copy()
         o[squeezed], d[squeezed] = np.nan, np.nan
         return o, d

@@ -35,7 +35,7 @@ from rigcal.drivers.sim.generic_scenes import exact_matches
 
 SEED, GRIDS = 2, 14
 #: kind -> (seed, grids) of the scenes through ``rigcal demo``
-CASES = {"spherical": (SEED, GRIDS), "fisheye": (0, 12)}
+CASES = {"spherical": (SEED, GRIDS), "fisheye": (0, 16)}
 _RUNS: dict[str, tuple] = {}
 
 
@@ -136,10 +136,12 @@ def test_spherical_table4_circle_fits_are_what_the_two_errors_give(spherical_dem
     calibration's rays. Two errors make the circle fits' RMS: the turntable images' own (the true
     rays of the same pixels on the same matches: 0.211 %) and the calibration's (its rays on the
     exact maps of the same pixels: 0.237 %); about independent, the central figure is their sum in
-    quadrature. Both come from the rays of the same pixels, so they are not wholly independent and
-    partly cancel: measured 0.89 of the sum here (0.283 % against 0.318 %), 0.80 and 0.93 on the
-    fisheye's 12- and 23-grid scenes; below 0.75 or above 1.2 of it, something else is at work
-    (a pose lost, a calibration's rays wrong where the turntable is seen).
+    quadrature. They are not independent: the calibrated rays were fitted to matches whose
+    interpolation errors the turntable's matches share (the same lens, the same cells' bending), so
+    they absorb part of them and the two partly cancel: measured 0.89 of the sum here (0.283 %
+    against 0.318 %), 0.86 on the full 24-grid demo, 0.71 on the full fisheye demo (its calibrated
+    rays pose the rendered turntable better than the true ones: 0.087 % against 0.106 %); below 0.6
+    or above 1.2 of it, something else is at work (a pose lost, rays wrong where the turntable is).
 
     The order is the exact-map test's (``tests/calib/generic/test_dense_and_validation.py``), not
     the report's: the mirror's departure from a centre is below the matches' error, and each
@@ -148,24 +150,21 @@ def test_spherical_table4_circle_fits_are_what_the_two_errors_give(spherical_dem
     t4 = yaml.safe_load((out / "results" / "validation.yaml").read_text())["table4"]
     assert t4["positions"] == 19 and t4["grids_left_out"] == {}
     expected = np.hypot(t4["central_truth_rays_percent"], t4["central_calibration_only_percent"])
-    assert 0.75 < t4["central"] / expected < 1.2
+    assert 0.6 < t4["central"] / expected < 1.2
     assert t4["central"] < t4["non-central"]
     assert any(line.startswith("Table 4 central: 19 positions") for line in s["demo_lines"])
 
 
 def test_fisheye_demo_from_rendered_images(tmp_path_factory):
-    """The fisheye's demo from rendered images at 12 grids (seed 0): 11 used (grid11 is seen at the
-    image circle's edge, 3 lattice pixels inside cells of four detected corners: named), all posed,
-    central chosen; Table 3's central RMS is what the matches' error leaves (0.78 of it; 0.70-0.78
-    over four scenes, so the spherical bounds hold), and Table 4 the two errors in quadrature
-    (0.109 % against 0.137 %)."""
+    """The fisheye's demo from rendered images at 16 grids (seed 0; the full demo has 23): all used
+    and posed, central chosen; Table 3's central RMS is what the matches' error leaves (0.75 of it;
+    0.72-0.84 over five fisheye scenes, so the spherical bounds hold), and Table 4 within the bounds
+    of the two errors in quadrature."""
     code, s, out = _run("fisheye", tmp_path_factory)
     assert code == 1 and s["ok"] is False  # no covariance: the verdict cannot vouch for the image
     v = yaml.safe_load((out / "results" / "validation.yaml").read_text())
-    assert set(v["grids_left_out"]) == {"grid11"} and "lattice pixels matched" in v["grids_left_out"]["grid11"]
-    assert any(line.startswith("grid grid11 left out:") for line in s["demo_lines"])
-    assert v["unposed_grids"] == [] and s["views"] == 11 and s["model"] == "central"
-    assert s["truth_comparison_pass"] is True
+    assert v["grids_left_out"] == {} and v["unposed_grids"] == [] and s["views"] == 16
+    assert s["model"] == "central" and s["truth_comparison_pass"] is True
     row = s["table3"]["central"]
     # every grid posed, so the matches' RMS error against the exact maps is the bundle's observations'
     # (the demo's figure; recomputed independently in the spherical test above)
@@ -175,6 +174,6 @@ def test_fisheye_demo_from_rendered_images(tmp_path_factory):
     t4 = v["table4"]
     assert t4["positions"] == 14 and t4["grids_left_out"] == {}
     both = np.hypot(t4["central_truth_rays_percent"], t4["central_calibration_only_percent"])
-    assert 0.75 < t4["central"] / both < 1.2 and t4["central"] < t4["non-central"]  # 0.80
+    assert 0.6 < t4["central"] / both < 1.2 and t4["central"] < t4["non-central"]
     # the rays against the truth: a few matching errors (some 2 mm at 0.3-0.9 m)
     assert v["ray_angle_rms_deg"] < 1.0
