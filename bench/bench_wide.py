@@ -15,6 +15,14 @@ of unit spread: the tables give the spread over every parameter and seed, which 
 [0.7, 1.4], and the share beyond 3 (0.27 % for a unit normal); the RMS is set against the RMS
 the measured detector noise leaves after the fit's degrees of freedom.
 
+What the rendered study shows beyond the exact one: the detector places the corners of a 200°
+lens's compressed squares slightly outwards (the mean radial error grows from 0 on the axis to
+some 0.03 px at 75–100° off it; through a pinhole camera the same renderer and detector show
+none, and neither the renderer's supersampling, the texture's resolution nor the blur changes
+it), so part of its error is systematic: the parameters absorb it (RMS below the noise's
+prediction) and a model whose focal length trades against its shape terms (EUCM) carries a bias
+of about one σ in f.
+
 ``python -m bench.bench_wide [zscores|rendered|omnidir]`` prints one table; ``run()`` returns all.
 """
 
