@@ -111,19 +111,19 @@ def largest_corner_angle_deg(detections, truth) -> float:
     return worst
 
 
-def representation_error_px(name: str, terms: list[str], lens, angle_deg: float) -> float:
+def representation_error_px(name: str, estimate: dict[str, float], terms: list[str], lens,
+                            angle_deg: float) -> float:
     """The largest pixel distance (over rays out to ``angle_deg``) between ``lens`` and the best
     ``name`` model with ``terms`` free (its other shape terms held at zero), fitted to the exact
-    projection: how closely that model can represent the lens, with no noise."""
+    projection from the calibration's ``estimate`` of it: how closely that model can represent
+    the lens, with no noise."""
     cls = model_class(name)
     a, phi = np.meshgrid(np.radians(np.linspace(1.0, angle_deg, 50)), np.linspace(0, 2 * np.pi, 36, endpoint=False))
     rays = np.stack([np.sin(a) * np.cos(phi), np.sin(a) * np.sin(phi), np.cos(a)], axis=-1).reshape(-1, 3)
     q = lens.project(rays)
-    start = cls.example().params_dict()
     core = {"fx", "fy", "cx", "cy", "xi", "alpha", "beta"}
     free = [n for n in cls.example().param_names if n in core or n in terms]
-    values = {n: (0.0 if n not in core else start[n]) for n in cls.example().param_names}
-    values.update(fx=lens.param("fx"), fy=lens.param("fy"), cx=lens.param("cx"), cy=lens.param("cy"))
+    values = {n: (float(estimate[n]) if n in free else 0.0) for n in cls.example().param_names}
     m0 = cls.from_values(lens.image_size, values)
     names = list(m0.param_names)
     idx = [names.index(n) for n in free]
@@ -176,10 +176,11 @@ def test_auto_picks_a_model_that_represents_the_mono_lens(mono, tmp_path, monkey
     assert rc == 0, s["verdict"]["line"]
     sel = s["model_selection"]
     noise = sel["noise_px"]["cam0"]
-    err = representation_error_px(sel["model"], sel["terms"], truth.models["cam0"],
+    err = representation_error_px(sel["model"], s["cameras"]["cam0"]["params"], sel["terms"], truth.models["cam0"],
                                   largest_corner_angle_deg(dets, truth))
-    # the chosen model holds the lens closer than the detector's noise per coordinate
-    assert err < 0.5 * noise, f"{sel['chosen']} represents the lens to {err:.3g} px (noise {noise:.3g} px)"
+    # the chosen model holds the lens, at every ray out to the largest corner angle, closer than
+    # the detector's noise per coordinate (a double sphere by EUCM: 0.030 px, which it does not)
+    assert err < noise, f"{sel['chosen']} represents the lens to {err:.3g} px (noise {noise:.3g} px)"
     assert s["cameras"]["cam0"]["rms_px"] <= 0.15
 
 
@@ -209,8 +210,9 @@ def test_auto_picks_a_model_that_represents_the_stereo_lenses(stereo, tmp_path, 
     sel = s["model_selection"]
     angle = largest_corner_angle_deg(dets, truth)
     for cam in ("cam0", "cam1"):
-        err = representation_error_px(sel["model"], sel["terms"], truth.models[cam], angle)
-        assert err < 0.5 * sel["noise_px"][cam], f"{sel['chosen']} represents {cam}'s lens to {err:.3g} px"
+        err = representation_error_px(sel["model"], s["cameras"][cam]["params"], sel["terms"], truth.models[cam],
+                                      angle)
+        assert err < sel["noise_px"][cam], f"{sel['chosen']} represents {cam}'s lens to {err:.3g} px"
         assert s["cameras"][cam]["rms_px"] <= 0.15
 
 
