@@ -331,8 +331,8 @@ def _start_pool(target: Target, workers: int) -> Any:
 class _SharedBatch:
     """The chunks of one batch, shared by this process and a pool: this process takes them from
     the front (:meth:`take_front`) until the pool, once up, takes the rest (:meth:`hand_to_pool`),
-    then takes back from the end those no worker has started (:meth:`take_back`). Results are
-    delivered in the order of the chunks."""
+    then, while the pool makes no progress, takes back from the end one no worker has started
+    (:meth:`take_back`). Results are delivered in the order of the chunks."""
 
     def __init__(self, chunks: list[list[Path]]) -> None:
         import threading
@@ -383,8 +383,9 @@ def detect_images(
     rest would take longer than ``min_serial_s`` (None: :data:`POOL_MIN_SERIAL_S`) at that rate
     and there are ``workers`` ≥ 2 (None: the usable cores), a pool of that many workers is started
     beside this process, which goes on detecting from the front of the batch until the pool is up;
-    the pool then takes the rest in chunks of :data:`POOL_CHUNK` images, and this process takes
-    back from the end those no worker has started. The pool is shut down (its processes joined)
+    the pool then takes the rest in chunks of :data:`POOL_CHUNK` images, and this process waits
+    for them in order, taking back from the end one no worker has started only while the pool
+    makes no progress. The pool is shut down (its processes joined)
     before this returns, also on an error. A pool that cannot start or breaks leaves the remaining
     images to this process, as does a daemonic process, which may not start any. Each result is
     the one the serial path gives, and ``on_done(i, result)`` is called for each in order of
@@ -414,20 +415,24 @@ def detect_images(
     rest = paths[len(out):]
     per_image = (time.perf_counter() - t0) / max(len(out), 1)
     if rest and workers >= 2 and per_image * len(rest) > min_serial_s:
-        _detect_beside_pool(target, rest, method, workers, done)
+        _detect_beside_pool(target, rest, method, workers, done, per_image)
     for path in paths[len(out):]:
         done(_detect_file(target, path, method))
     return out
 
 
 def _detect_beside_pool(target: Target, paths: list[Path], method: str, workers: int,
-                        done: Callable[[ImageDetection], None]) -> None:
+                        done: Callable[[ImageDetection], None], per_image_s: float) -> None:
     """Detect ``paths`` in this process and a pool of ``workers`` at once (see :func:`detect_images`),
-    calling ``done`` in order; whatever a failed pool leaves undone is left to the caller."""
+    calling ``done`` in order; whatever a failed pool leaves undone is left to the caller.
+    ``per_image_s``: this process's time for one image (s), to tell a stalled pool from a busy one."""
     import threading
+    from concurrent.futures import wait
     from concurrent.futures.process import BrokenProcessPool
 
     batch = _SharedBatch([paths[i:i + POOL_CHUNK] for i in range(0, len(paths), POOL_CHUNK)])
+    # a chunk ahead of the one awaited is being detected by the other worker(s): allow both
+    stall_s = max(4.0 * POOL_CHUNK * per_image_s, 0.5)
     pool_box: list[Any] = []
 
     from rigcal.app.capture import detection_worker
@@ -479,12 +484,21 @@ def _detect_beside_pool(target: Target, paths: list[Path], method: str, workers:
             detect_here(k)
             deliver(block=False)
         starter.join()
+        # with a worker on every core, this process detecting too would only contend (three
+        # detectors on two cores cost 12 % more CPU an image): it waits for the chunks in order,
+        # and detects one the pool has not started only when the pool makes no progress
         ok = True
-        while ok and (k := batch.take_back()) is not None:
+        while ok and delivered < len(batch.chunks):
+            future = batch.futures.get(delivered)
+            if future is not None and wait([future], timeout=stall_s).done:
+                ok = deliver(block=False)
+                continue
+            k = batch.take_back()
+            if k is None:
+                ok = deliver(block=True)
+                break
             detect_here(k)
             ok = deliver(block=False)
-        if ok:
-            deliver(block=True)
     finally:
         cv2.setNumThreads(threads)
         starter.join()
