@@ -96,8 +96,11 @@ def test_pool_gives_the_serial_detections_in_order_and_leaves_no_process(small, 
     assert front[:3] == [0, 1, None]  # this process took the first two chunks, the pool the rest
     assert _same(serial, pooled) and seen == list(range(len(frames)))
     assert D.DETECTION_COUNTER.count == len(frames)
-    # the pool detected at least the chunks its queue took at once (two workers, one spare)
-    assert 3 * D.POOL_CHUNK <= D.DETECTION_COUNTER.pooled <= len(frames) - D._SERIAL_PROBE - 2 * D.POOL_CHUNK
+    # once the pool is up this process detects no more beside its workers (three detectors on two
+    # cores would contend): the pool did all but the probe and the two front chunks, give or take
+    # one chunk taken back should a worker stall on a loaded machine
+    pool_share = len(frames) - D._SERIAL_PROBE - 2 * D.POOL_CHUNK
+    assert pool_share - D.POOL_CHUNK <= D.DETECTION_COUNTER.pooled <= pool_share
     assert multiprocessing.active_children() == []
     for pid in children:  # joined, not only told to stop
         with pytest.raises(ProcessLookupError):
