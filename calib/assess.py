@@ -101,6 +101,10 @@ REGION_NAMES = (("top-left", "top", "top-right"), ("left", "centre", "right"),
                 ("bottom-left", "bottom", "bottom-right"))
 
 
+#: what fixes every check a result without board corners or covariance cannot pass (one action, said once)
+BOARD_METHOD_ACTION = "calibrate from a board's corners with a board method (--method bundle)"
+
+
 def assess_calibration(
     cal: Calibration,
     detections: Detections | None,
@@ -198,7 +202,7 @@ def fit_checks(cal: Calibration, cam: str, dets: Mapping[Any, Any] | None,
         return [VerdictCheck("fit", rms, float("nan"), "px", False,
                              f"no board corners of {cam} to measure the detector's noise on (the method "
                              f"{cal.method} does not solve from a board's corners, or composes its camera from "
-                             "several)", "calibrate from a board's corners with a board method (--method bundle)",
+                             "several)", BOARD_METHOD_ACTION,
                              camera=cam)]
     noise = detector_noise(dets)
     if not noise.known:
@@ -255,7 +259,7 @@ def coverage_check(cal: Calibration, cam: str, dets: Mapping[Any, Any] | None) -
     if not dets:
         return VerdictCheck("coverage", float("nan"), 0.0, "regions", False,
                             f"no board corners of {cam}: where the calibration holds is unknown",
-                            "calibrate from a board's corners", camera=cam)
+                            BOARD_METHOD_ACTION, camera=cam)
     missing = uncovered_regions(cal, cam, dets)
     ok = not missing
     return VerdictCheck(
@@ -276,7 +280,7 @@ def uncertainty_checks(cal: Calibration, cam: str, dets: Mapping[Any, Any] | Non
     except RigcalError:
         return [VerdictCheck("uncertainty", float("nan"), limit, "px", False,
                              f"method {cal.method} gives no covariance, so the projection uncertainty over the "
-                             "image is unknown", "calibrate with --method bundle to know it", camera=cam)]
+                             "image is unknown", BOARD_METHOD_ACTION, camera=cam)]
     model = cal.cameras[cam].model
     out = []
     modes = ["camera"] + (["rig"] if any(n.startswith("rig/") for n in cov.names) else [])
@@ -571,7 +575,7 @@ def identifiability_check(cal: Calibration, cam: str, grid_step_px: float = 24.0
     except RigcalError:
         return VerdictCheck("identifiability", float("nan"), SIGMA_RATIO_LIMIT, "ratio", False,
                             f"method {cal.method} gives no covariance, so what the data support is unknown",
-                            "calibrate with --method bundle", camera=cam)
+                            BOARD_METHOD_ACTION, camera=cam)
     n = len(cov.intrinsic_names)
     model = cal.cameras[cam].model
     effect = term_effects_px(model, cov, grid_step_px)
