@@ -33,7 +33,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "(default: the session's target)")
     p.add_argument("--detector", default="auto", choices=["auto", "sb", "classic", "opencv-sample"],
                    help="chessboard detector: auto (the classic finder + cornerSubPix sized to the squares where the "
-                   "grid check verifies it, else the SB finder + the same refinement), sb (the SB finder alone), classic (findChessboardCorners + cornerSubPix), opencv-sample (exactly OpenCV's "
+                   "grid check verifies it, else the SB finder + the same refinement), sb (the SB finder alone), "
+                   "classic (findChessboardCorners + cornerSubPix), opencv-sample (exactly OpenCV's "
                    "calibration sample, to reproduce its results)")
     p.add_argument("--left", help="glob of the left camera's images inside INPUT (stereo)")
     p.add_argument("--right", help="glob of the right camera's images inside INPUT (stereo)")
