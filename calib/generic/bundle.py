@@ -218,19 +218,8 @@ def bundle_adjust_generic(
         return out
 
     def fun(x: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
-        X, JX = points_and_jac(x)
-        xr = x[n_pose + n_c:].reshape(-1, n_r)[r_idx]
-        Rx, dRx = _rx(xr[:, 0])
-        Ry, dRy = _ry(xr[:, 1])
-        U = U0[r_idx]
-        Wt = np.einsum("mba,mcb,mdc->mad", Ry, Rx, U)  # Ryᵀ Rxᵀ Uᵀ
-        dWt_a = np.einsum("mba,mcb,mdc->mad", Ry, dRx, U)
-        dWt_b = np.einsum("mba,mcb,mdc->mad", dRy, Rx, U)
-        w = X - x[n_pose:n_pose + 3] if central else X
-        r = np.einsum("mij,mj->mi", Wt, w)[:, :2]
-        ra = np.einsum("mij,mj->mi", dWt_a, w)[:, :2]
-        rb = np.einsum("mij,mj->mi", dWt_b, w)[:, :2]
-        dr_dX = Wt[:, :2, :]
+        """The residuals and their sparse Jacobian (the general solver's form of :func:`parts`)."""
+        r, dr_dX, dr_drot, dr_ray = parts(x)
         ri, ci, vi = [], [], []
 
         def add(r_rows: np.ndarray, cols: np.ndarray, vals: np.ndarray) -> None:
@@ -241,28 +230,19 @@ def bundle_adjust_generic(
         # pose columns
         has_pose = g_slot >= 0
         if np.any(has_pose):
-            dr_drot = np.einsum("mij,mjk->mik", dr_dX[has_pose], JX[has_pose])
             base = 6 * g_slot[has_pose]
             for j in range(3):
                 for c in range(2):
-                    add(rows[has_pose, c], base + j, dr_drot[:, c, j])
+                    add(rows[has_pose, c], base + j, dr_drot[has_pose, c, j])
                     add(rows[has_pose, c], base + 3 + j, dr_dX[has_pose, c, j])
         if central:
             for j in range(3):
                 for c in range(2):
                     add(rows[:, c], np.full(M, n_pose + j), -dr_dX[:, c, j])
         rb0 = n_pose + n_c + n_r * r_idx
-        for c in range(2):
-            add(rows[:, c], rb0, ra[:, c])
-            add(rows[:, c], rb0 + 1, rb[:, c])
-        if not central:
-            th, s = xr[:, 2], xr[:, 3]
-            cs = np.stack([np.cos(th), np.sin(th)], axis=1)
-            r = r - s[:, None] * cs
-            dth = s[:, None] * np.stack([np.sin(th), -np.cos(th)], axis=1)
+        for k in range(n_r):
             for c in range(2):
-                add(rows[:, c], rb0 + 2, dth[:, c])
-                add(rows[:, c], rb0 + 3, -cs[:, c])
+                add(rows[:, c], rb0 + k, dr_ray[:, c, k])
         J = sp.csr_matrix((np.concatenate(vi), (np.concatenate(ri), np.concatenate(ci))), shape=(2 * M, x.size))
         return r.ravel(), J
 
