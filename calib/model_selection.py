@@ -7,10 +7,17 @@ sphere and EUCM; and, for a candidate refused only for unsupported terms, the sa
 those held at zero (a tangential term alone, e.g. ``k1 k2 p1 (p2 = 0)``; a radial polynomial keeps
 its lower orders). Every candidate is solved by the same bundle adjustment as a fixed model:
 
-1. the *reference* fits, from scratch with :func:`~rigcal.calib.rig_from_boards.calibrate_rig` and
-   the caller's outlier rule: pinhole-opencv k1 k2 p1 p2 k3 always, Kannala–Brandt k1…k4 when
-   the lens may be wide, and the unified, double-sphere and EUCM models started from the
-   Kannala–Brandt fit (a model matched to its projection, its poses);
+1. the *reference* fits, with the caller's outlier rule: pinhole-opencv k1 k2 p1 p2 k3 from
+   scratch with :func:`~rigcal.calib.rig_from_boards.calibrate_rig`, and, when the lens may be
+   wide, each wide class (Kannala–Brandt k1…k4, the unified model, double sphere, EUCM) from two
+   starts: the wide start (``calib/wide_init.py``, Scaramuzza et al. 2006, what an explicit
+   ``--model`` of the class solves) and a model converted from another class's fit (matched to
+   its projection, its poses: the unified, double-sphere and EUCM models from the Kannala–Brandt
+   wide-start fit, Kannala–Brandt from the best of those three). Of the two the one with the
+   lower sum of squares on the corners both kept is the class's reference (a wide lens's cost
+   has more than one minimum: a 200° double sphere converted from Kannala–Brandt lands in one
+   at ξ 0.25 where the wide start finds the lens at ξ −0.18); the record names the start that
+   won (``start``) and both starts' RMS on those corners (``starts``);
 2. the common corner set: the inliers of the reference fit that keeps the most corners (within
    1 %, the lower RMS), in the views every class could start; every candidate is scored on
    exactly these corners;
@@ -100,6 +107,7 @@ _PINHOLE_TERM_SETS: tuple[tuple[str, ...], ...] = (
     (), ("k1",), ("k1", "k2"), ("k1", "k2", "k3"), ("k1", "k2", "p1", "p2"), ("k1", "k2", "p1", "p2", "k3"),
 )
 _KB_TERMS = ("k1", "k2", "k3", "k4")
+_KB = "kannala-brandt"
 
 
 @dataclass(frozen=True)
@@ -142,7 +150,9 @@ def candidates(wide: bool) -> list[Candidate]:
 class CandidateScore:
     """A candidate's fit on the common corners, over the cameras: ``rms_px``, ``params`` (free
     intrinsics k), ``points`` (corners), ``bic`` (None when it did not solve), ``rejected`` (why;
-    None when it may be chosen) and the ``unsupported`` terms among the reasons."""
+    None when it may be chosen), the ``unsupported`` terms among the reasons, and for a wide
+    class the ``start`` its reference fit came from with every start's RMS (``starts``, px, on
+    the corners the starts' fits both kept; None: that start did not solve)."""
 
     label: str
     model: str
@@ -155,6 +165,8 @@ class CandidateScore:
     rejected: str | None = None
     unsupported: tuple[str, ...] = ()
     predicted: float | None = None
+    start: str | None = None
+    starts: dict[str, float | None] = field(default_factory=dict)
 
     def to_dict(self, best_bic: float | None) -> dict[str, Any]:
         score = self.bic if self.bic is not None else self.predicted
@@ -163,7 +175,8 @@ class CandidateScore:
             "rms_px": _num(self.rms_px), "params": self.params, "points": self.points,
             "score": _num(score), "predicted": self.bic is None and self.predicted is not None,
             "delta": None if score is None or best_bic is None else float(score - best_bic),
-            "rejected": self.rejected,
+            "rejected": self.rejected, "start": self.start,
+            "starts": {k: _num(v) for k, v in self.starts.items()},
         }
 
 
@@ -173,11 +186,14 @@ def _num(v: float | None) -> float | None:
 
 @dataclass
 class _Fit:
-    """A candidate's joint fit (or why it has none)."""
+    """A candidate's joint fit (or why it has none); for a wide class's reference, the ``start``
+    it came from and every start's RMS on the corners their fits both kept (``starts``, px)."""
 
     candidate: Candidate
     cal: Calibration | None = None
     error: str | None = None
+    start: str | None = None
+    starts: dict[str, float | None] = field(default_factory=dict)
 
 
 @dataclass
@@ -259,18 +275,38 @@ def _start(ref: CameraModel, cand: Candidate) -> CameraModel:
     return type(ref).from_values(ref.image_size, values, **ref.options())
 
 
-#: the start of a wide class from the Kannala–Brandt fit: ξ, α, β of a lens between the
-#: equidistant and the stereographic, and the focal length in the class's own scale
+#: the start of a wide class converted from another class's fit: ξ, α, β of a lens between the
+#: equidistant and the stereographic, and the focal length in the class's own scale (a multiple
+#: of the source's focal length on the axis)
 _CONVERTED_START = {
+    "kannala-brandt": {"scale": 1.0},
     "omnidir": {"xi": 1.0, "scale": 2.0},
     "double-sphere": {"xi": 0.0, "alpha": 0.5, "scale": 1.0},
     "eucm": {"alpha": 0.5, "beta": 1.0, "scale": 1.0},
 }
+#: the name of the start from ``calib/wide_init.py`` in the record
+WIDE_START = "wide start"
+#: two starts whose sums of squares on the same corners differ by less than this fraction reached
+#: the same minimum (the bundle's own tolerance); the wide start is then kept
+SAME_MINIMUM = 1e-6
+
+
+def _converted_name(source: str) -> str:
+    return f"converted from {source}"
+
+
+def _axis_focal_px(model: CameraModel) -> tuple[float, float]:
+    """(fx, fy) of ``model`` on its axis (px per radian of a ray 1e-4 rad off it): for
+    Kannala–Brandt and EUCM fx, fy; for the unified model and double sphere fx / (1 + ξ)."""
+    eps = 1e-4
+    c, n = math.cos(eps), math.sin(eps)
+    q = model.project(np.array([[0.0, 0.0, 1.0], [n, 0.0, c], [0.0, n, c]]))
+    return float((q[1, 0] - q[0, 0]) / eps), float((q[2, 1] - q[0, 1]) / eps)
 
 
 def _converted(ref: CameraModel, cand: Candidate, angle_max_rad: float) -> CameraModel:
-    """A model of ``cand``'s class whose projection matches ``ref``'s (a Kannala–Brandt fit) on
-    the rays up to ``angle_max_rad`` off the axis: least squares in pixels over its intrinsics
+    """A model of ``cand``'s class whose projection matches ``ref``'s (another wide class's fit)
+    on the rays up to ``angle_max_rad`` off the axis: least squares in pixels over its intrinsics
     (the terms ``cand`` holds at zero left there). ModelInputError when no valid model matches."""
     from scipy.optimize import least_squares
 
@@ -285,8 +321,8 @@ def _converted(ref: CameraModel, cand: Candidate, angle_max_rad: float) -> Camer
     scale = start.pop("scale")
     cls = model_class(cand.model)
     values = {n: 0.0 for n in cls.example().param_names if n != "s"}
-    values.update(start, fx=scale * ref.param("fx"), fy=scale * ref.param("fy"), cx=ref.param("cx"),
-                  cy=ref.param("cy"))
+    fx, fy = _axis_focal_px(ref)
+    values.update(start, fx=scale * fx, fy=scale * fy, cx=ref.param("cx"), cy=ref.param("cy"))
     names = [n for n in values if n not in cand.zero]
 
     def build(x: np.ndarray) -> CameraModel:
@@ -302,40 +338,82 @@ def _converted(ref: CameraModel, cand: Candidate, angle_max_rad: float) -> Camer
     fit = least_squares(residual, np.array([values[n] for n in names]), x_scale="jac", max_nfev=200)
     model = build(fit.x)
     if not np.sqrt(np.mean(residual(fit.x) ** 2)) < WIDE_RMS_PX:
-        raise ModelInputError(f"{cand.model} cannot match the kannala-brandt fit within {WIDE_RMS_PX} px")
+        raise ModelInputError(f"{cand.model} cannot match the {ref.name} fit within {WIDE_RMS_PX} px")
     return model
 
 
-def _converted_reference(problem: _Problem, cand: Candidate, kb: _Fit, options: CalibrationOptions,
-                         board: np.ndarray, trace: Trace) -> _Fit:
-    """``cand``'s class started from the Kannala–Brandt reference ``kb`` (its poses, and a model
-    matched to its projection) and solved over every corner with the caller's outlier rule; from
-    scratch (:func:`_reference`) when that start fails."""
+def _converted_fit(problem: _Problem, cand: Candidate, source: _Fit, options: CalibrationOptions,
+                   board: np.ndarray) -> _Fit:
+    """``cand``'s class started from another class's reference fit ``source`` (its poses, and a
+    model matched to its projection) and solved over every corner of ``source``'s views with the
+    caller's outlier rule; ``board`` (M, 3) the board's outer points (metres) whose largest angle
+    off the axis bounds the rays matched. The fit has an error when the start fails or the bundle
+    does not converge to the lens from it."""
+    name = _converted_name(source.candidate.model)
     try:
-        angle = math.radians(min(_largest_off_axis_deg(kb.cal, board) + 5.0, 120.0))
-        models = {c: _converted(kb.cal.cameras[c].model, cand, angle) for c in problem.cams}
-        obs = problem.observations(views={v.name for v in kb.cal.views})
-        cal = _refit(problem, cand, kb.cal, kb.cal, obs, options, options.outliers, models=models)
-    except (RigcalError, ValueError, np.linalg.LinAlgError, FloatingPointError):
-        return _reference(problem, cand, options, trace)
-    if not all(ch.passed for ch in cal.checks):  # not converged to the lens from this start
-        return _reference(problem, cand, options, trace)
-    if kb.cal.extra.get("skipped_views"):
-        cal.extra["skipped_views"] = kb.cal.extra["skipped_views"]
-    return _Fit(cand, cal)
+        angle = math.radians(min(_largest_off_axis_deg(source.cal, board) + 5.0, 120.0))
+        models = {c: _converted(source.cal.cameras[c].model, cand, angle) for c in problem.cams}
+        obs = problem.observations(views={v.name for v in source.cal.views})
+        cal = _refit(problem, cand, source.cal, source.cal, obs, options, options.outliers, models=models)
+    except (RigcalError, ValueError, np.linalg.LinAlgError, FloatingPointError) as e:
+        return _Fit(cand, error=f"did not solve from the start {name}: {e}", start=name)
+    if not all(ch.passed for ch in cal.checks):
+        return _Fit(cand, error=f"did not converge to the lens from the start {name}", start=name)
+    if source.cal.extra.get("skipped_views"):
+        cal.extra["skipped_views"] = source.cal.extra["skipped_views"]
+    return _Fit(cand, cal, start=name)
+
+
+def _sum_of_squares(problem: _Problem, cal: Calibration, obs: list[BoardObservation]) -> float:
+    """The sum of squared reprojection errors (px²) of ``cal``'s cameras and board poses over
+    ``obs`` (inf when a corner does not project)."""
+    from .geometry import invert_T, transform_points
+
+    poses = {v.name: v.T_rig_board for v in cal.views}
+    total = 0.0
+    for o in obs:
+        cam = cal.cameras[o.camera]
+        T = invert_T(cam.T_rig_cam) @ poses[str(problem.view_keys[o.view])]
+        r = cam.model.project(transform_points(T, o.p_board)) - o.q
+        total += float(np.sum(r * r))
+    return total if math.isfinite(total) else math.inf
+
+
+def _lower_cost(problem: _Problem, fits: list[_Fit]) -> _Fit:
+    """Of one class's reference fits from different starts, the one with the lower sum of squares
+    on the corners every solved one kept (the wide start when they are within
+    :data:`SAME_MINIMUM` of each other: the same minimum), with every start's RMS there recorded;
+    the first fit's error when none solved."""
+    solved = [f for f in fits if f.cal is not None]
+    starts: dict[str, float | None] = {f.start: None for f in fits if f.start is not None}
+    if not solved:
+        return replace(fits[0], error="; ".join(f.error for f in fits if f.error), starts=starts)
+    views = set.intersection(*({v.name for v in f.cal.views} for f in solved))
+    drop = set().union(*(_outlier_set(f.cal) for f in solved))
+    obs = problem.observations(drop, views)
+    n = sum(len(o.ids) for o in obs)  # RMS per corner, as the fits' own
+    cost = {id(f): _sum_of_squares(problem, f.cal, obs) for f in solved}
+    for f in solved:
+        starts[f.start] = math.sqrt(cost[id(f)] / n) if n and math.isfinite(cost[id(f)]) else None
+    low = min(cost.values())
+    same = [f for f in solved if cost[id(f)] <= low * (1.0 + SAME_MINIMUM)]
+    best = next((f for f in same if f.start == WIDE_START), same[0])
+    return replace(best, starts=starts)
 
 
 def _reference(problem: _Problem, cand: Candidate, options: CalibrationOptions, trace: Trace) -> _Fit:
-    """The class's largest candidate solved from scratch with the caller's outlier rule."""
+    """The class's largest candidate solved from scratch with the caller's outlier rule (a wide
+    class from the wide start, named in ``start``)."""
     opts = replace(options, model=cand.model, model_options=dict(cand.model_options),
                    fix=[*options.fix, *cand.zero])
+    start = WIDE_START if cand.model in WIDE_MODELS else None
     try:
         cal = calibrate_rig(problem.detections, problem.sizes, opts, trace=trace)
     except (RigcalError, ValueError, np.linalg.LinAlgError, FloatingPointError) as e:
-        return _Fit(cand, error=f"did not solve: {e}")
+        return _Fit(cand, error=f"did not solve: {e}", start=start)
     if not math.isfinite(cal.residuals.rms_px):
-        return _Fit(cand, error="did not solve: the residuals are not finite")
-    return _Fit(cand, cal)
+        return _Fit(cand, error="did not solve: the residuals are not finite", start=start)
+    return _Fit(cand, cal, start=start)
 
 
 def _refit(problem: _Problem, cand: Candidate, start: Calibration, poses_from: Calibration,
@@ -511,6 +589,15 @@ def _predicted_score(cand: Candidate, predicted: float, best: float, ref: _Fit, 
     return s
 
 
+def _with_start(score: CandidateScore, refs: Mapping[str, _Fit]) -> CandidateScore:
+    """``score`` with the start its class's reference fit came from (every candidate of a class is
+    refitted from that reference)."""
+    ref = refs.get(score.model)
+    if ref is not None:
+        score.start, score.starts = ref.start, dict(ref.starts)
+    return score
+
+
 def _solved_options(options: CalibrationOptions, cand: Candidate) -> CalibrationOptions:
     """The fixed-model options the chosen candidate is solved with (what solving again repeats)."""
     return replace(options, model=cand.model, model_options=dict(cand.model_options),
@@ -543,24 +630,29 @@ def select_model(
     pinhole = candidates(False)[0]
     trace.progress(0, 3, "model choice: the pinhole reference fit")
     refs = {pinhole.model: _reference(problem, pinhole, options, trace)}
+    board = _extent(problem)
     why_wide = None if wide == "never" else ("asked for" if wide == "always"
-                                            else wide_reason(refs[pinhole.model], _extent(problem)))
+                                            else wide_reason(refs[pinhole.model], board))
     cands = candidates(why_wide is not None)
     for cand in cands:
         if cand.model in refs:
             continue
         trace.progress(1, 3, f"model choice: the {cand.model} reference fit")
-        kb = refs.get("kannala-brandt")
-        if cand.model in _CONVERTED_START and kb is not None and kb.cal is not None:
-            refs[cand.model] = _converted_reference(problem, cand, kb, options, _extent(problem), trace)
-        else:
-            refs[cand.model] = _reference(problem, cand, options, trace)
+        fits = [_reference(problem, cand, options, trace)]
+        kb = refs.get(_KB)
+        if cand.model != _KB and cand.model in _CONVERTED_START and kb is not None and kb.cal is not None:
+            fits.insert(0, _converted_fit(problem, cand, kb, options, board))
+        refs[cand.model] = _lower_cost(problem, fits) if cand.model in WIDE_MODELS else fits[0]
+    others = [f for m, f in refs.items() if m in WIDE_MODELS and m != _KB and f.cal is not None]
+    if _KB in refs and others:  # Kannala–Brandt also from the best of the classes it started
+        source = _best(others)
+        trace.progress(1, 3, f"model choice: the {_KB} reference fit from the {source.candidate.model} fit")
+        kb = refs[_KB]
+        refs[_KB] = _lower_cost(problem, [_converted_fit(problem, kb.candidate, source, options, board), kb])
     solved = [f for f in refs.values() if f.cal is not None]
     if not solved:
         raise _no_candidate(refs)
-    most = max(f.cal.residuals.points for f in solved)
-    ref = min((f for f in solved if f.cal.residuals.points >= (1.0 - SAME_CORNERS_FRACTION) * most),
-              key=lambda f: f.cal.residuals.rms_px)
+    ref = _best(solved)
     # the same corners for every candidate: the reference's inliers, in the views every class
     # could start (a wide start leaves out views it cannot pose)
     started = set.intersection(*({v.name for v in f.cal.views} for f in solved))
@@ -588,7 +680,7 @@ def select_model(
 
     def record(fit: _Fit) -> None:
         fits.append(fit)
-        scores.append(_score(fit, problem.cams, options, sigma2))
+        scores.append(_with_start(_score(fit, problem.cams, options, sigma2), refs))
         derived = _without(fit.candidate, scores[-1], known)  # refused only for unsupported terms
         if derived is not None and fit.cal is not None:
             known.append(derived)
@@ -614,7 +706,8 @@ def select_model(
         accepted = [x.bic for x in scores if x.rejected is None and x.bic is not None]
         if accepted and pred > min(accepted) + PREDICTION_MARGIN:
             fits.append(_Fit(cand, error="not refitted"))
-            scores.append(_predicted_score(cand, pred, min(accepted), noise_fit, problem.cams, options))
+            scores.append(_with_start(_predicted_score(cand, pred, min(accepted), noise_fit, problem.cams, options),
+                                      refs))
         else:
             record(fit_of(cand, base))
     cands = known
@@ -652,6 +745,14 @@ def select_model(
     return cal
 
 
+def _best(fits: list[_Fit]) -> _Fit:
+    """Of solved reference fits, the one that keeps the most corners (within
+    :data:`SAME_CORNERS_FRACTION`, the lower RMS)."""
+    most = max(f.cal.residuals.points for f in fits)
+    return min((f for f in fits if f.cal.residuals.points >= (1.0 - SAME_CORNERS_FRACTION) * most),
+               key=lambda f: f.cal.residuals.rms_px)
+
+
 def _no_candidate(refs: Mapping[str, _Fit]) -> RigcalError:
     from .errors import DegenerateInputError
 
@@ -666,7 +767,8 @@ def selection_summary(cal: Calibration) -> dict[str, Any] | None:
     ``reference`` (the fit the noise and the common corners come from), ``noise_px`` per camera,
     ``wide`` (why the wide models were tried, or None), ``fallback`` (None unless every candidate
     was rejected), and every candidate with its ``score``, ``delta`` from the chosen one,
-    ``rms_px``, ``params`` (free intrinsics over the cameras), ``points`` and why ``rejected``."""
+    ``rms_px``, ``params`` (free intrinsics over the cameras), ``points``, why ``rejected``, and
+    for a wide class the ``start`` its fit came from with every start's RMS (``starts``)."""
     rec = cal.extra.get("model_selection") if isinstance(cal.extra, dict) else None
     return dict(rec) if rec else None
 
@@ -683,6 +785,11 @@ def selection_lines(cal: Calibration, *, listed: int = 3) -> list[str]:
         lines.append(f"  {rec['fallback']}")
     if rec.get("wide"):
         lines.append(f"  wide-angle models tried: {rec['wide']}")
+    mine = next((s for s in rec["candidates"] if s["label"] == rec["chosen"]), {})
+    if mine.get("start") and len(mine.get("starts") or {}) > 1:
+        rms = ", ".join(f"{k} {'no fit' if v is None else f'{v:.4f} px'}" for k, v in mine["starts"].items())
+        lines.append(f"  start of the {rec['model']} fit: {mine['start']} (RMS on the corners every start's fit "
+                     f"kept: {rms})")
     others = [s for s in rec["candidates"] if s["label"] != rec["chosen"]]
     others.sort(key=lambda s: (s["delta"] is None, s["delta"] if s["delta"] is not None else 0.0))
     for s in others[:listed]:

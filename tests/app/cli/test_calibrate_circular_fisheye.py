@@ -92,6 +92,24 @@ def stereo(tmp_path_factory):
     return d, truth, rc, s, dets, out
 
 
+@pytest.fixture(scope="module")
+def stereo_auto(stereo, tmp_path_factory):
+    """``rigcal calibrate --model auto`` (the default) on the stereo folder's detections."""
+    folder, *_, found, _ = stereo
+    out = tmp_path_factory.mktemp("circular-stereo-auto") / "cal.yaml"
+    with pytest.MonkeyPatch.context() as mp:
+        return calibrate_with(found, [str(folder), "--left", "left*.png", "--right", "right*.png", "--target",
+                                      WIDE_TARGET, "--out", str(out)], mp)
+
+
+def score_table(selection: dict) -> str:
+    """The candidates' scores as a table, for the printout of a test."""
+    rows = [f"{c['label']:34s} {c['delta'] if c['delta'] is not None else float('nan'):+12.1f} "
+            f"{c['rms_px'] if c['rms_px'] is not None else float('nan'):.5f} px  {c.get('start') or ''}: "
+            f"{c['rejected'] or 'accepted'}" for c in selection["candidates"]]
+    return "\n".join([f"chosen {selection['chosen']}; BIC delta, RMS, start, verdict:", *rows])
+
+
 def assert_within_3_sigma(params: dict, sigma: dict, truth_model, fixed: tuple[str, ...] = ()) -> None:
     for n, v in params.items():
         if n in fixed:
@@ -201,11 +219,10 @@ def test_a_circular_wide_stereo_head_calibrates_from_rendered_frames(stereo):
     assert s["baseline_m"] == pytest.approx(np.linalg.norm(truth.T_rig_cam["cam1"][:3, 3]), abs=1e-3)
 
 
-def test_auto_picks_a_model_that_represents_the_stereo_lenses(stereo, tmp_path, monkeypatch):
-    folder, truth, _, _, found, _ = stereo
+def test_auto_picks_a_model_that_represents_the_stereo_lenses(stereo, stereo_auto):
+    _, truth, _, _, found, _ = stereo
     dets = found[0]
-    rc, s = calibrate_with(found, [str(folder), "--left", "left*.png", "--right", "right*.png", "--target",
-                                  WIDE_TARGET, "--out", str(tmp_path / "c.yaml")], monkeypatch)
+    rc, s = stereo_auto
     assert rc == 0, s["verdict"]["line"]
     sel = s["model_selection"]
     angle = largest_corner_angle_deg(dets, truth)
@@ -237,3 +254,29 @@ def test_a_view_that_outlier_rejection_leaves_with_3_corners_is_skipped_and_name
     assert s["cameras"]["cam0"]["rms_px"] <= 0.15
     assert_within_3_sigma(s["cameras"]["cam0"]["params"], s["cameras"]["cam0"]["sigma"], truth.models["cam0"],
                           fixed=("k4",))
+
+
+def test_auto_fits_the_double_sphere_at_the_optimum_of_an_explicit_double_sphere_fit(stereo, stereo_auto):
+    """Converted from the Kannala–Brandt fit, the double sphere of this head lands in a second
+    minimum (ξ 0.25, α 0.71: 0.0393 px RMS against 0.0382 px); the wide start the explicit
+    ``--model double-sphere`` solves from finds the lens. Auto starts each wide class from both and
+    keeps the lower cost: its double-sphere candidate is the explicit fit's optimum, and with it
+    the lens's own model has the lowest BIC."""
+    _, _, rc_explicit, explicit, _, _ = stereo
+    rc, s = stereo_auto
+    sel = s["model_selection"]
+    print(score_table(sel))
+    assert rc == 0 and rc_explicit == 0, s["verdict"]["line"]
+    by = {c["label"]: c for c in sel["candidates"]}
+    ds = by["double-sphere"]
+    # the same corners (the explicit fit's inliers are the reference's) at the same sum of squares
+    assert ds["points"] == explicit["points"]
+    assert ds["rms_px"] ** 2 * ds["points"] == pytest.approx(explicit["rms_px"] ** 2 * explicit["points"], rel=1e-6)
+    assert ds["start"] == "wide start"
+    assert ds["starts"]["converted from kannala-brandt"] > 1.01 * ds["starts"]["wide start"], ds["starts"]
+    # the choice: the lowest BIC among the refitted candidates no check refused
+    accepted = [c for c in sel["candidates"] if c["rejected"] is None and not c["predicted"]]
+    assert sel["chosen"] == min(accepted, key=lambda c: c["score"])["label"] == "double-sphere"
+    assert all(c["delta"] > 0 for c in accepted if c["label"] != "double-sphere")
+    for cam in ("cam0", "cam1"):
+        assert s["cameras"][cam]["params"] == pytest.approx(explicit["cameras"][cam]["params"], rel=1e-5)
