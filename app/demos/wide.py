@@ -20,6 +20,8 @@ from rigcal.calib.io.atomic import atomic_write_text
 FOV_DEG = 220.0
 VIEWS = 12
 SIZE = (480, 480)
+#: what the printout says of a result that carries no verdict (none is ever vouched for)
+NO_VERDICT = "NOT TRUSTWORTHY: no verdict was made of this calibration"
 
 
 def run_wide_demo(req: DemoRequest) -> dict[str, Any]:
@@ -55,4 +57,5 @@ def run_wide_demo(req: DemoRequest) -> dict[str, Any]:
         "recording": str(res.files.get("recording")), "truth": str(out / "truth.yaml"), "rms_px": s["rms_px"],
         "views": s["views"], "points": s["points"], "skipped_views": s.get("skipped_views", []),
         "verdict": s.get("verdict"), "validation": validation,
+        "demo_lines": [f"calibration: {(s.get('verdict') or {}).get('line') or NO_VERDICT}"],
     }

@@ -165,3 +165,4 @@ def test_the_wide_fisheye_demo_names_the_foreign_frame_and_recovers_the_lens(tmp
     assert s["rms_px"] <= 0.15
     assert s["validation"]["max_abs_z"] < 4.0
     assert s["verdict"]["status"] == "pass"
+    assert s["demo_lines"] == ["calibration: TRUSTWORTHY"]  # the printout says the verdict, as every demo's does
