@@ -200,6 +200,12 @@ def test_auto_picks_a_model_that_represents_the_mono_lens(mono, tmp_path, monkey
     # the detector's noise per coordinate (a double sphere by EUCM: 0.030 px, which it does not)
     assert err < noise, f"{sel['chosen']} represents the lens to {err:.3g} px (noise {noise:.3g} px)"
     assert s["cameras"]["cam0"]["rms_px"] <= 0.15
+    # the lens's own class reaches one minimum from both its starts: the wide start and the model
+    # converted from the best other class's fit (omnidir's: 0.035 px, double sphere 0.060, EUCM 0.057)
+    kb = next(c for c in sel["candidates"] if c["label"] == "kannala-brandt k1 k2 k3 k4")
+    assert set(kb["starts"]) == {"wide start", "converted from omnidir"}, kb["starts"]
+    assert kb["starts"]["converted from omnidir"] == pytest.approx(kb["starts"]["wide start"], rel=1e-6)
+    assert kb["start"] == "wide start"  # the same minimum: the start an explicit fit solves from
 
 
 def test_a_circular_wide_stereo_head_calibrates_from_rendered_frames(stereo):
