@@ -53,18 +53,12 @@ def anisotropy(cam: Any, q: np.ndarray, step_px: float = 0.5) -> np.ndarray:
     per pixel radially (away from the image centre) over the angle per pixel tangentially, or the
     inverse, whichever is larger (N,; 1 where a pixel's neighbourhood is seen at one scale; NaN
     where a pixel has no ray)."""
-    q = np.asarray(q, float).reshape(-1, 2)
+    from rigcal.drivers.sim.generic_scenes import radial_over_tangential
+
     w, h = cam.image_size
-    rel = q - [(w - 1) / 2, (h - 1) / 2]
-    r = np.linalg.norm(rel, axis=1)
-    u = np.where(r[:, None] > 0, rel / np.where(r > 0, r, 1.0)[:, None], [1.0, 0.0])
-    _, d0 = cam.unproject(q)
-    _, d_rad = cam.unproject(q + step_px * u)
-    _, d_tan = cam.unproject(q + step_px * u[:, ::-1] * [-1.0, 1.0])
+    ratio = radial_over_tangential(cam, q, ((w - 1) / 2, (h - 1) / 2), step_px)
     with np.errstate(invalid="ignore", divide="ignore"):
-        a = np.arccos(np.clip(np.einsum("ij,ij->i", d0, d_rad), -1, 1))
-        b = np.arccos(np.clip(np.einsum("ij,ij->i", d0, d_tan), -1, 1))
-        return np.maximum(a / b, b / a)
+        return np.maximum(ratio, 1.0 / ratio)
 #: the three-camera rig's image size: its session's ChArUco markers need some 5 px per cell
 RIG_IMAGE_SIZE = (640, 480)
 #: the rig's target, as large as the grids of ``rig_scene`` (1.2 m x 0.9 m)

@@ -108,15 +108,6 @@ class SphericalMirrorCamera:
         centre of the mirror's image, 2 at 0.77 of its rim radius, 3.5 at 0.9, 18 at 0.99: a board seen
         near the rim is a sliver, its squares (and a marker's bits) compressed radially by
         this factor."""
-        q = as_points(q, 2, "pixels")
-        rel = q - [self.cx, self.cy]
-        r = np.linalg.norm(rel, axis=1)
-        # the radial direction; at (cx, cy) itself any direction is radial
-        u = np.where(r[:, None] > 0, rel / np.where(r > 0, r, 1.0)[:, None], [1.0, 0.0])
-        _, d0 = self.unproject(q)
-        _, d_rad = self.unproject(q + step_px * u)
-        _, d_tan = self.unproject(q + step_px * u[:, ::-1] * [-1.0, 1.0])
-        with np.errstate(invalid="ignore", divide="ignore"):
-            a_rad = np.arccos(np.clip(np.einsum("ij,ij->i", d0, d_rad), -1, 1))
-            a_tan = np.arccos(np.clip(np.einsum("ij,ij->i", d0, d_tan), -1, 1))
-            return a_rad / a_tan
+        from .generic_scenes import radial_over_tangential
+
+        return radial_over_tangential(self, as_points(q, 2, "pixels"), (self.cx, self.cy), step_px)

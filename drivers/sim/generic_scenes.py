@@ -19,6 +19,24 @@ from rigcal.calib.generic.matches import GridMatches, GridView, Lattice
 from rigcal.calib.geometry import rotation_about_axis
 
 
+def radial_over_tangential(cam: Any, q: np.ndarray, centre: tuple[float, float], step_px: float = 0.5) -> np.ndarray:
+    """The angle a camera's ray turns per pixel radially (away from ``centre``, pixels) over the
+    angle it turns per pixel tangentially, at pixels ``q`` (N, 2), by steps of ``step_px``
+    (N,; 1 where the view is spread evenly; NaN where a pixel has no ray). At ``centre`` itself
+    any direction is radial."""
+    q = np.asarray(q, float).reshape(-1, 2)
+    rel = q - np.asarray(centre, float)
+    r = np.linalg.norm(rel, axis=1)
+    u = np.where(r[:, None] > 0, rel / np.where(r > 0, r, 1.0)[:, None], [1.0, 0.0])
+    _, d0 = cam.unproject(q)
+    _, d_rad = cam.unproject(q + step_px * u)
+    _, d_tan = cam.unproject(q + step_px * u[:, ::-1] * [-1.0, 1.0])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        a_rad = np.arccos(np.clip(np.einsum("ij,ij->i", d0, d_rad), -1, 1))
+        a_tan = np.arccos(np.clip(np.einsum("ij,ij->i", d0, d_tan), -1, 1))
+        return a_rad / a_tan
+
+
 @dataclass(frozen=True)
 class GridScene:
     """Grid poses ``T_cam_grid`` (4x4 each) and grid sizes (width, height) in metres; a grid's
