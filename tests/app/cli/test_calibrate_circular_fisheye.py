@@ -12,20 +12,16 @@ calibration's to vouch for.
 
 from __future__ import annotations
 
-import contextlib
-import io
-import json
-
 import numpy as np
 import pytest
 import yaml
 from scipy.optimize import least_squares
 
-from rigcal.app.cli import main
 from rigcal.calib.detect import Detection
 from rigcal.calib.image_circle import frame_circles
 from rigcal.calib.models.base import model_class
 from rigcal.drivers.sim.wide_lens import RIM_FRACTION
+from rigcal.testing.cli import calibrate_keeping_detections, run_json
 from rigcal.testing.wide_sessions import WIDE_TARGET, write_wide_images
 
 SIZE = (480, 480)
@@ -34,30 +30,6 @@ FOV_DEG = 200.0
 #: a three-term Kannala–Brandt lens (k4 = 0; a four-term one's k3 and k4 correlate beyond 0.99
 #: on 200° data, which the verdict refuses), calibrated with k4 held at zero
 THREE_TERMS = {"k4": 0.0}
-
-
-def run_json(args: list[str]) -> tuple[int, dict]:
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        rc = main([*args, "--json", "--no-progress"])
-    return rc, json.loads(buf.getvalue())
-
-
-def calibrate_keeping_detections(args: list[str]) -> tuple[int, dict, dict]:
-    """``rigcal calibrate ARGS --json``: exit status, the printed object, and the detections the run made."""
-    import rigcal.app.services.calibrate as service
-
-    seen = {}
-    real = service.detect_views
-
-    def keep(*a, **k):
-        seen["detections"] = real(*a, **k)
-        return seen["detections"]
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(service, "detect_views", keep)
-        rc, s = run_json(["calibrate", *args])
-    return rc, s, seen["detections"]
 
 
 def calibrate_with(detections, args: list[str], monkeypatch) -> tuple[int, dict]:

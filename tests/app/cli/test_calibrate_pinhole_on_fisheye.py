@@ -12,18 +12,14 @@ length with the principal point free; the pinhole start then fixes it at the ima
 
 from __future__ import annotations
 
-import contextlib
-import io
-import json
-
 import numpy as np
 import pytest
 
-from rigcal.app.cli import main
 from rigcal.calib.errors import DegenerateInputError
 from rigcal.calib.init import _intrinsics_with_centre_fixed, _v_rows
 from rigcal.calib.io.calibration_yaml import read_calibration
 from rigcal.calib.rig_from_boards import planar_homographies
+from rigcal.testing.cli import run_json
 from rigcal.testing.wide_sessions import WIDE_TARGET, wide_corner_views, write_wide_images
 
 #: the scene whose exact corners give Zhang's closed form no positive focal length (found by a
@@ -36,13 +32,6 @@ def folder(tmp_path_factory):
     d = tmp_path_factory.mktemp("fisheye-200")
     write_wide_images(d, KIND, VIEWS, seed=SEED, fov_deg=200.0)
     return d
-
-
-def run_json(args: list[str]) -> tuple[int, dict]:
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        rc = main([*args, "--json", "--no-progress"])
-    return rc, json.loads(buf.getvalue())
 
 
 def check(s: dict, name: str, camera: str = "cam0") -> dict:

@@ -9,15 +9,11 @@ RMS bound 0.15 px is the issue's demand, and parameters are held to 4 σ of the 
 
 from __future__ import annotations
 
-import contextlib
-import io
-import json
-
 import numpy as np
 import pytest
 import yaml
 
-from rigcal.app.cli import main
+from rigcal.testing.cli import calibrate_keeping_detections, run_json
 from rigcal.testing.wide_sessions import WIDE_TARGET, write_wide_images
 
 #: a three-term Kannala–Brandt lens: a four-term one's k3 and k4 correlate beyond 0.99 on any
@@ -45,22 +41,11 @@ def mono_folder(tmp_path_factory):
 def mono_run(mono_folder, tmp_path_factory):
     """``rigcal calibrate FOLDER --model fisheye --fix k4 --json``: exit status, the printed
     object, the file written, and the detections the run made (reused by the next test)."""
-    import rigcal.app.services.calibrate as service
-
     folder, _ = mono_folder
     out = tmp_path_factory.mktemp("wide-mono-out") / "cal.yaml"
-    seen = {}
-    real = service.detect_views
-
-    def keep(*args, **kwargs):
-        seen["detections"] = real(*args, **kwargs)
-        return seen["detections"]
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(service, "detect_views", keep)
-        rc, s = run_json(["calibrate", str(folder), "--target", WIDE_TARGET, "--model", "fisheye", "--fix", "k4",
-                          "--out", str(out)])
-    return rc, s, out, seen["detections"]
+    rc, s, detections = calibrate_keeping_detections([str(folder), "--target", WIDE_TARGET, "--model", "fisheye",
+                                                      "--fix", "k4", "--out", str(out)])
+    return rc, s, out, detections
 
 
 @pytest.fixture(scope="module")
@@ -69,13 +54,6 @@ def stereo_folder(tmp_path_factory):
     truth = write_wide_images(d, "double-sphere", 12, rim="diagonal", fov_deg=FOV_DEG, stereo=True, seed=2,
                               image_size=SIZE)
     return d, truth
-
-
-def run_json(args: list[str]) -> tuple[int, dict]:
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        rc = main([*args, "--json"])
-    return rc, json.loads(buf.getvalue())
 
 
 def assert_recovers(params: dict, sigma: dict, truth_model, fixed: tuple[str, ...] = ()) -> None:
@@ -158,7 +136,7 @@ def test_a_wide_stereo_head_calibrates_from_rendered_frames(stereo_folder, tmp_p
 
 @pytest.mark.slow
 def test_the_wide_fisheye_demo_names_the_foreign_frame_and_recovers_the_lens(tmp_path):
-    rc, s = run_json(["demo", "--scenario", "wide-fisheye", "--out", str(tmp_path / "demo"), "--no-progress"])
+    rc, s = run_json(["demo", "--scenario", "wide-fisheye", "--out", str(tmp_path / "demo")])
     assert rc == 0, s
     assert s["ok"] is True
     assert [v["view"] for v in s["skipped_views"]] == ["99"]
