@@ -310,10 +310,12 @@ def uncertainty_checks(cal: Calibration, cam: str, dets: Mapping[Any, Any] | Non
         ok = worst <= limit
         what = "of the camera" if mode == "camera" else "of rig points in this camera"
         if len(maps) > 1:  # which model's σ the worst value is
-            at = [u.sigma_px[iy, ix] for _, u in maps]
-            where += ", from " + maps[int(np.nanargmax(np.where(np.isfinite(at), at, -np.inf)))][0]
+            where += ", from " + maps[int(judged.source[iy, ix])][0]
         detail = (f"projection σ {what} at {distance_m:.2g} m: worst {worst:.3g} px ({where}){corner_text}, "
                   f"centre {centre:.3g} px")
+        if np.isinf(worst):
+            detail += ("; the reference model projects no ray at some pixels the calibration maps, so its σ is "
+                       "unbounded there")
         if len(maps) > 1:
             detail += "; " + ", ".join(f"{label} {_nanmax(np.where(inside, u.sigma_px, np.nan)):.3g} px"
                                        for label, u in maps)
@@ -339,11 +341,14 @@ def corner_values(a: np.ndarray) -> np.ndarray:
 
 
 def combined_sigma(maps: list[tuple[str, ProjectionUncertainty]]) -> np.ndarray:
-    """The larger σ of ``maps`` at each grid node (H', W'); where one has none, the others'."""
+    """The larger σ of ``maps`` at each grid node (H', W'), NaN where the calibrated model (the
+    first map) gives none. Where it gives one and a reference gives none (that model cannot
+    project the ray), the σ is unbounded (inf): a node no reference vouches for never passes on
+    the calibrated model's own σ alone."""
     stack = np.stack([u.sigma_px for _, u in maps])
+    own = np.isfinite(stack[0])
     out = np.full(stack.shape[1:], np.nan)
-    known = np.isfinite(stack).any(axis=0)
-    out[known] = np.nanmax(stack[:, known], axis=0)
+    out[own] = np.max(np.where(np.isfinite(stack[:, own]), stack[:, own], np.inf), axis=0)
     return out
 
 
@@ -492,7 +497,8 @@ class JudgedSigma:
 
     ``grid`` the pixel grid (H', W'); ``sigma_px`` (H', W') px: at each node the larger σ of
     ``maps`` (the calibrated model's own, then its family's richest refitted beside it, when the
-    calibration carries it), NaN outside the image circle and where no model maps a ray;
+    calibration carries it), inf where the calibrated model maps a ray and a reference cannot
+    project it, NaN outside the image circle and where the calibrated model maps no ray;
     ``source`` (H', W') int: the index into ``maps`` of the model that gives ``sigma_px`` there
     (-1 where NaN); ``inside`` (H', W') bool: the image circle's nodes; ``maps`` the labelled maps
     (:func:`whole_image_uncertainty`)."""
@@ -525,7 +531,9 @@ def judged_sigma(cal: Calibration, cam: str, maps: list[tuple[str, ProjectionUnc
     # a circular fisheye's dark surround holds no ray of the scene: judged inside its circle
     inside = inside_image_circle(cal, cam, grid)
     s = np.where(inside, combined_sigma(maps), np.nan)
-    stack = np.stack([np.where(np.isfinite(u.sigma_px), u.sigma_px, -np.inf) for _, u in maps])
+    # which map gives the judged σ: a reference without one is the unbounded (inf) value's source
+    stack = np.stack([np.where(np.isfinite(u.sigma_px), u.sigma_px, -np.inf if k == 0 else np.inf)
+                      for k, (_, u) in enumerate(maps)])
     source = np.where(np.isfinite(s), np.argmax(stack, axis=0), -1)
     return JudgedSigma(grid, s, source, inside, maps)
 

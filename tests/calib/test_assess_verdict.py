@@ -319,3 +319,25 @@ def test_the_reference_survives_calibration_yaml(covered, tmp_path):
     assert [x for x, _ in a] == [x for x, _ in b] and len(a) == 2
     for (_, ua), (_, ub) in zip(a, b):
         np.testing.assert_allclose(ub.sigma_px, ua.sigma_px, rtol=1e-9)
+
+
+def test_a_node_the_reference_model_cannot_project_is_unbounded_never_the_lean_sigma():
+    """Where the calibrated model maps a ray and the refitted reference cannot project it, the
+    judged σ is unbounded: the lean model's small σ alone never vouches for a pixel."""
+    from rigcal.calib.uncertainty import ProjectionUncertainty
+
+    grid = PixelGrid.over(SIZE, 160)
+
+    def sigma_map(values):
+        s = np.asarray(values, float).reshape(grid.shape)
+        return ProjectionUncertainty(grid, s, s, np.zeros((*grid.shape, 2, 2)), np.ones(grid.shape, bool),
+                                     "camera", 0.5)
+
+    n = int(np.prod(grid.shape))
+    own = np.full(n, 0.1)
+    own[0] = np.nan  # a node the calibrated model maps no ray to
+    ref = np.full(n, 0.3)
+    ref[1] = np.nan  # a node the reference cannot project
+    ref[2] = 0.05  # the calibrated model's σ is the larger here
+    s = combined_sigma([("own", sigma_map(own)), ("ref", sigma_map(ref))]).ravel()
+    assert np.isnan(s[0]) and np.isinf(s[1]) and s[2] == 0.1 and np.all(s[3:] == 0.3)
