@@ -35,3 +35,14 @@ def wide_corner_views(kind: str, n_views: int = 24, *, stereo: bool = False, see
             ok, q = exact_corners(model, camera_pose(truth.T_rig_cam[cam], T), P, fov_deg, noise_px, rng)
             dets[cam][f"{k:02d}"] = Detection(ids[ok], q, P[ok])
     return truth, dets, {c: m.image_size for c, m in truth.models.items()}
+
+
+def assert_within_sigma(params: dict, sigma: dict, truth_model, z_limit: float, fixed: tuple[str, ...] = ()) -> None:
+    """Every estimated parameter within ``z_limit`` of its σ from ``truth_model``'s value (names
+    as the model's); a ``fixed`` parameter exactly at the truth."""
+    for n, v in params.items():
+        if n in fixed:
+            assert v == truth_model.param(n)
+            continue
+        z = (v - truth_model.param(n)) / sigma[n]
+        assert abs(z) < z_limit, f"{n}: {v} vs truth {truth_model.param(n)} ({z:+.2f} σ)"

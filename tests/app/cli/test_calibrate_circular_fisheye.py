@@ -22,7 +22,7 @@ from rigcal.calib.image_circle import frame_circles
 from rigcal.calib.models.base import model_class
 from rigcal.drivers.sim.wide_lens import RIM_FRACTION
 from rigcal.testing.cli import calibrate_keeping_detections, run_json
-from rigcal.testing.wide_sessions import WIDE_TARGET, write_wide_images
+from rigcal.testing.wide_sessions import WIDE_TARGET, assert_within_sigma, write_wide_images
 
 SIZE = (480, 480)
 VIEWS = 22
@@ -82,15 +82,6 @@ def score_table(selection: dict) -> str:
     return "\n".join([f"chosen {selection['chosen']}; BIC delta, RMS, start, verdict:", *rows])
 
 
-def assert_within_3_sigma(params: dict, sigma: dict, truth_model, fixed: tuple[str, ...] = ()) -> None:
-    for n, v in params.items():
-        if n in fixed:
-            assert v == truth_model.param(n)
-            continue
-        z = (v - truth_model.param(n)) / sigma[n]
-        assert abs(z) < 3.0, f"{n}: {v} vs truth {truth_model.param(n)} ({z:+.2f} σ)"
-
-
 def largest_corner_angle_deg(detections, truth) -> float:
     worst = 0.0
     for cam, views in detections.items():
@@ -136,7 +127,7 @@ def test_a_circular_fisheye_calibrates_and_is_trustworthy_inside_its_image_circl
     cam = s["cameras"]["cam0"]
     assert cam["model"] == "kannala-brandt"
     assert cam["rms_px"] <= 0.15
-    assert_within_3_sigma(cam["params"], cam["sigma"], truth.models["cam0"], fixed=("k4",))
+    assert_within_sigma(cam["params"], cam["sigma"], truth.models["cam0"], 3.0, fixed=("k4",))
     (u,) = [c for c in s["verdict"]["checks"] if c["name"] == "uncertainty"]
     assert u["pass"] is True and u["value"] <= 0.5
 
@@ -193,7 +184,7 @@ def test_a_circular_wide_stereo_head_calibrates_from_rendered_frames(stereo):
         c = s["cameras"][cam]
         assert c["model"] == "double-sphere"
         assert c["rms_px"] <= 0.15
-        assert_within_3_sigma(c["params"], c["sigma"], truth.models[cam])
+        assert_within_sigma(c["params"], c["sigma"], truth.models[cam], 3.0)
     assert s["baseline_m"] == pytest.approx(np.linalg.norm(truth.T_rig_cam["cam1"][:3, 3]), abs=1e-3)
 
 
@@ -230,8 +221,8 @@ def test_a_view_that_outlier_rejection_leaves_with_3_corners_is_skipped_and_name
                                    "3 of its 12 corners left after outlier rejection, fewer than 4"}]
     assert s["views"] == len([v for v in dets["cam0"].values() if len(v)]) - 1
     assert s["cameras"]["cam0"]["rms_px"] <= 0.15
-    assert_within_3_sigma(s["cameras"]["cam0"]["params"], s["cameras"]["cam0"]["sigma"], truth.models["cam0"],
-                          fixed=("k4",))
+    assert_within_sigma(s["cameras"]["cam0"]["params"], s["cameras"]["cam0"]["sigma"], truth.models["cam0"], 3.0,
+                        fixed=("k4",))
 
 
 def test_auto_fits_the_double_sphere_at_the_optimum_of_an_explicit_double_sphere_fit(stereo, stereo_auto):

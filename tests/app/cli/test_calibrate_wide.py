@@ -14,7 +14,7 @@ import pytest
 import yaml
 
 from rigcal.testing.cli import calibrate_keeping_detections, run_json
-from rigcal.testing.wide_sessions import WIDE_TARGET, write_wide_images
+from rigcal.testing.wide_sessions import WIDE_TARGET, assert_within_sigma, write_wide_images
 
 #: a three-term Kannala–Brandt lens: a four-term one's k3 and k4 correlate beyond 0.99 on any
 #: 200° data, which the verdict refuses (drop k4), so the test lens has none and k4 is held at 0
@@ -56,15 +56,6 @@ def stereo_folder(tmp_path_factory):
     return d, truth
 
 
-def assert_recovers(params: dict, sigma: dict, truth_model, fixed: tuple[str, ...] = ()) -> None:
-    for n, v in params.items():
-        if n in fixed:
-            assert v == truth_model.param(n)
-            continue
-        z = (v - truth_model.param(n)) / sigma[n]
-        assert abs(z) < 4.0, f"{n}: {v} vs truth {truth_model.param(n)} ({z:+.2f} σ)"
-
-
 def test_a_foreign_frame_is_left_out_and_named_and_the_rest_calibrate(mono_folder, mono_run):
     _, truth = mono_folder
     rc, s, out, _ = mono_run
@@ -76,7 +67,7 @@ def test_a_foreign_frame_is_left_out_and_named_and_the_rest_calibrate(mono_folde
     cam = s["cameras"]["cam0"]
     assert cam["model"] == "kannala-brandt"
     assert cam["rms_px"] <= 0.15
-    assert_recovers(cam["params"], cam["sigma"], truth.models["cam0"], fixed=("k4",))
+    assert_within_sigma(cam["params"], cam["sigma"], truth.models["cam0"], 4.0, fixed=("k4",))
     stored = yaml.safe_load(out.read_text())
     assert stored["extra"]["skipped_views"] == s["skipped_views"]
 
@@ -130,7 +121,7 @@ def test_a_wide_stereo_head_calibrates_from_rendered_frames(stereo_folder, tmp_p
     for cam in ("cam0", "cam1"):
         c = s["cameras"][cam]
         assert c["rms_px"] <= 0.15
-        assert_recovers(c["params"], c["sigma"], truth.models[cam])
+        assert_within_sigma(c["params"], c["sigma"], truth.models[cam], 4.0)
     assert s["baseline_m"] == pytest.approx(np.linalg.norm(truth.T_rig_cam["cam1"][:3, 3]), abs=1e-3)
 
 
