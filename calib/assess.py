@@ -19,12 +19,16 @@
   intrinsics with the board poses marginalised, after the rotation that any use of the camera
   absorbs (``calib/uncertainty.py``, mode ``camera``, as mrcal); for the other cameras of a rig
   also mode ``rig`` (intrinsics and camera-to-rig transform). A lean model's σ is over-optimistic
-  where no corner constrains it (it cannot contain its own bias there), so, as mrcal argues, the
-  σ is also taken from a model rich enough to hold the lens: the family's richest
-  (:func:`richest_model`: OpenCV's five terms for a pinhole, every Kannala–Brandt or unified-model
-  term free) refitted on the same corners (:func:`uncertainty_reference`), at the rays the
-  calibrated model assigns to the pixels; the check takes the larger of the two σ at each pixel
-  and states both. The worst value and the value at the image corners against
+  where no corner constrains it (it cannot contain its own bias there), so the richer models of
+  its family (:data:`FAMILY_LADDERS`: the nested term sets of ``--model auto`` up to OpenCV's
+  five terms for a pinhole, up to every Kannala–Brandt or unified-model term) are refitted on the
+  same corners (:func:`uncertainty_reference`) and the projection is averaged over them and the
+  calibrated model by their evidence (Bayesian model averaging with BIC weights,
+  ``calib/model_average.py``): each model's σ at the rays the calibrated model assigns to the
+  pixels and its offset from the calibrated projection there. The check judges the radius about
+  the calibrated projection that holds 68.3 % of that average (the calibrated model's σ when it
+  holds all the evidence; about ``sqrt(offset² + σ²)`` of a richer model the data prefer), and
+  states every model's weight, σ and offset. The worst value and the value at the image corners against
   :attr:`AssessOptions.uncertainty_limit_px`; the action names the image regions where no corner
   was seen. :func:`verdict_sigma` gives the map it judged again (its grid and distance are kept
   in ``extra["uncertainty_map"]``), for the report and the recording to show that σ.
@@ -49,13 +53,15 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.special import chdtri
+from scipy.special import chdtri, ndtr
 
 from .calibration import Calibration
 from .compare import PixelGrid, focus_mask, projection_difference, scene_points
 from .errors import RigcalError
 from .identifiability import CORRELATION_LIMIT, SIGMA_RATIO_LIMIT, unsupported_terms
 from .image_circle import inside_image_circle
+from .model_average import bic, bic_weights, mixture_radius
+from .model_selection import KB_TERMS, PINHOLE_TERM_SETS
 from .models.base import CameraModel, model_class
 from .models.pinhole import OPENCV_TERMS, PinholeOpenCV
 from .noise import detector_noise
@@ -271,9 +277,10 @@ def coverage_check(cal: Calibration, cam: str, dets: Mapping[Any, Any] | None) -
 def uncertainty_checks(cal: Calibration, cam: str, dets: Mapping[Any, Any] | None, distance_m: float,
                        options: AssessOptions) -> list[VerdictCheck]:
     """``uncertainty`` of one camera (mode ``camera``; and mode ``rig`` for a camera whose
-    transform into the rig was estimated): the larger of the calibrated model's σ and the σ of
-    its family's richest model refitted on the same corners (:func:`whole_image_uncertainty`),
-    both stated."""
+    transform into the rig was estimated): the radius holding 68.3 % of the projection averaged
+    over the calibrated model and the richer models of its family refitted on the same corners,
+    each by its evidence (:func:`whole_image_uncertainty`, :func:`combined_sigma`), every model's
+    weight, σ and offset stated."""
     limit = options.uncertainty_limit_px
     try:
         cov = camera_covariance(cal, cam)
@@ -296,29 +303,32 @@ def uncertainty_checks(cal: Calibration, cam: str, dets: Mapping[Any, Any] | Non
                                     "calibrate again", camera=cam))
             continue
         judged = judged_sigma(cal, cam, maps)
-        grid, inside, s = judged.grid, judged.inside, judged.sigma_px
-        if not np.isfinite(s).any():
+        grid, s = judged.grid, judged.sigma_px
+        if np.isnan(s).all():
             out.append(VerdictCheck(name, float("nan"), limit, "px", False,
                                     "the model maps no pixel of the image to a ray", "calibrate again", camera=cam))
             continue
         worst = float(np.nanmax(s))
         iy, ix = np.unravel_index(int(np.nanargmax(s)), s.shape)
         where = _region_of(grid, ix, iy, model.image_size)
-        corners = [float(c) for c in corner_values(s) if np.isfinite(c)]
+        corners = [float(c) for c in corner_values(s) if not np.isnan(c)]
         corner_text = f", image corners up to {max(corners):.3g} px" if corners else ""
         centre = float(np.nanmedian(s[focus_mask(grid, model.image_size)]))
         ok = worst <= limit
         what = "of the camera" if mode == "camera" else "of rig points in this camera"
-        if len(maps) > 1:  # which model's σ the worst value is
-            where += ", from " + maps[int(judged.source[iy, ix])][0]
-        detail = (f"projection σ {what} at {distance_m:.2g} m: worst {worst:.3g} px ({where}){corner_text}, "
+        source = f", mostly from {maps[int(judged.source[iy, ix])].label}" if len(maps) > 1 else ""
+        detail = (f"projection σ {what} at {distance_m:.2g} m: worst {worst:.3g} px ({where}{source}){corner_text}, "
                   f"centre {centre:.3g} px")
         if np.isinf(worst):
-            detail += ("; the reference model projects no ray at some pixels the calibration maps, so its σ is "
-                       "unbounded there")
+            detail += ("; models with much of the weight project no ray at some pixels the calibration maps, so "
+                       "the σ is unbounded there")
         if len(maps) > 1:
-            detail += "; " + ", ".join(f"{label} {_nanmax(np.where(inside, u.sigma_px, np.nan)):.3g} px"
-                                       for label, u in maps)
+            sig, off = judged.largest_by_model(), judged.largest_offset_by_model()
+            detail += ("; averaged over the models by their evidence (BIC weight; the radius holding 68.3 % of "
+                       "the projection): " + ", ".join(
+                           f"{m.label} weight {m.weight:.3g}, σ {sig[m.label]:.3g} px"
+                           + (f", {off[m.label]:.3g} px from the calibrated" if k else "")
+                           for k, m in enumerate(maps)))
         if ok:
             action = ""
         elif missing:
@@ -340,84 +350,77 @@ def corner_values(a: np.ndarray) -> np.ndarray:
     return np.array([a[0, 0], a[0, -1], a[-1, 0], a[-1, -1]], dtype=float)
 
 
-def combined_sigma(maps: list[tuple[str, ProjectionUncertainty]]) -> np.ndarray:
-    """The larger σ of ``maps`` at each grid node (H', W'), NaN where the calibrated model (the
-    first map) gives none. Where it gives one and a reference gives none (that model cannot
-    project the ray), the σ is unbounded (inf): a node no reference vouches for never passes on
-    the calibrated model's own σ alone."""
-    stack = np.stack([u.sigma_px for _, u in maps])
-    own = np.isfinite(stack[0])
-    out = np.full(stack.shape[1:], np.nan)
-    out[own] = np.max(np.where(np.isfinite(stack[:, own]), stack[:, own], np.inf), axis=0)
-    return out
-
-
-# --- the reference model of the whole-image σ ------------------------------------------------
-#: where :func:`assess_calibration` keeps the refit of :func:`uncertainty_reference`
+# --- the models the whole-image σ is averaged over -------------------------------------------
+#: where :func:`assess_calibration` keeps the refits of :func:`uncertainty_reference`
 REFERENCE_KEY = "uncertainty_reference"
-#: the pinhole family's richest model the σ is also taken from: OpenCV's five terms (the
+#: each family's nested term sets, smallest first: the richer models a calibration's σ is averaged
+#: with. pinhole-opencv: the nested sets of ``--model auto``, up to OpenCV's five terms (the
 #: rational k4 k5 k6 fold the image of a board that stays in the centre)
-RICH_PINHOLE_TERMS: tuple[str, ...] = ("k1", "k2", "p1", "p2", "k3")
-#: the terms of each family the reference frees even where the calibration held them at zero
-FAMILY_TERMS: dict[str, tuple[str, ...]] = {
-    "pinhole-opencv": OPENCV_TERMS, "kannala-brandt": ("k1", "k2", "k3", "k4"), "omnidir": ("k1", "k2", "p1", "p2"),
+FAMILY_LADDERS: dict[str, tuple[tuple[str, ...], ...]] = {
+    "pinhole-opencv": PINHOLE_TERM_SETS,
+    "kannala-brandt": tuple(KB_TERMS[:n] for n in range(1, len(KB_TERMS) + 1)),
+    "omnidir": (("k1", "k2"), ("k1", "k2", "p1", "p2")),
 }
+#: the terms of each family a refit may free even where the calibration held them at zero
+FAMILY_TERMS: dict[str, tuple[str, ...]] = {name: ladder[-1] for name, ladder in FAMILY_LADDERS.items()}
 
 
-def richest_model(model: CameraModel) -> CameraModel:
-    """The richest model of ``model``'s family, started at ``model`` (terms it adds at zero):
-    pinhole-opencv with :data:`RICH_PINHOLE_TERMS` (and any further term ``model`` has); every
-    other model is its own family's richest (its held terms are freed by the refit)."""
+def free_family_terms(model: CameraModel, fix: list[str]) -> tuple[str, ...]:
+    """The family terms ``model`` estimates (its distortion terms for pinhole-opencv, else the
+    family's terms not in ``fix``), in the family's order."""
+    family = FAMILY_TERMS.get(model.name, ())
+    have = model.options()["distortion"] if isinstance(model, PinholeOpenCV) else family
+    return tuple(t for t in OPENCV_TERMS if t in have and t not in fix) if isinstance(model, PinholeOpenCV) \
+        else tuple(t for t in family if t not in fix)
+
+
+def with_terms(model: CameraModel, terms: tuple[str, ...]) -> CameraModel:
+    """``model`` able to estimate ``terms`` (a pinhole-opencv gets them as distortion terms, started
+    at zero where it had none; other families hold every term already)."""
     if not isinstance(model, PinholeOpenCV):
         return model
-    have = set(model.options()["distortion"])
-    if set(RICH_PINHOLE_TERMS) <= have:
-        return model
-    terms = [t for t in OPENCV_TERMS if t in have | set(RICH_PINHOLE_TERMS)]
+    have = model.options()["distortion"]
+    kept = [t for t in OPENCV_TERMS if t in set(have) | set(terms)]
     values = model.params_dict()
     return PinholeOpenCV.from_values(model.image_size, {n: values.get(n, 0.0) for n in ("fx", "fy", "cx", "cy",
-                                                                                       *terms)}, distortion=terms)
+                                                                                       *kept)}, distortion=kept)
 
 
-def _label(model: CameraModel, free: list[str]) -> str:
+def richer_term_sets(model: CameraModel, fix: list[str]) -> list[tuple[str, ...]]:
+    """The term sets of ``model``'s family ladder (:data:`FAMILY_LADDERS`) that strictly contain
+    the terms it estimates, smallest first (none for a family without one, or a model richer
+    than its ladder's top)."""
+    have = set(free_family_terms(model, fix))
+    return [s for s in FAMILY_LADDERS.get(model.name, ()) if have < set(s)]
+
+
+def _label(model: CameraModel, free: list[str] | tuple[str, ...]) -> str:
     terms = [n for n in free if n in FAMILY_TERMS.get(model.name, ())]
     return " ".join((model.name, *terms)) if terms else model.name
 
 
-def uncertainty_reference(cal: Calibration, detections: Detections) -> dict[str, Any] | None:
-    """The calibration's cameras refitted with their family's richest model (:func:`richest_model`,
-    the family's terms all free, the caller's other fixes kept) on the same corners — the inliers
-    of the views the full fit kept, from its solution — for the whole-image σ (mrcal's argument:
-    a lean model's σ is over-optimistic where no corner constrains it; an honest σ comes from a
-    model rich enough to hold the lens). As stored under ``extra["uncertainty_reference"]``:
-    ``label``, per camera ``cameras[cam]`` (``model``, ``image_size``, ``values``, ``options``,
-    ``rms_px``) and ``covariance`` (``cam/param`` names, matrix). None when every camera's model
-    already is its family's richest with every term free, when the family is not one of
-    :data:`FAMILY_TERMS`, or when the refit cannot be made (then the calibrated model's σ stands
-    alone)."""
-    from .bundle import BoardObservation, bundle_adjust  # noqa: PLC0415 (a second bundle, only here)
+def calibrated_label(cal: Calibration, cam: str) -> str:
+    """How the verdict names the calibrated model of ``cam``: ``"the calibrated <model> <terms>"``."""
+    model = cal.cameras[cam].model
+    return f"the calibrated {_label(model, free_family_terms(model, _fixed(cal)))}"
 
-    cams = list(cal.cameras)
-    views = [v for v in cal.views if v.T_rig_board is not None]
-    if not views or any(cal.cameras[c].model.name not in FAMILY_TERMS for c in cams):
-        return None
-    fix = [str(n) for n in (cal.solve.get("fix") or [])]
-    models, free, ties = {}, {}, {}
-    for c in cams:
-        m = cal.cameras[c].model
-        rich = richest_model(m)
-        family = FAMILY_TERMS[m.name]
-        free[c] = [n for n in rich.param_names if n in family or n not in fix]
-        if cal.solve.get("fix_aspect_ratio"):
-            ties[c] = {"fy": ("fx", 1.0 / float(cal.solve.get("aspect_ratio", 1.0)))}
-        models[c] = rich
-    if all(models[c] is cal.cameras[c].model and set(free[c]) >= set(cal.cameras[c].model.param_names)
-           for c in cams):
-        return None
+
+def _fixed(cal: Calibration) -> list[str]:
+    return [str(n) for n in (cal.solve.get("fix") or [])]
+
+
+def _ties(cal: Calibration) -> dict[str, tuple[str, float]]:
+    return {"fy": ("fx", 1.0 / float(cal.solve.get("aspect_ratio", 1.0)))} if cal.solve.get("fix_aspect_ratio") else {}
+
+
+def _reference_observations(cal: Calibration, detections: Detections, views: list[Any]) -> list[Any]:
+    """The corners the calibration's solution rests on: the inliers of the views it kept."""
+    from .bundle import BoardObservation  # noqa: PLC0415 (a second bundle, only here)
+
     names = [v.name for v in views]
     outliers = {(o.camera, o.view, int(o.corner_id)) for o in cal.outliers}
     obs = []
-    for c in cams:
+    for c in cal.cameras:
         dets = _by_view_name(detections.get(c) or {}, names)
         for i, v in enumerate(names):
             d = dets.get(v)
@@ -428,63 +431,210 @@ def uncertainty_reference(cal: Calibration, detections: Detections) -> dict[str,
             if keep.sum() >= 4:
                 obs.append(BoardObservation(c, i, ids[keep], np.asarray(d.q, dtype=float).reshape(-1, 2)[keep],
                                             np.asarray(d.p_board, dtype=float)[keep]))
-    if not obs:
+    return obs
+
+
+def uncertainty_reference(cal: Calibration, detections: Detections) -> dict[str, Any] | None:
+    """The calibration's cameras refitted on the same corners (the inliers of the views the full
+    fit kept, from its solution) with each richer model of their family's ladder
+    (:func:`richer_term_sets`; a rig whose cameras differ in model or terms gets each camera's
+    family's top model), and each model's weight by its evidence beside the calibrated model's
+    (``calib/model_average.py``: BIC with every camera's noise variance from the richest fit), for
+    the whole-image σ: a lean model's own σ cannot hold what it leaves out where no corner
+    constrains it; the richer models the same corners support say what that may be.
+
+    As stored under ``extra["uncertainty_reference"]``: ``rule`` ``"BIC"``; ``calibrated``
+    (``label``, ``bic``, ``weight``); ``models``, richer first to last, each with ``label``,
+    ``bic``, ``weight``, per camera ``cameras[cam]`` (``model``, ``image_size``, ``values``,
+    ``options``, ``rms_px``, ``T_rig_cam``) and ``covariance`` (``cam/param`` names, matrix).
+    None when no camera has a richer model, when the calibrated model's residuals cannot be
+    taken, or when no refit can be made (then the calibrated model's σ stands alone)."""
+    from .bundle import bundle_adjust  # noqa: PLC0415 (a second bundle, only here)
+
+    cams = list(cal.cameras)
+    views = [v for v in cal.views if v.T_rig_board is not None]
+    if not views or any(cal.cameras[c].model.name not in FAMILY_TERMS for c in cams):
         return None
-    try:
-        r = bundle_adjust(models, {c: cal.cameras[c].T_rig_cam for c in cams},
-                          {i: np.asarray(v.T_rig_board, dtype=float) for i, v in enumerate(views)}, obs,
-                          free=free, ties=ties, optimize_rig=len(cams) > 1, ftol=REFERENCE_FTOL)
+    fix, ties = _fixed(cal), _ties(cal)
+    first = cal.cameras[cams[0]].model
+    same = all(cal.cameras[c].model.name == first.name
+               and free_family_terms(cal.cameras[c].model, fix) == free_family_terms(first, fix) for c in cams)
+    if same:
+        steps = [{c: s for c in cams} for s in richer_term_sets(first, fix)]
+    else:
+        steps = [{c: FAMILY_TERMS[cal.cameras[c].model.name] for c in cams}]
+    steps = [st for st in steps
+             if any(set(st[c]) > set(free_family_terms(cal.cameras[c].model, fix)) for c in cams)]
+    obs = _reference_observations(cal, detections, views)
+    if not steps or not obs:
+        return None
+    poses = {i: np.asarray(v.T_rig_board, dtype=float) for i, v in enumerate(views)}
+    rig = {c: cal.cameras[c].T_rig_cam for c in cams}
+    points = {c: sum(len(o.ids) for o in obs if o.camera == c) for c in cams}
+    n_views = {c: sum(1 for o in obs if o.camera == c) for c in cams}
+    try:  # the calibrated model's residuals on exactly these corners
+        r0 = bundle_adjust({c: cal.cameras[c].model for c in cams}, rig, poses, obs, optimize_rig=False,
+                           max_iterations=0, covariance=False)
     except RigcalError:
         return None
-    cov = r.lsq.covariance
-    cov_names = [f"{c}/{n}" for c in cams for n in r.sigma[c] if not (c in ties and n == "fy")]
-    cov_names += [f"{c}/rig/{n}" for c in r.sigma_rig for n in ("rx", "ry", "rz", "tx", "ty", "tz")]
-    if cov is None or cov.shape != (len(cov_names), len(cov_names)) or not np.all(np.isfinite(cov)):
+    fits = []
+    for st in steps:
+        models = {c: with_terms(cal.cameras[c].model, st[c]) for c in cams}
+        free = {c: [n for n in models[c].param_names
+                    if n in st[c] or (n not in FAMILY_TERMS[models[c].name] and n not in fix)] for c in cams}
+        try:
+            r = bundle_adjust(models, rig, poses, obs, free=free, ties={c: ties for c in cams} if ties else None,
+                              optimize_rig=len(cams) > 1, ftol=REFERENCE_FTOL)
+        except RigcalError:
+            continue
+        cov = r.lsq.covariance
+        names = [f"{c}/{n}" for c in cams for n in r.sigma[c] if not (ties and n == "fy")]
+        names += [f"{c}/rig/{n}" for c in r.sigma_rig for n in ("rx", "ry", "rz", "tx", "ty", "tz")]
+        if cov is None or cov.shape != (len(names), len(names)) or not np.all(np.isfinite(cov)):
+            continue
+        fits.append((free, r, names, cov))
+    if not fits:
         return None
-    labels = sorted({_label(models[c], free[c]) for c in cams})
-    return {
-        "label": " / ".join(labels),
-        "cameras": {c: {"model": r.models[c].name, "image_size": list(r.models[c].image_size),
-                        "values": r.models[c].params_dict(), "options": r.models[c].options(),
-                        "rms_px": float(r.rms_px[c])} for c in cams},
-        "covariance": {"names": cov_names, "matrix": np.array(cov, dtype=float)},
-    }
+    # the noise variance of each camera from the richest fit made: the yardstick of every score
+    free_top, r_top, _, _ = fits[-1]
+    sigma2 = {c: float(r_top.rms_px[c] ** 2 * points[c]
+                       / max(2 * points[c] - _free_count(free_top[c], ties) - 6 * n_views[c], 1)) for c in cams}
+
+    def score(rms: Mapping[str, float], free_count: Mapping[str, int]) -> float:
+        return sum(bic(float(rms[c]) ** 2 * points[c] / sigma2[c], free_count[c], 2 * points[c]) for c in cams)
+
+    cal_free = {c: _free_count([n for n in cal.cameras[c].model.param_names if n not in fix], ties) for c in cams}
+    scores = [score(r0.rms_px, cal_free)]
+    scores += [score(r.rms_px, {c: _free_count(free[c], ties) for c in cams}) for free, r, _, _ in fits]
+    weights = bic_weights(scores)
+    out_models = []
+    for (free, r, names, cov), s, w in zip(fits, scores[1:], weights[1:], strict=True):
+        labels = sorted({_label(r.models[c], free[c]) for c in cams})
+        out_models.append({
+            "label": " / ".join(labels), "bic": float(s), "weight": float(w),
+            "cameras": {c: {"model": r.models[c].name, "image_size": list(r.models[c].image_size),
+                            "values": r.models[c].params_dict(), "options": r.models[c].options(),
+                            "rms_px": float(r.rms_px[c]), "T_rig_cam": np.asarray(r.T_rig_cam[c], dtype=float)}
+                        for c in cams},
+            "covariance": {"names": names, "matrix": np.array(cov, dtype=float)},
+        })
+    labels = sorted({calibrated_label(cal, c).removeprefix("the calibrated ") for c in cams})
+    return {"rule": "BIC", "calibrated": {"label": " / ".join(labels), "bic": float(scores[0]),
+                                          "weight": float(weights[0])},
+            "models": out_models}
+
+
+def _free_count(free: list[str], ties: Mapping[str, Any]) -> int:
+    return len([n for n in free if n not in ties])
 
 
 #: the reference refit starts at the calibration's optimum and needs its σ, not the last digits
 REFERENCE_FTOL = 1e-10
 
 
-def reference_model(cal: Calibration, cam: str) -> tuple[CameraModel, ParameterCovariance] | None:
-    """The stored reference model of ``cam`` and its covariance block (None when there is none)."""
+@dataclass(frozen=True)
+class ReferenceModel:
+    """One refitted model of :func:`uncertainty_reference` for one camera: ``label``, ``weight``
+    (its share of the evidence), the ``model`` and its covariance block, and the camera's pose in
+    the rig it was fitted with (4, 4)."""
+
+    label: str
+    weight: float
+    model: CameraModel
+    covariance: ParameterCovariance
+    T_rig_cam: np.ndarray
+
+
+def reference_models(cal: Calibration, cam: str) -> tuple[float, list[ReferenceModel]]:
+    """The calibrated model's weight and the stored refitted models of ``cam`` (1.0 and none when
+    the calibration carries no reference). A reference stored before the models were weighted
+    (one refit, no ``models``) counts as that refit with all the weight."""
     ref = cal.extra.get(REFERENCE_KEY) if isinstance(cal.extra, dict) else None
-    if not ref or cam not in (ref.get("cameras") or {}):
-        return None
-    e = ref["cameras"][cam]
-    model = model_class(e["model"]).from_values(tuple(e["image_size"]), dict(e["values"]), **(e.get("options") or {}))
-    ties = {"fy": ("fx", 1.0 / float(cal.solve.get("aspect_ratio", 1.0)))} if cal.solve.get("fix_aspect_ratio") else {}
-    return model, covariance_block(ref["covariance"], cam, ties, f"extra.{REFERENCE_KEY}.covariance")
+    if not ref:
+        return 1.0, []
+    entries = ref.get("models")
+    own = float((ref.get("calibrated") or {}).get("weight", 0.0))
+    if entries is None:  # one refit of the family's richest model
+        entries, own = [{**ref, "weight": 1.0}], 0.0
+    out = []
+    for k, e in enumerate(entries):
+        if cam not in (e.get("cameras") or {}):
+            continue
+        m = e["cameras"][cam]
+        model = model_class(m["model"]).from_values(tuple(m["image_size"]), dict(m["values"]),
+                                                    **(m.get("options") or {}))
+        T = np.asarray(m.get("T_rig_cam", cal.cameras[cam].T_rig_cam), dtype=float)
+        cov = covariance_block(e["covariance"], cam, _ties(cal), f"extra.{REFERENCE_KEY}.models[{k}].covariance")
+        out.append(ReferenceModel(f"the {_label(model, cov.intrinsic_names)} refitted on the same corners",
+                                  float(e["weight"]), model, cov, T))
+    return own, out
+
+
+@dataclass(frozen=True)
+class ModelSigma:
+    """One model's part of the whole-image σ of a camera: ``label``; ``weight`` its share of the
+    evidence; ``uncertainty`` its projection σ map at the scene points the calibrated model
+    assigns to the pixels; ``offset_px`` (H', W') how far its projection of those points lies
+    from the calibrated model's (0 for the calibrated model; NaN where it projects none)."""
+
+    label: str
+    weight: float
+    uncertainty: ProjectionUncertainty
+    offset_px: np.ndarray
+
+    @property
+    def sigma_px(self) -> np.ndarray:
+        return self.uncertainty.sigma_px
+
+
+def _offset_px(cal: Calibration, cam: str, ref: ReferenceModel, *, mode: str, distance_m: float | None,
+               grid_step_px: float) -> np.ndarray:
+    """How far ``ref`` projects the calibrated model's scene points from the pixels (H', W') px:
+    mode ``camera`` after the rotation that best aligns the two in the image's middle (as their
+    σ, ``calib/compare.py``); mode ``rig`` a rig-frame point at ``distance_m`` through each model's
+    own camera-to-rig transform, nothing removed."""
+    cr = cal.cameras[cam]
+    if mode == "camera":
+        return projection_difference(cr.model, ref.model, distance_m=distance_m, grid_step_px=grid_step_px).diff_px
+    grid = PixelGrid.over(cr.model.image_size, grid_step_px)
+    q = grid.points()
+    p = scene_points(cr.model, q, distance_m)
+    T = np.asarray(cr.T_rig_cam, dtype=float)
+    p_rig = p @ T[:3, :3].T + T[:3, 3]
+    Ti = np.linalg.inv(ref.T_rig_cam)
+    q_ref = ref.model.project(p_rig @ Ti[:3, :3].T + Ti[:3, 3])
+    return np.linalg.norm(q_ref - q, axis=1).reshape(grid.shape)
 
 
 def whole_image_uncertainty(cal: Calibration, cam: str, *, mode: str = "camera", distance_m: float | None,
-                            grid_step_px: float) -> list[tuple[str, ProjectionUncertainty]]:
-    """The projection σ maps of ``cam`` over the image (``calib/uncertainty.py``): the calibrated
-    model's own, labelled ``"the calibrated <model>"``, then — when the calibration carries its
-    :func:`uncertainty_reference` — the reference model's, at the scene points the calibrated
-    model assigns to the pixels (so that a reference that folds inside the image, or whose own
-    rays there are far off, still gives a σ at every pixel the calibration maps)."""
+                            grid_step_px: float) -> list[ModelSigma]:
+    """The models the whole-image σ of ``cam`` is averaged over (``calib/uncertainty.py`` for each
+    σ): the calibrated model's own, labelled ``"the calibrated <model>"``, then — when the
+    calibration carries its :func:`uncertainty_reference` — each refitted model's, at the scene
+    points the calibrated model assigns to the pixels (so that a model that folds inside the
+    image, or whose own rays there are far off, still gives a σ at every pixel the calibration
+    maps), with its offset from the calibrated projection and its weight."""
     cr = cal.cameras[cam]
-    maps = [(f"the calibrated {_label(cr.model, list(cr.model.param_names))}",
-             projection_uncertainty(cr.model, camera_covariance(cal, cam), mode=mode, distance_m=distance_m,
-                                    T_rig_cam=cr.T_rig_cam, grid_step_px=grid_step_px))]
-    ref = reference_model(cal, cam)
-    if ref is not None:
-        model, cov = ref
-        label = f"the {_label(model, cov.intrinsic_names)} refitted on the same corners"
-        maps.append((label, projection_uncertainty(model, cov, mode=mode, distance_m=distance_m,
-                                                   T_rig_cam=cr.T_rig_cam, grid_step_px=grid_step_px,
-                                                   rays_from=cr.model)))
-    return maps
+    own_weight, refs = reference_models(cal, cam)
+    own = projection_uncertainty(cr.model, camera_covariance(cal, cam), mode=mode, distance_m=distance_m,
+                                 T_rig_cam=cr.T_rig_cam, grid_step_px=grid_step_px)
+    out = [ModelSigma(calibrated_label(cal, cam), own_weight, own, np.where(np.isfinite(own.sigma_px), 0.0, np.nan))]
+    for ref in refs:
+        u = projection_uncertainty(ref.model, ref.covariance, mode=mode, distance_m=distance_m,
+                                   T_rig_cam=ref.T_rig_cam, grid_step_px=grid_step_px, rays_from=cr.model)
+        out.append(ModelSigma(ref.label, ref.weight, u,
+                              _offset_px(cal, cam, ref, mode=mode, distance_m=distance_m,
+                                                         grid_step_px=grid_step_px)))
+    return out
+
+
+def combined_sigma(maps: list[ModelSigma]) -> np.ndarray:
+    """The whole-image σ the verdict judges (H', W') px: at each node the radius about the
+    calibrated projection that holds 68.3 % of the models' evidence-weighted mixture
+    (``calib/model_average.py``); NaN where the calibrated model (the first map) gives no σ, inf
+    where the models that project the node hold less than that mass."""
+    s = mixture_radius([m.weight for m in maps], [m.offset_px for m in maps], [m.sigma_px for m in maps])
+    return np.where(np.isfinite(maps[0].sigma_px), s, np.nan)
 
 
 #: where :func:`assess_calibration` records the distance and grid of the σ it judged
@@ -495,47 +645,58 @@ SIGMA_MAP_KEY = "uncertainty_map"
 class JudgedSigma:
     """The σ map the ``uncertainty`` check judges, as the report and the recording show it.
 
-    ``grid`` the pixel grid (H', W'); ``sigma_px`` (H', W') px: at each node the larger σ of
-    ``maps`` (the calibrated model's own, then its family's richest refitted beside it, when the
-    calibration carries it), inf where the calibrated model maps a ray and a reference cannot
-    project it, NaN outside the image circle and where the calibrated model maps no ray;
-    ``source`` (H', W') int: the index into ``maps`` of the model that gives ``sigma_px`` there
-    (-1 where NaN); ``inside`` (H', W') bool: the image circle's nodes; ``maps`` the labelled maps
-    (:func:`whole_image_uncertainty`)."""
+    ``grid`` the pixel grid (H', W'); ``sigma_px`` (H', W') px: :func:`combined_sigma` of ``maps``
+    inside the image circle, NaN outside it and where the calibrated model maps no ray;
+    ``source`` (H', W') int: the index into ``maps`` of the model whose spread the radius holds
+    there (the most weight beyond it, :func:`mass_beyond`; -1 where NaN); ``inside`` (H', W')
+    bool: the image circle's nodes; ``maps`` the models (:func:`whole_image_uncertainty`)."""
 
     grid: PixelGrid
     sigma_px: np.ndarray
     source: np.ndarray
     inside: np.ndarray
-    maps: list[tuple[str, ProjectionUncertainty]]
+    maps: list[ModelSigma]
 
     @property
     def labels(self) -> list[str]:
-        return [label for label, _ in self.maps]
+        return [m.label for m in self.maps]
 
     def worst(self) -> tuple[float, str | None]:
-        """The largest σ (px; NaN when none is known) and the label of the model that gives it."""
-        if not np.isfinite(self.sigma_px).any():
+        """The largest σ (px; NaN when none is known) and the label of the model whose spread the
+        radius holds there."""
+        if not np.isfinite(self.sigma_px).any() and not np.isinf(self.sigma_px).any():
             return float("nan"), None
         iy, ix = np.unravel_index(int(np.nanargmax(self.sigma_px)), self.sigma_px.shape)
-        return float(self.sigma_px[iy, ix]), self.maps[int(self.source[iy, ix])][0]
+        return float(self.sigma_px[iy, ix]), self.maps[int(self.source[iy, ix])].label
 
     def largest_by_model(self) -> dict[str, float]:
         """Each model's largest σ inside the image circle (px; NaN when it has none)."""
-        return {label: _nanmax(np.where(self.inside, u.sigma_px, np.nan)) for label, u in self.maps}
+        return {m.label: _nanmax(np.where(self.inside, m.sigma_px, np.nan)) for m in self.maps}
+
+    def largest_offset_by_model(self) -> dict[str, float]:
+        """Each model's largest distance from the calibrated projection inside the image circle (px)."""
+        return {m.label: _nanmax(np.where(self.inside, m.offset_px, np.nan)) for m in self.maps}
 
 
-def judged_sigma(cal: Calibration, cam: str, maps: list[tuple[str, ProjectionUncertainty]]) -> JudgedSigma:
+def judged_sigma(cal: Calibration, cam: str, maps: list[ModelSigma]) -> JudgedSigma:
     """The σ the ``uncertainty`` check judges from ``maps`` (:func:`whole_image_uncertainty`)."""
-    grid = maps[0][1].grid
+    grid = maps[0].uncertainty.grid
     # a circular fisheye's dark surround holds no ray of the scene: judged inside its circle
     inside = inside_image_circle(cal, cam, grid)
     s = np.where(inside, combined_sigma(maps), np.nan)
-    # which map gives the judged σ: a reference without one is the unbounded (inf) value's source
-    stack = np.stack([np.where(np.isfinite(u.sigma_px), u.sigma_px, -np.inf if k == 0 else np.inf)
-                      for k, (_, u) in enumerate(maps)])
-    source = np.where(np.isfinite(s), np.argmax(stack, axis=0), -1)
+    source = np.where(np.isnan(s), -1, np.argmax(np.stack([mass_beyond(m, s) for m in maps]), axis=0))
     return JudgedSigma(grid, s, source, inside, maps)
+
+
+def mass_beyond(m: ModelSigma, radius_px: np.ndarray) -> np.ndarray:
+    """The weight of ``m`` that lies beyond ``radius_px`` of the calibrated projection (H', W'):
+    all of it where ``m`` projects no ray (the model whose spread the radius holds has the most)."""
+    d, s = np.abs(m.offset_px), m.sigma_px
+    known = np.isfinite(d) & np.isfinite(s) & np.isfinite(radius_px)
+    s_ = np.where(known, np.maximum(s, 1e-12), 1.0)
+    r, d_ = np.where(known, radius_px, 0.0), np.where(known, d, 0.0)
+    inside = ndtr((r - d_) / s_) - ndtr((-r - d_) / s_)
+    return m.weight * np.where(known, 1.0 - inside, 1.0)
 
 
 def verdict_sigma(cal: Calibration, cam: str, *, mode: str = "camera",

@@ -69,6 +69,7 @@ from .bundle import BoardObservation, bundle_adjust
 from .calibration import Calibration
 from .errors import InputError, RigcalError
 from .identifiability import unsupported_terms
+from .model_average import bic as information_criterion
 from .models.base import CameraModel, model_class
 from .models.pinhole import PinholeOpenCV
 from .rig_from_boards import (
@@ -103,10 +104,10 @@ PREDICTION_MARGIN = 10.0
 #: two reference fits whose corner counts differ by less than this fraction keep the same corners
 SAME_CORNERS_FRACTION = 0.01
 
-_PINHOLE_TERM_SETS: tuple[tuple[str, ...], ...] = (
+PINHOLE_TERM_SETS: tuple[tuple[str, ...], ...] = (
     (), ("k1",), ("k1", "k2"), ("k1", "k2", "k3"), ("k1", "k2", "p1", "p2"), ("k1", "k2", "p1", "p2", "k3"),
 )
-_KB_TERMS = ("k1", "k2", "k3", "k4")
+KB_TERMS = ("k1", "k2", "k3", "k4")
 _KB = "kannala-brandt"
 
 
@@ -133,12 +134,12 @@ def candidates(wide: bool) -> list[Candidate]:
     """The candidates in the order they are listed: pinhole-opencv's nested term sets, then (with
     ``wide``) Kannala–Brandt's, the unified model's, double sphere and EUCM. The first candidate
     of each model class is its reference (the largest of the class)."""
-    out = [_pinhole(t) for t in reversed(_PINHOLE_TERM_SETS)]
+    out = [_pinhole(t) for t in reversed(PINHOLE_TERM_SETS)]
     if wide:
         for n in range(4, 0, -1):
-            kept = _KB_TERMS[:n]
+            kept = KB_TERMS[:n]
             out.append(Candidate(" ".join(("kannala-brandt", *kept)), "kannala-brandt", {}, kept,
-                                 _KB_TERMS[n:], "wide"))
+                                 KB_TERMS[n:], "wide"))
         out.append(Candidate("omnidir k1 k2 p1 p2", "omnidir", {}, ("k1", "k2", "p1", "p2"), (), "wide"))
         out.append(Candidate("omnidir k1 k2", "omnidir", {}, ("k1", "k2"), ("p1", "p2"), "wide"))
         out.append(Candidate("double-sphere", "double-sphere", {}, (), (), "wide"))
@@ -490,7 +491,7 @@ def _score(fit: _Fit, cams: list[str], options: CalibrationOptions, sigma2: Mapp
             s.rejected = f"did not solve: no finite residuals of {cam}"
             return s
         sse += res.rms_px**2 * n_pts
-        bic += res.rms_px**2 * n_pts / sigma2[cam] + k * math.log(2 * n_pts)
+        bic += information_criterion(res.rms_px**2 * n_pts / sigma2[cam], k, 2 * n_pts)
         s.params += k
         s.points += n_pts
         where = f"{cam}: " if len(cams) > 1 else ""

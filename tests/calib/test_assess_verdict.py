@@ -203,14 +203,14 @@ def test_the_verdict_survives_calibration_yaml(covered, tmp_path):
 
 # --- the predicted uncertainty against the truth ------------------------------------------------
 def test_the_predicted_worst_sigma_matches_the_actual_worst_error_over_20_sessions():
-    """The whole image's worst σ the verdict predicts (the larger of the calibrated k1 k2 k3 model's
-    and the five-term reference's refitted on the same corners, at the calibrated model's rays)
-    against its worst actual error (the truth against the calibration, after the same
-    compensating rotation), over 20 sessions whose views reach half, three quarters or all of the
-    image. One session's worst error is one draw of an error of few degrees of freedom (the
-    parameters' errors), so its ratio to σ scatters: 18 of these 20 fall in [0.5, 2] (median
-    0.85; the two outside, 0.11 and 0.17, on the safe side), the issue's ≥ 90 %; a σ off by a
-    factor 2 moves the median out of [0.6, 1.5]."""
+    """The whole image's worst σ the verdict predicts (the calibrated k1 k2 k3 model averaged with
+    the five-term model refitted on the same corners, by their evidence, at the calibrated
+    model's rays) against its worst actual error (the truth against the calibration, after the
+    same compensating rotation), over 20 sessions whose views reach half, three quarters or all
+    of the image. One session's worst error is one draw of an error of few degrees of freedom
+    (the parameters' errors), so its ratio to σ scatters: 18 of these 20 fall in [0.5, 2]
+    (median 0.86; the two outside, 0.11 and 0.17, on the safe side), the issue's ≥ 90 %; a σ
+    off by a factor 2 moves the median out of [0.6, 1.5]."""
     ratios = []
     for seed in range(20):
         spread = (0.5, 0.75, 1.0)[seed % 3]
@@ -218,8 +218,8 @@ def test_the_predicted_worst_sigma_matches_the_actual_worst_error_over_20_sessio
         cal, _ = solve(dets, distortion=("k1", "k2", "k3"))
         cal.extra[REFERENCE_KEY] = uncertainty_reference(cal, dets)
         maps = whole_image_uncertainty(cal, "cam0", distance_m=0.55, grid_step_px=24)
-        assert [label for label, _ in maps] == ["the calibrated pinhole-opencv k1 k2 k3",
-                                                "the pinhole-opencv k1 k2 p1 p2 k3 refitted on the same corners"]
+        assert [m.label for m in maps] == ["the calibrated pinhole-opencv k1 k2 k3",
+                                           "the pinhole-opencv k1 k2 p1 p2 k3 refitted on the same corners"]
         sigma = combined_sigma(maps)
         diff = projection_difference(TRUTH, cal.cameras["cam0"].model, distance_m=0.55, grid_step_px=24)
         assert diff.diff_px.shape == sigma.shape == PixelGrid.over(SIZE, 24).shape
@@ -276,34 +276,69 @@ def test_the_cross_validation_halves_refit_only_the_views_the_full_fit_kept(cove
     assert np.isfinite(cv.value)
 
 
-# --- the whole-image σ of a lean model: its family's richest model refitted beside it -------------
-def test_a_lean_models_uncertainty_takes_the_five_term_refit_and_is_not_optimistic():
-    """k1 alone on views of the image centre: its own σ is some 11 × below its worst error over
-    the image (2.5 px against 29 px); the five-term model refitted on the same corners, at k1's
-    rays, gives thousands of px: the data say nothing of the corners, and the check says so."""
+# --- the whole-image σ of a lean model: the richer models of its family refitted beside it ------
+def test_a_lean_models_uncertainty_averages_the_richer_models_by_their_evidence():
+    """k1 alone on views of the image centre (the truth has k2 = 0.08): its own σ is 11 × below
+    its worst error over the image (2.5 px against 29 px). The four richer models of the ladder,
+    refitted on the same corners, hold the rest of the evidence (BIC weights 0.17 in all; k1 k2
+    0.16, 275 px from k1 at the worst corner, σ 131 px); the radius holding 68.3 % of the mixture
+    is 3.4 px there, still under the actual error (the centre does not show how large k2 is), but
+    the check fails, naming every model with its weight."""
     dets = views(TRUTH, n=16, spread=0.15, noise_px=0.1, seed=4, distance_m=0.9)
     cal, _ = solve(dets, distortion=("k1",))
     u = by_name(assess_calibration(cal, dets, AssessOptions(cross_validation=False)), "uncertainty")
     ref = cal.extra[REFERENCE_KEY]
-    assert ref["label"] == "pinhole-opencv k1 k2 p1 p2 k3"
-    # the same corners: the reference fits them as well as the calibration (it holds k1 alone too)
-    assert ref["cameras"]["cam0"]["rms_px"] <= cal.cameras["cam0"].rms_px * (1 + 1e-9)
+    assert [m["label"] for m in ref["models"]] == [
+        "pinhole-opencv k1 k2", "pinhole-opencv k1 k2 k3", "pinhole-opencv k1 k2 p1 p2",
+        "pinhole-opencv k1 k2 p1 p2 k3"]
+    # the same corners: each refit fits them as well as the calibration (it holds k1 alone too)
+    for m in ref["models"]:
+        assert m["cameras"]["cam0"]["rms_px"] <= cal.cameras["cam0"].rms_px * (1 + 1e-9)
+    weights = [ref["calibrated"]["weight"], *(m["weight"] for m in ref["models"])]
+    assert sum(weights) == pytest.approx(1.0, abs=1e-12)
+    # one more term's BIC penalty (ln 2n = 7.2) against a χ² gain of about 3: k1 k2 is 5 × less likely
+    assert 0.1 < ref["models"][0]["weight"] < 0.3 and ref["calibrated"]["weight"] > 0.7
     maps = whole_image_uncertainty(cal, "cam0", distance_m=0.9, grid_step_px=24)
     diff = projection_difference(TRUTH, cal.cameras["cam0"].model, distance_m=0.9, grid_step_px=24)
     actual = float(np.nanmax(diff.diff_px))
-    own = float(np.nanmax(maps[0][1].sigma_px))
+    own = float(np.nanmax(maps[0].sigma_px))
     assert actual > 5 * own
     assert not u.passed and u.value == pytest.approx(float(np.nanmax(combined_sigma(maps))))
-    assert u.value >= actual / 2
-    assert "the calibrated pinhole-opencv k1 " in u.detail and "k1 k2 p1 p2 k3 refitted on the same corners" in u.detail
-    assert ", from the pinhole-opencv k1 k2 p1 p2 k3 refitted on the same corners)" in u.detail  # the worst's
+    assert own < u.value < actual
+    assert "the calibrated pinhole-opencv k1 weight 0.8" in u.detail
+    assert "the pinhole-opencv k1 k2 refitted on the same corners weight 0.1" in u.detail
+
+
+@pytest.fixture(scope="module")
+def centre_auto():
+    """``--model auto`` on views that reach the middle third of the image: the calibration, assessed."""
+    from rigcal.calib.model_selection import select_model
+
+    dets = views(TRUTH, n=16, spread=0.3, noise_px=0.15, seed=300)
+    cal = select_model(dets, {"cam0": SIZE}, CalibrationOptions())
+    assess_calibration(cal, dets, AssessOptions(cross_validation=False))
+    return cal
+
+
+def test_the_richer_models_weights_follow_the_bic_of_model_selection(centre_auto):
+    """On views of the image's middle, the verdict's refits and ``--model auto`` score the same
+    models on the same corners: their BIC differences from the chosen model agree to a few
+    units (the selection refits a candidate to a looser tolerance, from another start)."""
+    cal = centre_auto
+    ref = cal.extra[REFERENCE_KEY]
+    scored = {c["label"]: c["score"] for c in cal.extra["model_selection"]["candidates"] if c["score"] is not None}
+    chosen = cal.extra["model_selection"]["chosen"]
+    for m in ref["models"]:
+        ours = m["bic"] - ref["calibrated"]["bic"]
+        theirs = scored[m["label"]] - scored[chosen]
+        assert ours == pytest.approx(theirs, abs=3.0), (m["label"], ours, theirs)
 
 
 def test_a_five_term_calibration_is_its_own_reference(covered):
     dets, _, _ = covered
     cal, _ = solve(dets)
     assert uncertainty_reference(cal, dets) is None
-    assert [label for label, _ in whole_image_uncertainty(cal, "cam0", distance_m=0.55, grid_step_px=48)] == [
+    assert [m.label for m in whole_image_uncertainty(cal, "cam0", distance_m=0.55, grid_step_px=48)] == [
         "the calibrated pinhole-opencv k1 k2 p1 p2 k3"]
 
 
@@ -311,33 +346,67 @@ def test_the_reference_survives_calibration_yaml(covered, tmp_path):
     from rigcal.calib.io.calibration_yaml import read_calibration, write_calibration
 
     _, cal, _ = covered
-    assert REFERENCE_KEY in cal.extra  # the k1 k2 calibration's verdict refitted the five terms
+    assert REFERENCE_KEY in cal.extra  # the k1 k2 calibration's verdict refitted k1 k2 k3, k1 k2 p1 p2, five terms
     write_calibration(cal, tmp_path / "c.yaml")
     back = read_calibration(tmp_path / "c.yaml")
     a = whole_image_uncertainty(cal, "cam0", distance_m=0.55, grid_step_px=48)
     b = whole_image_uncertainty(back, "cam0", distance_m=0.55, grid_step_px=48)
-    assert [x for x, _ in a] == [x for x, _ in b] and len(a) == 2
-    for (_, ua), (_, ub) in zip(a, b):
-        np.testing.assert_allclose(ub.sigma_px, ua.sigma_px, rtol=1e-9)
+    assert [m.label for m in a] == [m.label for m in b] and len(a) == 4
+    for ma, mb in zip(a, b, strict=True):
+        assert mb.weight == ma.weight
+        np.testing.assert_allclose(mb.sigma_px, ma.sigma_px, rtol=1e-9)
+        np.testing.assert_allclose(mb.offset_px, ma.offset_px, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(combined_sigma(b), combined_sigma(a), rtol=1e-9)
 
 
-def test_a_node_the_reference_model_cannot_project_is_unbounded_never_the_lean_sigma():
-    """Where the calibrated model maps a ray and the refitted reference cannot project it, the
-    judged σ is unbounded: the lean model's small σ alone never vouches for a pixel."""
+def test_a_node_that_models_holding_much_of_the_weight_cannot_project_is_unbounded():
+    """Where the calibrated model maps a ray and refitted models holding more than 31.7 % of the
+    weight cannot project it, the judged σ is unbounded: the lean model's small σ alone never
+    vouches for a pixel the evidence puts elsewhere. A model of negligible weight changes nothing."""
+    from rigcal.calib.assess import ModelSigma
     from rigcal.calib.uncertainty import ProjectionUncertainty
 
     grid = PixelGrid.over(SIZE, 160)
-
-    def sigma_map(values):
-        s = np.asarray(values, float).reshape(grid.shape)
-        return ProjectionUncertainty(grid, s, s, np.zeros((*grid.shape, 2, 2)), np.ones(grid.shape, bool),
-                                     "camera", 0.5)
-
     n = int(np.prod(grid.shape))
+
+    def model(label, weight, sigma, offset):
+        s = np.asarray(sigma, float).reshape(grid.shape)
+        u = ProjectionUncertainty(grid, s, s, np.zeros((*grid.shape, 2, 2)), np.ones(grid.shape, bool), "camera", 0.5)
+        return ModelSigma(label, weight, u, np.asarray(offset, float).reshape(grid.shape))
+
     own = np.full(n, 0.1)
     own[0] = np.nan  # a node the calibrated model maps no ray to
     ref = np.full(n, 0.3)
     ref[1] = np.nan  # a node the reference cannot project
-    ref[2] = 0.05  # the calibrated model's σ is the larger here
-    s = combined_sigma([("own", sigma_map(own)), ("ref", sigma_map(ref))]).ravel()
-    assert np.isnan(s[0]) and np.isinf(s[1]) and s[2] == 0.1 and np.all(s[3:] == 0.3)
+    zero, ref_zero = np.where(np.isfinite(own), 0.0, np.nan), np.where(np.isfinite(ref), 0.0, np.nan)
+    heavy = combined_sigma([model("own", 0.5, own, zero), model("ref", 0.5, ref, ref_zero)])
+    assert np.isnan(heavy[0, 0]) and np.isinf(heavy.ravel()[1])
+    light = combined_sigma([model("own", 1 - 1e-12, own, zero),
+                            model("ref", 1e-12, ref, ref_zero)]).ravel()
+    np.testing.assert_allclose(light[1:], 0.1, rtol=1e-9)
+
+
+
+
+def test_a_reference_stored_before_the_models_were_weighted_counts_as_one_model_with_all_the_weight(covered):
+    """calibration.yaml written before the average kept one refit (``label``, ``cameras``,
+    ``covariance``): read back, that refit holds all the weight, so the judged σ is its radius
+    about the calibrated projection (its offset and σ), never the calibrated model's σ alone."""
+    import copy
+
+    from rigcal.calib.assess import reference_models
+
+    _, cal, _ = covered
+    old = copy.deepcopy(cal)
+    top = cal.extra[REFERENCE_KEY]["models"][-1]
+    old.extra[REFERENCE_KEY] = {"label": top["label"], "covariance": top["covariance"],
+                                "cameras": {c: {k: v for k, v in e.items() if k != "T_rig_cam"}
+                                            for c, e in top["cameras"].items()}}
+    own, refs = reference_models(old, "cam0")
+    assert own == 0.0 and [r.weight for r in refs] == [1.0]
+    maps = whole_image_uncertainty(old, "cam0", distance_m=0.55, grid_step_px=48)
+    now = whole_image_uncertainty(cal, "cam0", distance_m=0.55, grid_step_px=48)
+    np.testing.assert_allclose(maps[1].sigma_px, now[-1].sigma_px, rtol=1e-9)
+    s = combined_sigma(maps)
+    assert np.all(s >= maps[1].sigma_px * (1 - 1e-9))  # its own σ at the least
+    assert np.all(s >= np.abs(maps[1].offset_px) * (1 - 1e-9))
