@@ -192,12 +192,14 @@ def truth_errors(cal: Calibration, truth: dict[str, Any], grid_step_px: float = 
     focus circle (radius min(W, H)/6 about the centre; ``rigcal.calib.compare``), which any use of
     a camera absorbs; ``focus_max_px`` the largest within that circle; ``corner_error_px`` the
     largest at the four image corners; ``predicted_corner_sigma_px`` the projection σ the
-    calibration's verdict predicts at the same corners (``calib/assess.py``
-    ``whole_image_uncertainty``, mode camera, the same rotation removed: the larger of the
-    calibrated model's σ and that of its family's richest model refitted on the same corners,
-    taken at the rays the calibrated model assigns to the pixels), the largest of the four, None
-    when no σ is known at any of them; ``corner_sigma_by_model_px`` each of those σ (label ->
-    px, None where unknown); ``corners_without_sigma`` how many of the four have none."""
+    calibration's verdict predicts at the same corners (``calib/assess.py`` ``combined_sigma``,
+    mode camera, the same rotation removed: the radius holding 68.3 % of the projection averaged
+    over the calibrated model and the richer models of its family refitted on the same corners,
+    by their evidence, taken at the rays the calibrated model assigns to the pixels), the largest
+    of the four, None when no σ is known at any of them; ``corner_sigma_by_model_px`` each
+    model's own σ there (label -> px, None where unknown), ``corner_offset_by_model_px`` its
+    largest distance there from the calibrated projection, ``weight_by_model`` its weight;
+    ``corners_without_sigma`` how many of the four have none."""
     from rigcal.calib.assess import combined_sigma, corner_values, whole_image_uncertainty
     from rigcal.calib.compare import projection_difference
 
@@ -211,14 +213,17 @@ def truth_errors(cal: Calibration, truth: dict[str, Any], grid_step_px: float = 
         maps = whole_image_uncertainty(cal, name, mode="camera", distance_m=None, grid_step_px=grid_step_px)
         s = corner_values(combined_sigma(maps))
         finite = s[np.isfinite(s)]
-        by_model = {}
-        for label, u in maps:
-            c = corner_values(u.sigma_px)
-            by_model[label] = float(np.nanmax(c)) if np.isfinite(c).any() else None
+        by_model, offsets, weights = {}, {}, {}
+        for m in maps:
+            c, o = corner_values(m.sigma_px), corner_values(m.offset_px)
+            by_model[m.label] = float(np.nanmax(c)) if np.isfinite(c).any() else None
+            offsets[m.label] = float(np.nanmax(o)) if np.isfinite(o).any() else None
+            weights[m.label] = m.weight
         out[name] = {"max_px": float(np.nanmax(diff.diff_px)), "focus_max_px": diff.max_px,
                      "corner_error_px": float(np.nanmax(corners)),
                      "predicted_corner_sigma_px": float(finite.max()) if finite.size else None,
-                     "corner_sigma_by_model_px": by_model,
+                     "corner_sigma_by_model_px": by_model, "corner_offset_by_model_px": offsets,
+                     "weight_by_model": weights,
                      "corners_without_sigma": int(4 - finite.size)}
     return out
 
@@ -252,8 +257,11 @@ def demo_lines(result: dict[str, Any]) -> list[str]:
                if e["corners_without_sigma"] else "") for c, e in errs.items()))
         if any(len(e.get("corner_sigma_by_model_px") or {}) > 1 for e in errs.values()):
             for c, e in errs.items():
-                lines.append(f"  σ at {c}'s corners: " + ", ".join(
-                    f"{label} {_px(v)}" for label, v in e["corner_sigma_by_model_px"].items()))
+                off, w = e.get("corner_offset_by_model_px") or {}, e.get("weight_by_model") or {}
+                lines.append(f"  at {c}'s corners, each model (weight, σ, distance from the calibrated): " + "; ".join(
+                    f"{label} {w.get(label, float('nan')):.3g}, {_px(v)}"
+                    + (f", {_px(off[label])}" if off.get(label) else "")
+                    for label, v in e["corner_sigma_by_model_px"].items()))
     if result.get("note"):
         lines.append(f"note: {result['note']}")
     return lines

@@ -99,10 +99,9 @@ def _sigma_source(u: JudgedSigma, worst_from: str | None) -> str:
         return "no model gives a σ"
     if len(u.maps) == 1:
         return f"from {worst_from}"
-    used = [u.maps[i][0] for i in sorted(set(int(i) for i in np.unique(u.source)) - {-1})]
-    if len(used) == 1:
-        return f"from {worst_from} (the larger σ at every pixel)"
-    return f"the larger of {' and '.join(used)} at each pixel; the worst from {worst_from}"
+    weights = ", ".join(f"{m.label} {m.weight:.3g}" for m in u.maps)
+    return (f"averaged over the models by their evidence (weights: {weights}); the worst mostly from "
+            f"{worst_from}")
 
 
 def _largest(values: np.ndarray) -> float:
@@ -196,10 +195,12 @@ def render_html(inp: ReportInputs) -> tuple[str, list[Figure]]:
         body = (f'<p class="note">The 1σ projection uncertainty the verdict judged (worst direction), from the '
                 f"bundle's covariance after the rotation that best explains the error in the image's middle "
                 f"(mrcal's focus circle): what two independent calibrations differ by. Where the calibrated "
-                f"model is leaner than its family's richest, the richest is refitted on the same corners and "
-                f"each pixel shows the larger of the two σ (a lean model's own σ cannot hold what it leaves "
-                f"out where no corner was seen; as mrcal argues); the caption names the model that gives the "
-                f"worst value. White: where corners were seen. The last column: a rig-frame point "
+                f"model is leaner than its family's richest, the richer models are refitted on the same "
+                f"corners and each pixel shows the radius about the calibrated projection that holds 68.3 % "
+                f"of the projection averaged over all of them by their evidence (BIC weights; each model's "
+                f"σ and its offset from the calibrated model): a lean model's own σ cannot hold what it "
+                f"leaves out where no corner was seen. The caption gives the weights and the model whose "
+                f"spread the worst value holds. White: where corners were seen. The last column: a rig-frame point "
                 f"{inp.distance_m:g} m away, projected with the camera-to-rig transform uncertain too and no "
                 f"rotation removed.</p>")
         rows, figs = [], []

@@ -77,8 +77,8 @@ def test_turntable_only_is_not_trustworthy_and_names_what_to_capture(turntable_o
         assert actual == pytest.approx(s["truth_error"][cam]["corner_error_px"])
         assert actual > 5.0, s["truth_error"]
         # the model the centre supports is lean (no k3) and its own σ at the corners stays under a
-        # pixel, blind to what it leaves out: the coverage check, and the σ of the five-term model
-        # refitted beside it (tests/app/demos/test_turntable_only_sigma.py), refuse to vouch for them
+        # pixel, blind to what it leaves out: the coverage check, and the σ averaged with the richer
+        # models refitted beside it (tests/app/demos/test_turntable_only_sigma.py), refuse to vouch for them
         own = next(v for k, v in s["truth_error"][cam]["corner_sigma_by_model_px"].items()
                    if k.startswith("the calibrated "))
         assert own is not None and own < actual / 5, s["truth_error"]

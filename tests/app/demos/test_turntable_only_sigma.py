@@ -1,24 +1,22 @@
 """The turntable-only scenario through ``rigcal demo``: the board never leaves the image's centre,
-``--model auto`` keeps the lean model that the centre supports (k1 p1 p2), and the verdict's
-whole-image σ is the larger of that model's own and the σ of the pinhole family's richest model
-(OpenCV's five terms) refitted on the same corners, taken at the rays the calibrated model gives
-the pixels (``calib/assess.py``).
+``--model auto`` keeps the lean model the identifiability rule allows (k1 p1 p2: cam1's k2 has a
+σ above its value), and the verdict's whole-image σ averages the projection over that model and
+the richer models of its family refitted on the same corners, by their evidence
+(``calib/assess.py``, ``calib/model_average.py``).
 
 The lean model's own σ at the image corners (0.45 / 0.38 px) is far below its error there
-(8.95 / 10.0 px, 20 and 26 times more): it cannot contain its own bias. The five-term reference
-says what the data know of the corners: 28.8 / 169 px, every corner with a σ although cam1's
-five-term fit folds inside the image. So the σ the verdict states is never below half the actual
-error; it is not within 2× of it from above (actual / predicted 0.31 and 0.06): the lean model
-is nearer the truth than anything the data constrain, because the truth's k2 and k3 are small,
-which no corner in the centre shows. (The five-term reference's own corner error, 57 / 92 px, is
-within 2× of that σ taken at the lean model's rays: 1.97 and 0.54.)
+(8.95 / 10.0 px): it cannot contain its own bias. The corners' BIC prefers k1 k2 p1 p2 (weight
+0.994; the five terms 0.006, the calibrated model 1e-5): it lies 12.1 / 4.7 px from the
+calibrated projection at the corners, with a σ of 1.94 / 6.91 px. The radius holding 68.3 % of
+the average is 13.1 / 8.59 px at the worst corner: the predicted worst-corner σ is within a
+factor 2 of the actual worst-corner error (actual / predicted 0.68 and 1.16).
 
 Calibrated explicitly with the five terms (``--model pinhole``), the same session gives another
-fit (k3 0.54 / −0.62) whose corner σ, taken at its own rays, is 16.3 px against an actual 61.6 px
-(cam0: 3.8×) and at cam1's one corner its fit maps a ray to 3439 px against 85 px (the other three
-have none): no factor-2 agreement in pixels there, though its intrinsics' error under its
-covariance is an ordinary χ²₉ draw (tested below). The pixel σ depends on the rays it is taken
-at, and past the corners seen those are the fit's extrapolation.
+fit (k3 0.54 / −0.62), the family's richest, so its own σ is the verdict's: 16.3 px at cam0's
+corners against an actual 61.6 px (3.8×), and at cam1's one corner its fit maps a ray to 3439 px
+against 85 px (the other three have none), though its intrinsics' error under its covariance is
+an ordinary χ²₉ draw (tested below). The pixel σ depends on the rays it is taken at, and past the
+corners seen those are the fit's extrapolation.
 """
 
 from __future__ import annotations
@@ -58,24 +56,26 @@ def test_turntable_only_uncertainty_fails_with_the_rich_models_sigma_in_both_cam
         # named in the one line, with the regions to capture as its action
         assert f"uncertainty[{cam}]" in s["verdict"]["line"] and u["action"] == cov["action"]
         # the lean model alone gives cam0 0.45 px, under the 0.5 px limit: it would pass
-        assert not u["pass"] and u["value"] > 20 * u["limit"], u
-        assert "the calibrated pinhole-opencv k1 p1 p2" in u["detail"]
-        assert "the pinhole-opencv k1 k2 p1 p2 k3 refitted on the same corners" in u["detail"]
+        assert not u["pass"] and u["value"] > 10 * u["limit"], u
+        assert "the calibrated pinhole-opencv k1 p1 p2 weight " in u["detail"]
+        assert "the pinhole-opencv k1 k2 p1 p2 refitted on the same corners weight 0.99" in u["detail"]
+        assert "the pinhole-opencv k1 k2 p1 p2 k3 refitted on the same corners weight " in u["detail"]
 
 
-def test_turntable_only_predicted_corner_sigma_is_never_below_half_the_actual_error(turntable_only_demo) -> None:
+def test_turntable_only_predicted_worst_corner_sigma_is_within_a_factor_2_of_the_actual_error(turntable_only_demo):
     _, _, s = turntable_only_demo
     for cam in CAMERAS:
         e = s["truth_error"][cam]
-        by_model = e["corner_sigma_by_model_px"]
-        own = next(v for k, v in by_model.items() if k.startswith("the calibrated "))
-        rich = next(v for k, v in by_model.items() if k.endswith("refitted on the same corners"))
-        # a σ at all four corners, even where the five-term fit folds (cam1)
-        assert e["corners_without_sigma"] == 0 and rich is not None
-        assert e["predicted_corner_sigma_px"] == max(own, rich) == s["predicted_corner_sigma_px"][cam]
+        own = next(v for k, v in e["corner_sigma_by_model_px"].items() if k.startswith("the calibrated "))
+        weights = e["weight_by_model"]
+        # the corners' evidence is for k2: the model the identifiability rule refused holds the weight
+        assert weights["the pinhole-opencv k1 k2 p1 p2 refitted on the same corners"] > 0.9, weights
+        assert e["corners_without_sigma"] == 0
+        assert e["predicted_corner_sigma_px"] == s["predicted_corner_sigma_px"][cam]
         actual = s["actual_corner_error_px"][cam]
         assert actual > 15 * own  # the lean model's own σ cannot hold its bias (20 × and 26 × below)
-        assert actual <= 2.0 * e["predicted_corner_sigma_px"], e
+        ratio = actual / e["predicted_corner_sigma_px"]
+        assert 0.5 <= ratio <= 2.0, e
 
 
 # --- the five-term model calibrated explicitly on the same session ----------------------------
@@ -159,7 +159,8 @@ def lean_report(turntable_only_demo, tmp_path_factory) -> tuple[int, dict, str, 
 def test_the_reports_uncertainty_map_is_the_sigma_the_verdict_judged(turntable_only_demo, lean_report) -> None:
     """The lean model's own σ stays under 0.5 px over the whole image (0.45 / 0.38 px); the map,
     its colour bar, its table and the report's summary show the verdict's worst value instead
-    (28.8 / 169 px), from the five-term model refitted beside it, named in the caption."""
+    (13.1 / 8.59 px), mostly from k1 k2 p1 p2 refitted beside it, named in the caption with every
+    model's weight."""
     from rigcal.app.output.recording import recorded_entities
 
     _, _, demo = turntable_only_demo
@@ -168,13 +169,13 @@ def test_the_reports_uncertainty_map_is_the_sigma_the_verdict_judged(turntable_o
     section = re.search(r'<section id="uncertainty">(.*?)</section>', page, re.S).group(1)
     for cam in CAMERAS:
         u = check(demo, "uncertainty", cam)
-        reference = "the pinhole-opencv k1 k2 p1 p2 k3 refitted on the same corners"
+        reference = "the pinhole-opencv k1 k2 p1 p2 refitted on the same corners"
         assert s["uncertainty_worst_px"][cam] == pytest.approx(u["value"], rel=1e-9), (s["uncertainty_worst_px"], u)
         assert s["uncertainty_model"][cam] == reference
         caption = html.unescape(re.search(rf'<figure id="fig-uncertainty_{cam}">.*?<figcaption>(.*?)</figcaption>',
                                           section, re.S).group(1))
         assert f"to {u['value']:.3g} px (the largest value)" in caption, caption
-        assert f"the worst from {reference}" in caption and "the calibrated pinhole-opencv k1 p1 p2" in caption
+        assert f"the worst mostly from {reference}" in caption and "the calibrated pinhole-opencv k1 p1 p2 " in caption
         row = re.search(rf'<tr><td class="l">{cam}</td>(.*?)</tr>', section).group(1)
         assert f"{u['value']:.4f}" in row, row
     entities = recorded_entities(recording)
