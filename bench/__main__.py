@@ -18,6 +18,7 @@ MODULES = [
     "bench.bench_generic",
     "bench.bench_wide",
     "bench.bench_model_selection",
+    "bench.bench_verdict_sigma",
     "bench.bench_shared_verdicts",
 ]
 
