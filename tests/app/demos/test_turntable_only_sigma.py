@@ -180,3 +180,19 @@ def test_the_reports_uncertainty_map_is_the_sigma_the_verdict_judged(turntable_o
         assert f"{u['value']:.4f}" in row, row
     entities = recorded_entities(recording)
     assert {f"/report/uncertainty_{cam}/caption" for cam in CAMERAS} <= entities, sorted(entities)
+
+
+def test_the_printout_gives_each_models_weight_sigma_and_distance_at_the_corners(turntable_only_demo) -> None:
+    from rigcal.app.demos.turntable import demo_lines
+
+    _, _, s = turntable_only_demo
+    lines = demo_lines(s)
+    for cam in CAMERAS:
+        e = s["truth_error"][cam]
+        line = next(x for x in lines if x.startswith(f"  at {cam}'s corners, each model (weight, σ, distance"))
+        label = "the pinhole-opencv k1 k2 p1 p2 refitted on the same corners"
+        w, sig = e["weight_by_model"][label], e["corner_sigma_by_model_px"][label]
+        off = e["corner_offset_by_model_px"][label]
+        assert f"{label} {w:.3g}, {sig:.2f} px, {off:.2f} px" in line, line
+    assert any(x.startswith("image corners, predicted σ against the actual error: cam0 13.07 px against 8.95 px")
+               for x in lines), lines
