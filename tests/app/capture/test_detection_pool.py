@@ -117,11 +117,20 @@ def test_a_small_batch_is_detected_without_a_pool(small, monkeypatch):
     assert len(D.detect_images(s["world"].target, frames, workers=2)) == len(frames)
 
 
-class _BreakingPool:
+class _FakePool:
+    """A stand-in for the process pool: ``shut`` says whether it was shut down."""
+
+    shut = False
+
+    def shutdown(self, wait, cancel_futures):
+        self.shut = True
+
+
+class _BreakingPool(_FakePool):
     """A pool whose workers die after ``good`` chunks (its futures done at once, in this process)."""
 
     def __init__(self, good: int) -> None:
-        self.good, self.shut, self.chunks = good, False, 0
+        self.good, self.chunks = good, 0
 
     def submit(self, fn, *args):
         from concurrent.futures import Future
@@ -134,9 +143,6 @@ class _BreakingPool:
                 return f
         f.set_result(fn(*args))
         return f
-
-    def shutdown(self, wait, cancel_futures):
-        self.shut = True
 
 
 def test_a_broken_or_unstartable_pool_leaves_the_rest_to_this_process(small, monkeypatch):
@@ -197,11 +203,11 @@ def test_the_fork_server_starts_before_the_first_detection(small, monkeypatch):
     assert events == ["detect"] * len(frames)
 
 
-class _IdlePool:
+class _IdlePool(_FakePool):
     """A pool whose workers never start a chunk: every one stays pending (cancellable)."""
 
     def __init__(self) -> None:
-        self.futures, self.shut = [], False
+        self.futures = []
 
     def submit(self, fn, *args):
         from concurrent.futures import Future
@@ -211,9 +217,6 @@ class _IdlePool:
             f.set_result(0)
         self.futures.append(f)
         return f
-
-    def shutdown(self, wait, cancel_futures):
-        self.shut = True
 
 
 def test_this_process_takes_back_the_chunks_no_worker_started(small, monkeypatch):
