@@ -53,14 +53,14 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.special import chdtri, ndtr
+from scipy.special import chdtri
 
 from .calibration import Calibration
 from .compare import PixelGrid, focus_mask, projection_difference, scene_points
 from .errors import RigcalError
 from .identifiability import CORRELATION_LIMIT, SIGMA_RATIO_LIMIT, unsupported_terms
 from .image_circle import inside_image_circle
-from .model_average import bic, bic_weights, mixture_radius
+from .model_average import bic, bic_weights, folded_normal_mass, mixture_radius, residual_variance
 from .model_selection import KB_TERMS, PINHOLE_TERM_SETS
 from .models.base import CameraModel, model_class
 from .models.pinhole import OPENCV_TERMS, PinholeOpenCV
@@ -368,10 +368,9 @@ FAMILY_TERMS: dict[str, tuple[str, ...]] = {name: ladder[-1] for name, ladder in
 def free_family_terms(model: CameraModel, fix: list[str]) -> tuple[str, ...]:
     """The family terms ``model`` estimates (its distortion terms for pinhole-opencv, else the
     family's terms not in ``fix``), in the family's order."""
-    family = FAMILY_TERMS.get(model.name, ())
-    have = model.options()["distortion"] if isinstance(model, PinholeOpenCV) else family
-    return tuple(t for t in OPENCV_TERMS if t in have and t not in fix) if isinstance(model, PinholeOpenCV) \
-        else tuple(t for t in family if t not in fix)
+    if isinstance(model, PinholeOpenCV):
+        return tuple(t for t in OPENCV_TERMS if t in model.options()["distortion"] and t not in fix)
+    return tuple(t for t in FAMILY_TERMS.get(model.name, ()) if t not in fix)
 
 
 def with_terms(model: CameraModel, terms: tuple[str, ...]) -> CameraModel:
@@ -497,8 +496,8 @@ def uncertainty_reference(cal: Calibration, detections: Detections) -> dict[str,
         return None
     # the noise variance of each camera from the richest fit made: the yardstick of every score
     free_top, r_top, _, _ = fits[-1]
-    sigma2 = {c: float(r_top.rms_px[c] ** 2 * points[c]
-                       / max(2 * points[c] - _free_count(free_top[c], ties) - 6 * n_views[c], 1)) for c in cams}
+    sigma2 = {c: residual_variance(float(r_top.rms_px[c]), points[c], _free_count(free_top[c], ties), n_views[c])
+              for c in cams}
 
     def score(rms: Mapping[str, float], free_count: Mapping[str, int]) -> float:
         return sum(bic(float(rms[c]) ** 2 * points[c] / sigma2[c], free_count[c], 2 * points[c]) for c in cams)
@@ -691,12 +690,8 @@ def judged_sigma(cal: Calibration, cam: str, maps: list[ModelSigma]) -> JudgedSi
 def mass_beyond(m: ModelSigma, radius_px: np.ndarray) -> np.ndarray:
     """The weight of ``m`` that lies beyond ``radius_px`` of the calibrated projection (H', W'):
     all of it where ``m`` projects no ray (the model whose spread the radius holds has the most)."""
-    d, s = np.abs(m.offset_px), m.sigma_px
-    known = np.isfinite(d) & np.isfinite(s) & np.isfinite(radius_px)
-    s_ = np.where(known, np.maximum(s, 1e-12), 1.0)
-    r, d_ = np.where(known, radius_px, 0.0), np.where(known, d, 0.0)
-    inside = ndtr((r - d_) / s_) - ndtr((-r - d_) / s_)
-    return m.weight * np.where(known, 1.0 - inside, 1.0)
+    inside = folded_normal_mass(np.where(np.isfinite(radius_px), radius_px, 0.0), m.offset_px, m.sigma_px)
+    return m.weight * np.where(np.isfinite(inside) & np.isfinite(radius_px), 1.0 - inside, 1.0)
 
 
 def verdict_sigma(cal: Calibration, cam: str, *, mode: str = "camera",

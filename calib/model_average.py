@@ -37,6 +37,24 @@ def bic(chi2: float, free: int, observations: int) -> float:
     return float(chi2) + int(free) * math.log(int(observations))
 
 
+def residual_variance(rms_px: float, points: int, free: int, views: int) -> float:
+    """The noise variance per coordinate (px²) a fit's residuals give: their sum of squares
+    (``rms_px² · points``) over its degrees of freedom, 2 per corner less the ``free`` intrinsics
+    and 6 pose parameters per view."""
+    return float(rms_px**2 * points / max(2 * points - free - 6 * views, 1))
+
+
+def folded_normal_mass(radius_px: np.ndarray, offset_px: np.ndarray, sigma_px: np.ndarray) -> np.ndarray:
+    """``P(|d + σ z| ≤ r)``, z ~ N(0, 1), at each node: the mass of one model's projection within
+    ``radius_px`` of the kept model's (its offset ``d`` and σ); NaN where the offset or σ is unknown."""
+    d, s = np.abs(np.asarray(offset_px, dtype=float)), np.asarray(sigma_px, dtype=float)
+    known = np.isfinite(d) & np.isfinite(s)
+    s_ = np.where(known, np.maximum(s, 1e-12), 1.0)
+    d_ = np.where(known, d, 0.0)
+    m = ndtr((radius_px - d_) / s_) - ndtr((-radius_px - d_) / s_)
+    return np.where(known, m, np.nan)
+
+
 def bic_weights(scores: Sequence[float]) -> np.ndarray:
     """The posterior weights ``exp(−BIC/2)`` of models with these BIC ``scores``, normalised (the
     lowest score is subtracted first, so that no weight underflows to nothing for all)."""
@@ -64,12 +82,10 @@ def mixture_radius(weights: Sequence[float], offsets_px: Sequence[np.ndarray], s
     s = np.stack([np.asarray(sigmas_px[i], dtype=float) for i in keep])
     wk = w[keep].reshape((-1,) + (1,) * (d.ndim - 1))
     known = np.isfinite(d) & np.isfinite(s)
-    s = np.where(known, np.maximum(s, 1e-12), 1.0)
-    d = np.where(known, d, 0.0)
     held = np.sum(np.where(known, wk, 0.0), axis=0)  # the most mass any radius can hold
 
     def inside(r: np.ndarray) -> np.ndarray:
-        return np.sum(np.where(known, wk * (ndtr((r - d) / s) - ndtr((-r - d) / s)), 0.0), axis=0)
+        return np.sum(np.where(known, wk * np.nan_to_num(folded_normal_mass(r, d, s)), 0.0), axis=0)
 
     out = np.full(d.shape[1:], np.nan)
     any_known = known.any(axis=0)
@@ -77,7 +93,7 @@ def mixture_radius(weights: Sequence[float], offsets_px: Sequence[np.ndarray], s
     out[any_known & ~reach] = np.inf
     if reach.any():
         lo = np.zeros(out.shape)
-        hi = np.max(np.where(known, d + 10.0 * s, 0.0), axis=0)
+        hi = np.max(np.where(known, d + 10.0 * s, 0.0), axis=0)  # every model's mass all but in
         for _ in range(64):  # bisection: the radius to well below a millionth of its value
             mid = 0.5 * (lo + hi)
             low = inside(mid) < mass

@@ -70,6 +70,7 @@ from .calibration import Calibration
 from .errors import InputError, RigcalError
 from .identifiability import unsupported_terms
 from .model_average import bic as information_criterion
+from .model_average import residual_variance
 from .models.base import CameraModel, model_class
 from .models.pinhole import PinholeOpenCV
 from .rig_from_boards import (
@@ -671,8 +672,8 @@ def select_model(
     for cam in problem.cams:
         r = noise_cal.cameras[cam]
         n_pts = _points(noise_cal, cam)
-        dof = 2 * n_pts - _free_count(r.model, ref.candidate, options) - 6 * _views(noise_cal, cam)
-        sigma2[cam] = float(r.rms_px**2 * n_pts / max(dof, 1))
+        sigma2[cam] = residual_variance(r.rms_px, n_pts, _free_count(r.model, ref.candidate, options),
+                                        _views(noise_cal, cam))
 
     fits: list[_Fit] = []
     scores: list[CandidateScore] = []
