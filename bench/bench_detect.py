@@ -13,10 +13,11 @@ import numpy as np
 
 from rigcal.calib.detect import detect
 from rigcal.calib.targets import load_target
+from rigcal.testing.shared_data import SHARED_DATA
 
 from .common import best_time
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "opencv_stereo_chessboard_9x6"
+DATA = SHARED_DATA / "opencv_stereo_chessboard_9x6"
 
 
 def run() -> dict[str, list[dict]]:

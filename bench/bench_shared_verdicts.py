@@ -19,7 +19,6 @@ import contextlib
 import io
 import json
 import math
-import os
 import tempfile
 import time
 from dataclasses import dataclass
@@ -27,15 +26,11 @@ from pathlib import Path
 from typing import Any
 
 from rigcal.app.cli import main
-
-SHARED = Path(os.environ.get("RIGCAL_SHARED_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+from rigcal.testing.shared_data import SHARED_DATA, WILLSON_SENSOR_YAML
 
 #: the board of OpenCV's sample stereo images: 9 x 6 inner corners, Bouguet's 30 mm squares
 CHESSBOARD_9X6 = "chessboard:10x7:0.030"
 
-#: Willson's "Photometrics Star I" constants (the folder's README): 23 µm elements, 576 x 384,
-#: nominal centre (258, 204)
-WILLSON_SENSOR_YAML = "dx: 0.023\ndy: 0.023\nncx: 576\nnfx: 576\nimage_size: [576, 384]\ncx: 258\ncy: 204\n"
 
 
 @dataclass(frozen=True)
@@ -75,7 +70,7 @@ CASES = [
 
 def argv_of(case: Case, tmp: Path) -> list[str]:
     """The full argument list of ``case``: the outputs into ``tmp``, ``--json`` last."""
-    data = SHARED / case.data
+    data = SHARED_DATA / case.data
     args = [a.replace("{data}", str(data)).replace("{tmp}", str(tmp)) for a in case.args]
     return ["calibrate", *args, "--out", str(tmp / "calibration.yaml"), "--recording", str(tmp / "calibration.rrd"),
             "--json"]

@@ -11,9 +11,7 @@ bundle alone within our run. Absolute times depend on the machine's load; read t
 
 from __future__ import annotations
 
-import os
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,11 +21,11 @@ from rigcal.calib.io.stereo_points import read_niftycal_points, read_opencv_fish
 from rigcal.calib.models.pinhole import PinholeOpenCV
 from rigcal.calib.rig_from_boards import CalibrationOptions, calibrate_rig
 from rigcal.calib.stereo import calibrate_stereo, conjugate_pairs, opencv_stereo
+from rigcal.testing.shared_data import SHARED_DATA
 
 from .bench_bundle import Det, side_by_side
 from .common import best_time
 
-SHARED = Path(os.environ.get("RIGCAL_SHARED_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
 PINHOLE5 = {"distortion": ["k1", "k2", "p1", "p2", "k3"]}
 
 
@@ -44,7 +42,7 @@ def _chessboard():
     from rigcal.app.capture.detections import detect_views, find_images
     from rigcal.calib.targets import load_target
 
-    folder = SHARED / "opencv_stereo_chessboard_9x6"
+    folder = SHARED_DATA / "opencv_stereo_chessboard_9x6"
     dets, sizes = detect_views(load_target("chessboard:10x7:0.030"), find_images(str(folder), "left*.jpg",
                                                                                  "right*.jpg"), method="classic")
     return dets, sizes
@@ -162,10 +160,10 @@ def real_rows() -> list[dict]:
     rows = []
     dets, sizes = _chessboard()
     rows.append(_row("opencv chessboard 9x6", dets, sizes, "pinhole-opencv", False))
-    sp = read_opencv_fisheye_stereo(SHARED / "opencv_fisheye_stereo_points_calib3_JY")
+    sp = read_opencv_fisheye_stereo(SHARED_DATA / "opencv_fisheye_stereo_points_calib3_JY")
     rows.append(_row("opencv fisheye JY", sp.detections, {"cam0": (1280, 800), "cam1": (1280, 800)},
                      "kannala-brandt", True))
-    sp = read_niftycal_points(SHARED / "niftycal_laparoscope_stereo_points")
+    sp = read_niftycal_points(SHARED_DATA / "niftycal_laparoscope_stereo_points")
     rows.append(_row("niftycal laparoscope", sp.detections, {"cam0": (1920, 1080), "cam1": (1920, 1080)},
                      "pinhole-opencv", False))
     return rows

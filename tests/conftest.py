@@ -9,8 +9,7 @@ import pytest
 
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 
-REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = Path(os.environ.get("RIGCAL_SHARED_DATA", REPO / ".." / "shared" / "data")).resolve()
+from rigcal.testing.shared_data import SHARED_DATA  # noqa: E402 (after the Qt platform is set)
 
 
 @pytest.fixture(scope="session")

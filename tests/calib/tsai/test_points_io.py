@@ -13,6 +13,7 @@ from rigcal.app.methods.options import add_point_method_arguments
 from rigcal.calib.errors import FileFormatError, InputError
 from rigcal.calib.io.calibration_yaml import read_calibration
 from rigcal.calib.io.points import guess_format, read_points, read_sensor
+from rigcal.testing.shared_data import WILLSON_SENSOR_YAML
 from rigcal.testing.verdicts import failed_checks
 
 
@@ -73,7 +74,7 @@ def test_truncated_calib1_and_mismatched_zhang_are_refused(tmp_path, shared_data
 
 def test_sensor_yaml(tmp_path):
     f = tmp_path / "SENSOR.yaml"
-    f.write_text("dx: 0.023\ndy: 0.023\nncx: 576\nnfx: 576\nimage_size: [576, 384]\ncx: 258\ncy: 204\n")
+    f.write_text(WILLSON_SENSOR_YAML)
     s = read_sensor(f)
     assert s.pitch((576, 384)) == (0.023, 0.023) and s.centre((576, 384)) == (258.0, 204.0)
     assert s.image_size == (576, 384)
@@ -97,7 +98,7 @@ def _parser():
 
 def test_run_points_writes_a_tsai_calibration(tmp_path, shared_data, capsys):
     sensor = tmp_path / "SENSOR.yaml"
-    sensor.write_text("dx: 0.023\ndy: 0.023\nncx: 576\nnfx: 576\nimage_size: [576, 384]\ncx: 258\ncy: 204\n")
+    sensor.write_text(WILLSON_SENSOR_YAML)
     out = tmp_path / "calibration.yaml"
     args = _parser().parse_args([
         "--json", "--method", "tsai", "--points",
