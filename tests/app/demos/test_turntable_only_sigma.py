@@ -196,3 +196,17 @@ def test_the_printout_gives_each_models_weight_sigma_and_distance_at_the_corners
         assert f"{label} {w:.3g}, {sig:.2f} px, {off:.2f} px" in line, line
     assert any(x.startswith("image corners, predicted σ against the actual error: cam0 13.07 px against 8.95 px")
                for x in lines), lines
+
+
+def test_rigcal_calibrate_on_the_session_judges_the_same_sigma_as_the_demo(turntable_only_demo, tmp_path) -> None:
+    """``rigcal calibrate SESSION`` (the default ``--model auto``) and the demo run one job: the
+    same verdict line, the same σ in each camera's uncertainty check, the same model weights."""
+    session, _, demo = turntable_only_demo
+    status, s = run_cli("calibrate", str(session), "--out", str(tmp_path / "calibration.yaml"), "--no-progress")
+    assert status == 1 and s["verdict"]["line"] == demo["verdict"]["line"]
+    for cam in CAMERAS:
+        assert check(s, "uncertainty", cam)["value"] == pytest.approx(check(demo, "uncertainty", cam)["value"],
+                                                                      rel=1e-9)
+    ref = read_calibration(tmp_path / "calibration.yaml").extra["uncertainty_reference"]
+    assert [m["label"] for m in ref["models"]] == ["pinhole-opencv k1 k2 p1 p2", "pinhole-opencv k1 k2 p1 p2 k3"]
+    assert ref["models"][0]["weight"] > 0.99 and ref["calibrated"]["weight"] < 1e-4
